@@ -1,0 +1,2 @@
+//! `talus`: the companion-computer command line.
+fn main() {}

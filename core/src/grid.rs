@@ -1,0 +1,415 @@
+//! Fixed-point ground grid: heap points projected into the ground frame, binned on square cells.
+//!
+//! Heights are signed integer micrometres and every sum is an integer, so the same frames give the same
+//! bits on x86-64, aarch64 and Cortex-M. Signed heights matter: clamping noisy ground at zero would add
+//! 0.4 sigma per cell over the whole footprint. Points are binned in the ground frame, so each pixel's
+//! footprint (which varies with depth and tilt) is accounted for by where it lands, not by one global scale.
+//!
+//! [`GridPlan::new`] sizes the grid before any work; [`HeapGrid::new`] checks the caller's cell slice;
+//! after that [`HeapGrid::accumulate`] and [`HeapGrid::finish`] cannot fail.
+#![deny(clippy::arithmetic_side_effects)]
+
+use crate::camera::Intrinsics;
+use crate::frame::{Observation, PixelRect};
+use crate::ground::{GroundFit, Plane};
+use crate::math;
+
+/// How the samples falling in one cell become its height.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Aggregate {
+    /// Mean of the samples (unbiased under noise; the default).
+    #[default]
+    Mean,
+    /// Lowest sample.
+    Min,
+    /// Highest sample.
+    Max,
+}
+
+/// Grid geometry and heap-region settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct GridConfig {
+    /// Cell side, metres; `None` derives it from the ground sample distance.
+    pub cell_m: Option<f32>,
+    /// Derived cell side in ground sample distances (2 puts about four pixels in a cell at nadir).
+    pub cells_per_gsd: f32,
+    /// Per-cell height rule.
+    pub aggregate: Aggregate,
+    /// The heap region extends this far beyond its mask into measured ground, metres: a mask that
+    /// stops short of the toe loses no volume, and the extra ring adds only zero-mean noise.
+    pub toe_margin_m: f32,
+    /// The grid extends beyond the heap's measured extent by this fraction of its size on every side
+    /// (room for the repose infill of flanks the camera could not see).
+    pub margin_fraction: f32,
+    /// Refuse plans above this many cells.
+    pub max_cells: u32,
+}
+
+impl Default for GridConfig {
+    fn default() -> Self {
+        Self {
+            cell_m: None,
+            cells_per_gsd: 2.0,
+            aggregate: Aggregate::Mean,
+            toe_margin_m: 0.03,
+            margin_fraction: 0.1,
+            max_cells: 16_000_000,
+        }
+    }
+}
+
+/// Why a grid could not be planned or set up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum PlanError {
+    /// The mask has no pixel of this heap.
+    NoHeapPixels,
+    /// The grid would need more cells than allowed (ask for a larger cell).
+    TooManyCells {
+        /// Cells the plan needs.
+        needed: u32,
+    },
+    /// The caller's cell slice is too short.
+    BufferTooSmall {
+        /// Cells the plan needs.
+        needed: u32,
+    },
+    /// The configured cell size or margins are not finite and positive.
+    BadConfig,
+}
+
+pub(crate) const F_HEAP: u8 = 1;
+pub(crate) const F_FOREIGN: u8 = 2;
+pub(crate) const F_HOLE: u8 = 4;
+pub(crate) const F_REGION: u8 = 8;
+pub(crate) const F_FILLED: u8 = 16;
+pub(crate) const F_GAP: u8 = 32;
+
+const COUNT_BITS: u32 = 26;
+const COUNT_MASK: u32 = (1 << COUNT_BITS) - 1;
+
+/// One grid cell, 16 bytes. Contents are private; `Cell::default()` is empty.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Cell {
+    /// Sum (mean mode) or extreme (min / max mode) of heights, micrometres; the cell height after finish.
+    pub(crate) acc_um: i64,
+    /// Sample count (low 26 bits) and flags (high 6 bits).
+    meta: u32,
+    /// Scratch for the distance and infill passes.
+    pub(crate) aux: i32,
+}
+
+impl Cell {
+    /// Height samples that landed here. A cell stops taking samples at 2^26 - 1 (its mean is then the
+    /// mean of those).
+    #[inline]
+    pub(crate) fn samples(&self) -> u32 {
+        self.meta & COUNT_MASK
+    }
+    #[inline]
+    pub(crate) fn has(&self, flag: u8) -> bool {
+        (self.meta >> COUNT_BITS) & u32::from(flag) != 0
+    }
+    #[inline]
+    pub(crate) fn set(&mut self, flag: u8) {
+        self.meta |= u32::from(flag) << COUNT_BITS;
+    }
+    /// Counts one more sample; false (and nothing counted) when the count is full.
+    #[inline]
+    pub(crate) fn count_sample(&mut self) -> bool {
+        if self.samples() == COUNT_MASK {
+            return false;
+        }
+        // samples() < COUNT_MASK, so the increment stays inside the count bits.
+        self.meta = self.meta.wrapping_add(1);
+        true
+    }
+}
+
+/// Grid geometry for one heap, computed from its first frame before any buffer is touched.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct GridPlan {
+    /// Cells along the ground frame's first axis.
+    pub nx: u32,
+    /// Cells along the second axis.
+    pub ny: u32,
+    /// Cell side, micrometres (an integer, so the cell area is exact).
+    pub cell_um: u32,
+    /// Ground-frame coordinates of the grid's corner, metres.
+    pub origin_m: [f32; 2],
+    /// Heap id.
+    pub id: u16,
+    /// Pixels to scan in the first frame (the heap's box grown by the margin).
+    pub window: PixelRect,
+    /// The heap's own pixels in the first frame.
+    pub bbox: PixelRect,
+    margin_px: u32,
+    aggregate: Aggregate,
+    toe_cells: u32,
+}
+
+/// Ground-frame coordinates of a camera-frame point: (along e1, along e2, height), metres.
+#[inline]
+fn to_ground(plane: &Plane, axes: &([f32; 3], [f32; 3]), p: [f32; 3]) -> (f32, f32, f32) {
+    let (e1, e2) = axes;
+    (e1[0] * p[0] + e1[1] * p[1] + e1[2] * p[2], e2[0] * p[0] + e2[1] * p[1] + e2[2] * p[2], plane.height_m(p))
+}
+
+impl GridPlan {
+    /// Sizes the grid for heap `id` over `ground` from the heap's pixels in `obs`.
+    pub fn new(obs: &Observation<'_>, id: u16, ground: &GroundFit, cfg: &GridConfig) -> Result<Self, PlanError> {
+        let finite_pos = |x: f32| x.is_finite() && x > 0.0;
+        let finite_nonneg = |x: f32| x.is_finite() && x >= 0.0;
+        let ok = finite_pos(cfg.cells_per_gsd)
+            && finite_nonneg(cfg.toe_margin_m)
+            && finite_nonneg(cfg.margin_fraction)
+            && cfg.cell_m.is_none_or(finite_pos);
+        if !ok {
+            return Err(PlanError::BadConfig);
+        }
+        let bbox = obs.mask().bbox(id).ok_or(PlanError::NoHeapPixels)?;
+        let k = obs.camera();
+        let plane = ground.plane;
+        let axes = plane.axes();
+        let (mut amin, mut amax, mut bmin, mut bmax) = (f32::MAX, f32::MIN, f32::MAX, f32::MIN);
+        let (mut zsum, mut zn, mut zmin) = (0.0f64, 0u32, f32::MAX);
+        // Only the extent and the mean depth are needed here: every other row and column is plenty
+        // (the margin covers the pixel this can miss).
+        for v in (bbox.v0..bbox.v1).step_by(2) {
+            obs.for_row(v, bbox.u0, bbox.u1, |u, depth, pid| {
+                if pid != id || u % 2 != 0 {
+                    return;
+                }
+                let p = match depth {
+                    Some(z) => {
+                        zsum += f64::from(z);
+                        zn = zn.saturating_add(1);
+                        zmin = zmin.min(z);
+                        k.back_project(u as f32, v as f32, z)
+                    }
+                    None => match plane.intersect(k, u as f32, v as f32) {
+                        Some(p) => p,
+                        None => return,
+                    },
+                };
+                let (a, b, _) = to_ground(&plane, &axes, p);
+                amin = amin.min(a);
+                amax = amax.max(a);
+                bmin = bmin.min(b);
+                bmax = bmax.max(b);
+            });
+        }
+        if !(amax >= amin) || !(bmax >= bmin) {
+            return Err(PlanError::NoHeapPixels);
+        }
+        let z_mean = if zn > 0 { (zsum / f64::from(zn)) as f32 } else { plane.distance_m() };
+        if zn == 0 {
+            zmin = plane.distance_m();
+        }
+        let cell_m = match cfg.cell_m {
+            Some(c) => c,
+            None => cfg.cells_per_gsd * k.gsd_m(z_mean),
+        }
+        .clamp(1.0e-4, 10.0);
+        let cell_um = math::round_i32(cell_m * 1.0e6).max(100) as u32;
+        let cell = cell_um as f32 * 1.0e-6;
+        let margin = cfg.toe_margin_m + cfg.margin_fraction * (amax - amin).max(bmax - bmin) + 2.0 * cell;
+        let nx = math::ceil_i32((amax - amin + 2.0 * margin) / cell).max(1) as u32;
+        let ny = math::ceil_i32((bmax - bmin + 2.0 * margin) / cell).max(1) as u32;
+        let needed = u64::from(nx).saturating_mul(u64::from(ny));
+        if needed > u64::from(cfg.max_cells) {
+            return Err(PlanError::TooManyCells { needed: u32::try_from(needed).unwrap_or(u32::MAX) });
+        }
+        // The margin lies on the ground, so its size in pixels follows the ground's depth, not the peak's.
+        let z_ground = plane.distance_m().max(zmin);
+        let margin_px = math::ceil_i32(margin * k.focal_px() / z_ground.max(1e-3) + 2.0).clamp(0, 1 << 15) as u32;
+        let window = bbox.grown(margin_px, margin_px, obs.width(), obs.height());
+        let toe_cells = math::ceil_i32(cfg.toe_margin_m / cell).max(0) as u32;
+        Ok(Self {
+            nx,
+            ny,
+            cell_um,
+            origin_m: [amin - margin, bmin - margin],
+            id,
+            window,
+            bbox,
+            margin_px,
+            aggregate: cfg.aggregate,
+            toe_cells,
+        })
+    }
+
+    /// Cells this plan needs in the caller's buffer.
+    pub fn cells(&self) -> usize {
+        (self.nx as usize).saturating_mul(self.ny as usize)
+    }
+    /// Cell side, metres.
+    pub fn cell_m(&self) -> f64 {
+        f64::from(self.cell_um) * 1.0e-6
+    }
+}
+
+/// Per-frame bookkeeping the measurement needs besides the cells.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct FrameSums {
+    /// Frames accumulated.
+    pub frames: u16,
+    /// Heap pixels with depth, all frames.
+    pub heap_px: u64,
+    /// Heap pixels without depth, all frames.
+    pub hole_px: u64,
+    /// Sum over heap pixels of (z^2 * dh/dz)^2, for the noise model.
+    pub noise_moment: f64,
+    /// Sum over frames of the ground's height variance under the heap, m^2.
+    pub ground_var: f64,
+}
+
+/// A heap's grid over a caller-provided slice of cells; accumulates one or more frames.
+pub struct HeapGrid<'c> {
+    pub(crate) plan: GridPlan,
+    pub(crate) cells: &'c mut [Cell],
+    pub(crate) sums: FrameSums,
+    /// The first frame's ground and camera: the reference for reporting.
+    pub(crate) reference: Option<(GroundFit, Intrinsics)>,
+}
+
+impl<'c> HeapGrid<'c> {
+    /// Takes the first `plan.cells()` cells of `cells` and clears them.
+    pub fn new(plan: GridPlan, cells: &'c mut [Cell]) -> Result<Self, PlanError> {
+        let n = plan.cells();
+        let needed = u32::try_from(n).unwrap_or(u32::MAX);
+        let cells = cells.get_mut(..n).ok_or(PlanError::BufferTooSmall { needed })?;
+        cells.fill(Cell::default());
+        Ok(Self { plan, cells, sums: FrameSums::default(), reference: None })
+    }
+
+    /// The plan this grid was built from.
+    pub fn plan(&self) -> &GridPlan {
+        &self.plan
+    }
+
+    /// Adds one frame. Each frame's heights are taken against its own ground, and its points are placed
+    /// with its own ground axes shifted by `offset_m` (the camera's drift since the first frame, in the
+    /// ground frame, e.g. from the flight controller's local position; zero for a steady hover).
+    /// Returns the number of this heap's pixels that landed in the grid.
+    pub fn accumulate(&mut self, obs: &Observation<'_>, ground: &GroundFit, offset_m: [f32; 2]) -> u32 {
+        let id = self.plan.id;
+        let (bbox, window) = if self.reference.is_none() {
+            (self.plan.bbox, self.plan.window)
+        } else {
+            match obs.mask().bbox(id) {
+                Some(b) => (b, b.grown(self.plan.margin_px, self.plan.margin_px, obs.width(), obs.height())),
+                None => return 0,
+            }
+        };
+        let k = *obs.camera();
+        let plane = ground.plane;
+        let (e1, e2) = plane.axes();
+        let n = plane.normal();
+        let d = plane.distance_m();
+        let inv_cell = 1.0e6 / self.plan.cell_um as f32;
+        let ox = self.plan.origin_m[0] - offset_m[0];
+        let oy = self.plan.origin_m[1] - offset_m[1];
+        let (nx, ny) = (self.plan.nx as i32, self.plan.ny as i32);
+        let aggregate = self.plan.aggregate;
+        let (ifx, ify) = (1.0 / k.fx(), 1.0 / k.fy());
+        let mut landed = 0u32;
+        let mut sums = self.sums;
+        // Dot products with the ray are affine in u along a row: x_n = (u - cx) / fx.
+        let dot_row = |e: [f32; 3], yn: f32| (e[0] * ifx, e[1] * yn + e[2] - e[0] * k.cx() * ifx);
+        let cells = &mut *self.cells;
+        for v in window.v0..window.v1 {
+            let yn = (v as f32 - k.cy()) * ify;
+            let (n_s, n_c) = dot_row(n, yn);
+            let (a_s, a_c) = dot_row(e1, yn);
+            let (b_s, b_c) = dot_row(e2, yn);
+            obs.for_row(
+                v,
+                window.u0,
+                window.u1,
+                #[inline(always)]
+                |u, depth, pid| {
+                    let uf = u as f32;
+                    let nr = n_s * uf + n_c;
+                    let (z, hole) = match depth {
+                        Some(z) => (z, false),
+                        None if pid == id && nr > 1e-6 => (d / nr, true),
+                        None => return,
+                    };
+                    let ia = math::floor_i32((z * (a_s * uf + a_c) - ox) * inv_cell);
+                    let ib = math::floor_i32((z * (b_s * uf + b_c) - oy) * inv_cell);
+                    if ia < 0 || ib < 0 || ia >= nx || ib >= ny {
+                        return;
+                    }
+                    // ia < nx, ib < ny and nx * ny fits the slice: the product cannot overflow.
+                    let ci = (ib as usize).saturating_mul(nx as usize).saturating_add(ia as usize);
+                    let Some(cell) = cells.get_mut(ci) else { return };
+                    if pid != 0 && pid != id {
+                        cell.set(F_FOREIGN);
+                        return;
+                    }
+                    if hole {
+                        cell.set(F_HOLE);
+                        sums.hole_px = sums.hole_px.saturating_add(1);
+                        return;
+                    }
+                    // Heights are clamped to +-1000 m, so i64 sums cannot overflow before the count saturates.
+                    let h_um = i64::from(math::round_half_up_i32(((d - z * nr) * 1.0e6).clamp(-1.0e9, 1.0e9)));
+                    let first = cell.samples() == 0;
+                    if !cell.count_sample() {
+                        return;
+                    }
+                    cell.acc_um = match aggregate {
+                        // An empty cell holds 0, so the mean path needs no first-sample branch.
+                        Aggregate::Mean => cell.acc_um.saturating_add(h_um),
+                        Aggregate::Min => {
+                            if first {
+                                h_um
+                            } else {
+                                cell.acc_um.min(h_um)
+                            }
+                        }
+                        Aggregate::Max => {
+                            if first {
+                                h_um
+                            } else {
+                                cell.acc_um.max(h_um)
+                            }
+                        }
+                    };
+                    if pid == id {
+                        cell.set(F_HEAP);
+                        landed = landed.saturating_add(1);
+                        let m = f64::from(z * z * nr);
+                        sums.noise_moment += m * m;
+                    }
+                },
+            );
+        }
+        sums.heap_px = sums.heap_px.saturating_add(u64::from(landed));
+        sums.frames = sums.frames.saturating_add(1);
+        let b = bbox;
+        let (uc, vc) = (0.5 * (b.u0 as f32 + b.u1 as f32), 0.5 * (b.v0 as f32 + b.v1 as f32));
+        let sg = f64::from(ground.sigma_height_at(&k, uc, vc));
+        sums.ground_var += sg * sg;
+        self.sums = sums;
+        if self.reference.is_none() {
+            self.reference = Some((*ground, k));
+        }
+        landed
+    }
+}
+
+impl GridPlan {
+    /// The per-cell height rule.
+    pub fn aggregate(&self) -> Aggregate {
+        self.aggregate
+    }
+    /// Toe ring width, cells.
+    pub fn toe_cells(&self) -> u32 {
+        self.toe_cells
+    }
+}

@@ -1,0 +1,389 @@
+//! Cells the camera could not see: small sampling gaps, holes in the depth (specular sand, invalid
+//! stereo) and flanks hidden behind the heap when the camera is tilted.
+//!
+//! A pile's slope never exceeds its angle of repose, so below any unseen cell the surface is at least
+//! `h(m) - tan(repose) * distance(m)` for every measured cell m: the steepest the material allows. The
+//! largest of these lower bounds over all measured cells is what we fill with (exact for a pile at its
+//! angle of repose, whose unseen flank runs at that angle from the ridge). It is computed for every cell
+//! at once with a two-pass chamfer propagation on a 5x5 neighbourhood, in integers, in O(cells).
+//! When the material is unknown, the angle is mimicked from the slopes measured on the heap itself.
+#![deny(clippy::arithmetic_side_effects)]
+
+use crate::grid::{Cell, F_FOREIGN, F_GAP, F_HEAP, F_REGION};
+use crate::material::Material;
+use crate::math;
+
+/// Where the angle of repose comes from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Repose {
+    /// A given angle, degrees.
+    Deg(f32),
+    /// The material's typical angle.
+    Material(Material),
+    /// Mimic the angle from the heap's own measured slopes; use `fallback_deg` when too few are measured.
+    Mimic {
+        /// Angle when the heap shows too little slope to measure, degrees.
+        fallback_deg: f32,
+    },
+}
+
+/// Which angle the infill actually used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum ReposeSource {
+    /// Given by the caller.
+    Given,
+    /// From the material table.
+    Material,
+    /// Mimicked from measured slopes.
+    Mimicked,
+    /// Mimicking found too few slopes; the fallback angle was used.
+    Fallback,
+}
+
+impl ReposeSource {
+    /// Short name for reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            ReposeSource::Given => "given",
+            ReposeSource::Material => "material",
+            ReposeSource::Mimicked => "mimicked",
+            ReposeSource::Fallback => "fallback",
+        }
+    }
+}
+
+/// Marks "no value" in the propagation scratch; far enough from i32::MIN that subtracting costs is safe.
+pub(crate) const NONE: i32 = i32::MIN / 4;
+
+/// The eight 5x5 chamfer neighbours visited before a cell in raster order, with their length class:
+/// 0 = orthogonal (1), 1 = diagonal (sqrt 2), 2 = knight's move (sqrt 5).
+const FORWARD: [(i32, i32, usize); 8] =
+    [(-1, 0, 0), (-1, -1, 1), (0, -1, 0), (1, -1, 1), (-2, -1, 2), (2, -1, 2), (-1, -2, 2), (1, -2, 2)];
+
+/// Cells `[x0, x1) x [y0, y1)` of a grid `nx` wide.
+#[derive(Clone, Copy)]
+pub(crate) struct Rect {
+    pub x0: u32,
+    pub y0: u32,
+    pub x1: u32,
+    pub y1: u32,
+}
+
+/// aux(c) = max(aux(c), aux(m) - cost(c, m)) over all cells m of `rect`, by a forward and a backward
+/// raster pass. `cost` is indexed by the length class above.
+pub(crate) fn propagate_max(cells: &mut [Cell], nx: u32, rect: Rect, cost: [i32; 3]) {
+    let ny = rect.y1 as i32;
+    let (x0, y0, x1) = (rect.x0 as i32, rect.y0 as i32, rect.x1 as i32);
+    let nx = nx as i32;
+    let at = |x: i32, y: i32| -> Option<usize> {
+        if x < x0 || y < y0 || x >= x1 || y >= ny {
+            None
+        } else {
+            Some((y as usize).saturating_mul(nx as usize).saturating_add(x as usize))
+        }
+    };
+    let relax = |cells: &mut [Cell], x: i32, y: i32, sign: i32| {
+        let Some(i) = at(x, y) else { return };
+        let mut best = cells.get(i).map_or(NONE, |c| c.aux);
+        for &(dx, dy, class) in &FORWARD {
+            let Some(j) = at(x.saturating_add(sign.saturating_mul(dx)), y.saturating_add(sign.saturating_mul(dy)))
+            else {
+                continue;
+            };
+            let nb = cells.get(j).map_or(NONE, |c| c.aux);
+            let c = cost.get(class).copied().unwrap_or(i32::MAX / 4);
+            if nb > NONE {
+                best = best.max(nb.saturating_sub(c));
+            }
+        }
+        if let Some(cell) = cells.get_mut(i) {
+            cell.aux = best;
+        }
+    };
+    for y in y0..ny {
+        for x in x0..x1 {
+            relax(cells, x, y, 1);
+        }
+    }
+    for y in (y0..ny).rev() {
+        for x in (x0..x1).rev() {
+            relax(cells, x, y, -1);
+        }
+    }
+}
+
+/// Chamfer costs for one cell step at slope `tan`, micrometres of height per step, by length class.
+pub(crate) fn slope_costs(tan: f64, cell_um: u32) -> [i32; 3] {
+    let step = tan * f64::from(cell_um);
+    let c = |len: f64| math::round_i64(step * len).clamp(0, i64::from(i32::MAX / 8)) as i32;
+    [c(1.0), c(core::f64::consts::SQRT_2), c(math::sqrt_f64(5.0))]
+}
+
+/// Heap region: this heap's own cells grown by about `toe_cells` into measured, non-foreign cells.
+///
+/// The distance is the city-block distance from separable sweeps (four cheap passes instead of a
+/// 2-D propagation); allowing 1.25 x `toe_cells` makes the diamond reach at least 0.88 x `toe_cells`
+/// along diagonals: the toe ring only has to be "a few centimetres", not exact.
+pub(crate) fn grow_region(cells: &mut [Cell], nx: u32, ny: u32, toe_cells: u32) {
+    const FAR: i32 = i32::MAX / 4;
+    let nx = nx.max(1) as usize;
+    for c in cells.iter_mut() {
+        c.aux = if c.has(F_HEAP) { 0 } else { FAR };
+    }
+    for row in cells.chunks_exact_mut(nx) {
+        let mut run = FAR;
+        for c in row.iter_mut() {
+            run = c.aux.min(run.saturating_add(1));
+            c.aux = run;
+        }
+        run = FAR;
+        for c in row.iter_mut().rev() {
+            run = c.aux.min(run.saturating_add(1));
+            c.aux = run;
+        }
+    }
+    let rows = ny as usize;
+    for y in 1..rows {
+        let (above, below) = cells.split_at_mut(y.saturating_mul(nx));
+        let prev = above.get(y.saturating_sub(1).saturating_mul(nx)..).unwrap_or(&[]);
+        for (c, p) in below.iter_mut().take(nx).zip(prev) {
+            c.aux = c.aux.min(p.aux.saturating_add(1));
+        }
+    }
+    for y in (0..rows.saturating_sub(1)).rev() {
+        let (above, below) = cells.split_at_mut(y.saturating_add(1).saturating_mul(nx));
+        let cur = above.get_mut(y.saturating_mul(nx)..).unwrap_or(&mut []);
+        for (c, nb) in cur.iter_mut().zip(below.iter().take(nx)) {
+            c.aux = c.aux.min(nb.aux.saturating_add(1));
+        }
+    }
+    let reach = i32::try_from(toe_cells.saturating_mul(5) / 4).unwrap_or(FAR);
+    for c in cells.iter_mut() {
+        if c.samples() > 0 && c.aux <= reach && (c.has(F_HEAP) || !c.has(F_FOREIGN)) {
+            c.set(F_REGION);
+        }
+    }
+}
+
+/// Fills single-cell sampling gaps (an empty cell with at least six measured neighbours of eight) with
+/// the mean of those neighbours; a gap next to the region joins it. Returns the cells filled.
+pub(crate) fn fill_gaps(cells: &mut [Cell], nx: u32, ny: u32) -> u32 {
+    let mut filled = 0u32;
+    for y in 0..ny {
+        for x in 0..nx {
+            let i = (y as usize).saturating_mul(nx as usize).saturating_add(x as usize);
+            let Some(c) = cells.get(i) else { continue };
+            if c.samples() > 0 || c.has(F_FOREIGN) {
+                continue;
+            }
+            let (mut sum, mut n, mut region) = (0i64, 0i64, false);
+            for dy in -1i32..=1 {
+                for dx in -1i32..=1 {
+                    let (xx, yy) = ((x as i32).saturating_add(dx), (y as i32).saturating_add(dy));
+                    if (dx == 0 && dy == 0) || xx < 0 || yy < 0 || xx >= nx as i32 || yy >= ny as i32 {
+                        continue;
+                    }
+                    let j = (yy as usize).saturating_mul(nx as usize).saturating_add(xx as usize);
+                    if let Some(nb) = cells.get(j) {
+                        // Only originally measured neighbours: a gap never feeds another gap.
+                        if nb.samples() > 0 {
+                            sum = sum.saturating_add(nb.acc_um);
+                            n = n.saturating_add(1);
+                            region |= nb.has(F_REGION);
+                        }
+                    }
+                }
+            }
+            if n >= 6 {
+                if let Some(c) = cells.get_mut(i) {
+                    c.acc_um = div_round(sum, n);
+                    c.set(F_GAP);
+                    if region {
+                        c.set(F_REGION);
+                    }
+                    filled = filled.saturating_add(1);
+                }
+            }
+        }
+    }
+    filled
+}
+
+/// Division rounding half away from zero; `d` > 0.
+pub(crate) fn div_round(n: i64, d: i64) -> i64 {
+    let half = d.checked_div(2).unwrap_or(0);
+    let q = if n >= 0 { n.saturating_add(half).checked_div(d) } else { n.saturating_sub(half).checked_div(d) };
+    q.unwrap_or(0)
+}
+
+/// Median slope angle of the heap's flanks, degrees, from height differences over about 2 cm
+/// (a long enough base that per-cell noise does not dominate); `None` with fewer than 32 flank samples.
+pub(crate) fn mimic_slope_deg(cells: &[Cell], nx: u32, ny: u32, cell_um: u32) -> Option<f32> {
+    let k = 20_000u32.checked_div(cell_um).unwrap_or(0).clamp(2, 16) as i32;
+    let mut hist = [0u32; 90];
+    let (nxi, nyi) = (nx as i32, ny as i32);
+    let h = |x: i32, y: i32| -> Option<i64> {
+        if x < 0 || y < 0 || x >= nxi || y >= nyi {
+            return None;
+        }
+        let c = cells.get((y as usize).saturating_mul(nx as usize).saturating_add(x as usize))?;
+        if c.has(F_REGION) { Some(c.acc_um) } else { None }
+    };
+    let base = 2.0 * f64::from(k) * f64::from(cell_um);
+    let mut n = 0u32;
+    for y in (k..nyi.saturating_sub(k)).step_by(k as usize) {
+        for x in (k..nxi.saturating_sub(k)).step_by(k as usize) {
+            let (Some(c), Some(xp), Some(xm), Some(yp), Some(ym)) = (
+                h(x, y),
+                h(x.saturating_add(k), y),
+                h(x.saturating_sub(k), y),
+                h(x, y.saturating_add(k)),
+                h(x, y.saturating_sub(k)),
+            ) else {
+                continue;
+            };
+            // Only cells on the heap (above 1 cm), not the flat ground ring.
+            if c < 10_000 {
+                continue;
+            }
+            let gx = (xp.saturating_sub(xm)) as f64 / base;
+            let gy = (yp.saturating_sub(ym)) as f64 / base;
+            let deg = math::atan_deg(math::sqrt_f64(gx * gx + gy * gy));
+            if deg < 8.0 {
+                continue;
+            }
+            let bin = (deg as usize).min(89);
+            if let Some(b) = hist.get_mut(bin) {
+                *b = b.saturating_add(1);
+                n = n.saturating_add(1);
+            }
+        }
+    }
+    if n < 32 {
+        return None;
+    }
+    let mut seen = 0u32;
+    for (deg, &count) in hist.iter().enumerate() {
+        seen = seen.saturating_add(count);
+        if seen.saturating_mul(2) >= n {
+            return Some(deg as f32 + 0.5);
+        }
+    }
+    None
+}
+
+fn unseen(c: &Cell) -> bool {
+    c.samples() == 0 && !c.has(F_GAP) && !c.has(F_FOREIGN)
+}
+
+/// Fills every unseen, non-foreign cell with the repose lower bound where it is above the ground.
+/// Sources are the region's cells (measured and gap-filled). Returns the cells filled.
+///
+/// The propagation runs only around the unseen cells that can receive fill: those with a region
+/// neighbour more than one slope step above the ground (any other unseen cell's bound is at most zero).
+/// Where measured slopes respect the angle, the bound from a far cell is implied by the bound from the
+/// hole's rim (the path from the far cell crosses the rim), so the rim's box grown by two cells is enough.
+/// Unseen strips beside plain ground (out of view, say) therefore cost nothing.
+pub(crate) fn repose_fill(cells: &mut [Cell], nx: u32, ny: u32, costs: [i32; 3]) -> u32 {
+    let mut r = Rect { x0: u32::MAX, y0: u32::MAX, x1: 0, y1: 0 };
+    let step = i64::from(costs[0]);
+    let (nxi, nyi) = (nx as i32, ny as i32);
+    for c in cells.iter_mut() {
+        c.aux = if c.has(F_REGION) { i32::try_from(c.acc_um).unwrap_or(NONE).max(NONE) } else { NONE };
+    }
+    for y in 0..nyi {
+        for x in 0..nxi {
+            let i = (y as usize).saturating_mul(nx as usize).saturating_add(x as usize);
+            if !cells.get(i).is_some_and(unseen) {
+                continue;
+            }
+            let mut feeds = false;
+            for (dx, dy) in [(-1, -1), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1)] {
+                let (xx, yy) = (x.saturating_add(dx), y.saturating_add(dy));
+                if xx < 0 || yy < 0 || xx >= nxi || yy >= nyi {
+                    continue;
+                }
+                let j = (yy as usize).saturating_mul(nx as usize).saturating_add(xx as usize);
+                if cells.get(j).is_some_and(|nb| nb.has(F_REGION) && nb.acc_um > step) {
+                    feeds = true;
+                    break;
+                }
+            }
+            if feeds {
+                let (x, y) = (x as u32, y as u32);
+                r = Rect {
+                    x0: r.x0.min(x),
+                    y0: r.y0.min(y),
+                    x1: r.x1.max(x.saturating_add(1)),
+                    y1: r.y1.max(y.saturating_add(1)),
+                };
+            }
+        }
+    }
+    if r.x1 == 0 {
+        return 0;
+    }
+    let grown = Rect {
+        x0: r.x0.saturating_sub(2),
+        y0: r.y0.saturating_sub(2),
+        x1: r.x1.saturating_add(2).min(nx),
+        y1: r.y1.saturating_add(2).min(ny),
+    };
+    propagate_max(cells, nx, grown, costs);
+    let mut filled = 0u32;
+    for c in cells.iter_mut() {
+        if unseen(c) && c.aux > 0 {
+            c.set(crate::grid::F_FILLED);
+            c.acc_um = i64::from(c.aux);
+            filled = filled.saturating_add(1);
+        }
+    }
+    filled
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn propagation_builds_a_cone_from_its_peak() {
+        let (nx, ny) = (21u32, 21u32);
+        let mut cells = [Cell::default(); 441];
+        let peak = 10 * 21 + 10;
+        cells[peak].aux = 10_000;
+        for (i, c) in cells.iter_mut().enumerate() {
+            if i != peak {
+                c.aux = NONE;
+            }
+        }
+        propagate_max(&mut cells, nx, Rect { x0: 0, y0: 0, x1: nx, y1: ny }, [1000, 1414, 2236]);
+        assert_eq!(cells[peak].aux, 10_000);
+        assert_eq!(cells[peak + 3].aux, 7_000);
+        assert_eq!(cells[peak + 2 * 21 + 1].aux, 10_000 - 2236);
+        // Never raises a cell above what the slope allows from the peak (costs are rounded to integers:
+        // at most half a micrometre per step), and stays within 3 % of the Euclidean cone.
+        for (i, c) in cells.iter().enumerate() {
+            let (x, y) = ((i % 21) as f64 - 10.0, (i / 21) as f64 - 10.0);
+            let r = (x * x + y * y).sqrt();
+            let exact = 10_000.0 - 1000.0 * r;
+            assert!(f64::from(c.aux) <= exact + 0.5 * (x.abs() + y.abs()), "{i}");
+            assert!(f64::from(c.aux) >= exact - 0.03 * 1000.0 * r, "{i}");
+        }
+    }
+
+    #[test]
+    fn gap_takes_the_mean_of_its_neighbours() {
+        let mut cells = [Cell::default(); 9];
+        for (i, c) in cells.iter_mut().enumerate() {
+            if i != 4 {
+                c.count_sample();
+                c.acc_um = 100 * i as i64;
+            }
+        }
+        assert_eq!(fill_gaps(&mut cells, 3, 3), 1);
+        assert_eq!(cells[4].acc_um, 400);
+        assert_eq!(div_round(-7, 2), -4);
+    }
+}

@@ -1,0 +1,307 @@
+//! From an accumulated grid to a heap's volume, footprint, heights, centroid and 1-sigma.
+//!
+//! [`HeapGrid::finish`] cannot fail; [`measure_heap`] is the one-frame path (ground, plan, grid, finish)
+//! and fails only when no ground or no grid can be had, with the reason.
+
+use crate::frame::Observation;
+use crate::grid::{
+    Aggregate, Cell, F_FILLED, F_GAP, F_HEAP, F_HOLE, F_REGION, GridConfig, GridPlan, HeapGrid, PlanError,
+};
+use crate::ground::{self, FitConfig, GroundError, GroundFit, GroundMode, GroundSpec, Plane};
+use crate::infill::{self, Repose, ReposeSource};
+use crate::math;
+use crate::noise::StereoNoise;
+
+/// Everything a measurement needs besides the frames and buffers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct MeasureConfig {
+    /// Grid geometry and heap region.
+    pub grid: GridConfig,
+    /// Where the base plane comes from.
+    pub ground: GroundSpec,
+    /// In-frame ground fit tuning.
+    pub fit: FitConfig,
+    /// Angle of repose for the infill.
+    pub repose: Repose,
+    /// The depth camera's noise.
+    pub noise: StereoNoise,
+    /// 1-sigma of the infilled volume as a fraction of it (the unseen surface is a bounded guess).
+    pub infill_rel_sigma: f32,
+    /// 1-sigma relative scale error of the depth (calibration of focal length and baseline).
+    pub scale_rel_sigma: f32,
+}
+
+impl Default for MeasureConfig {
+    fn default() -> Self {
+        Self {
+            grid: GridConfig::default(),
+            ground: GroundSpec::Fit,
+            fit: FitConfig::default(),
+            repose: Repose::Mimic { fallback_deg: 34.0 },
+            noise: StereoNoise::ZED_MINI,
+            infill_rel_sigma: 0.25,
+            scale_rel_sigma: 0.0,
+        }
+    }
+}
+
+/// Why a heap could not be measured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum MeasureError {
+    /// No base plane.
+    Ground(GroundError),
+    /// No grid.
+    Plan(PlanError),
+    /// A configuration value is out of range (noise model, repose angle, sigmas).
+    BadConfig,
+}
+
+impl From<GroundError> for MeasureError {
+    fn from(e: GroundError) -> Self {
+        MeasureError::Ground(e)
+    }
+}
+impl From<PlanError> for MeasureError {
+    fn from(e: PlanError) -> Self {
+        MeasureError::Plan(e)
+    }
+}
+
+/// One heap's result.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct HeapMeasurement {
+    /// Mask id.
+    pub id: u16,
+    /// Volume above the base plane, m^3 (signed heights integrated; infill included).
+    pub volume_m3: f64,
+    /// 1-sigma of the volume, m^3.
+    pub sigma_m3: f64,
+    /// Of the volume, the part that was infilled (unseen cells), m^3.
+    pub infilled_m3: f64,
+    /// Area of the cells the heap covers (its own cells, holes and infill), m^2.
+    pub footprint_m2: f64,
+    /// Highest cell above the base, m.
+    pub max_height_m: f32,
+    /// Volume / footprint, m.
+    pub mean_height_m: f32,
+    /// Volume-weighted centre on the base plane, in the first frame's camera frame, m.
+    pub centroid_cam_m: [f32; 3],
+    /// The same point in the first frame's pixels.
+    pub centroid_px: [f32; 2],
+    /// Cells with measured heights in the heap region (toe ring included).
+    pub cells_measured: u32,
+    /// Cells filled: single-cell gaps plus repose infill.
+    pub cells_infilled: u32,
+    /// Cell side, m.
+    pub cell_m: f32,
+    /// Angle of repose the infill used, degrees.
+    pub repose_deg: f32,
+    /// Where that angle came from.
+    pub repose_source: ReposeSource,
+    /// The first frame's ground.
+    pub ground: GroundFit,
+    /// Frames fused.
+    pub frames: u16,
+    /// Heap pixels with depth, over all frames.
+    pub heap_pixels: u64,
+    /// Heap pixels without depth, over all frames.
+    pub hole_pixels: u64,
+    /// The exact fixed-point result: sum of cell heights, micrometres (volume = this * cell^2).
+    pub height_sum_um: i64,
+    /// Cell side, micrometres.
+    pub cell_um: u32,
+}
+
+impl HeapMeasurement {
+    /// Share of the volume that was infilled, 0..1 (0 for an empty heap).
+    pub fn infilled_fraction(&self) -> f64 {
+        if self.volume_m3 > 0.0 { (self.infilled_m3 / self.volume_m3).clamp(0.0, 1.0) } else { 0.0 }
+    }
+}
+
+fn repose_deg(repose: &Repose, cells: &[Cell], plan: &GridPlan) -> (f32, ReposeSource) {
+    match *repose {
+        Repose::Deg(d) => (d, ReposeSource::Given),
+        Repose::Material(m) => (m.repose_deg(), ReposeSource::Material),
+        Repose::Mimic { fallback_deg } => match infill::mimic_slope_deg(cells, plan.nx, plan.ny, plan.cell_um) {
+            Some(d) => (d, ReposeSource::Mimicked),
+            None => (fallback_deg, ReposeSource::Fallback),
+        },
+    }
+}
+
+impl MeasureConfig {
+    /// True when every number is in range.
+    pub fn is_valid(&self) -> bool {
+        let angle_ok = |d: f32| d.is_finite() && d > 0.0 && d < 89.0;
+        let repose_ok = match self.repose {
+            Repose::Deg(d) | Repose::Mimic { fallback_deg: d } => angle_ok(d),
+            Repose::Material(_) => true,
+        };
+        repose_ok
+            && self.noise.is_valid()
+            && self.infill_rel_sigma.is_finite()
+            && self.infill_rel_sigma >= 0.0
+            && self.scale_rel_sigma.is_finite()
+            && self.scale_rel_sigma >= 0.0
+    }
+}
+
+impl HeapGrid<'_> {
+    /// Turns the accumulated samples into the heap's measurement (see the module docs of `infill` for
+    /// what happens to unseen cells). Consumes the grid: the cells are overwritten.
+    pub fn finish(self, cfg: &MeasureConfig) -> HeapMeasurement {
+        let plan = self.plan;
+        let (nx, ny) = (plan.nx, plan.ny);
+        let cells = self.cells;
+        // 1. Cell heights.
+        for c in cells.iter_mut() {
+            if c.samples() > 0 && plan.aggregate() == Aggregate::Mean {
+                // f64 division is exactly rounded on every target and far cheaper than i64 division;
+                // sums beyond 2^53 (never from real frames) take the integer path.
+                c.acc_um = if c.acc_um.unsigned_abs() < (1u64 << 53) {
+                    math::round_i64(c.acc_um as f64 / f64::from(c.samples()))
+                } else {
+                    infill::div_round(c.acc_um, i64::from(c.samples()))
+                };
+            }
+        }
+        // 2-3. Region (own cells + toe ring), then single-cell gaps.
+        infill::grow_region(cells, nx, ny, plan.toe_cells());
+        let gaps = infill::fill_gaps(cells, nx, ny);
+        // 4. Repose-bounded infill of everything still unseen.
+        let (deg, source) = repose_deg(&cfg.repose, cells, &plan);
+        let tan = math::tan_deg(f64::from(deg)).unwrap_or(1.0);
+        let filled = infill::repose_fill(cells, nx, ny, infill::slope_costs(tan, plan.cell_um));
+
+        // 5. Integer totals.
+        let (mut sum, mut infilled_sum) = (0i64, 0i64);
+        let (mut measured, mut footprint, mut max_um) = (0u32, 0u32, 0i64);
+        let (mut inv_samples, mut wx, mut wy, mut wsum, mut area_cells) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0u32);
+        let (mut x, mut y) = (0u32, 0u32);
+        for c in cells.iter() {
+            // Row and column kept as counters: a division per cell would cost more than the loop.
+            let (cx, cy) = (x, y);
+            x = x.wrapping_add(1);
+            if x == nx {
+                x = 0;
+                y = y.wrapping_add(1);
+            }
+            let in_region = c.has(F_REGION);
+            let is_filled = c.has(F_FILLED);
+            if !in_region && !is_filled {
+                continue;
+            }
+            let h = c.acc_um;
+            sum = sum.saturating_add(h);
+            area_cells = area_cells.saturating_add(1);
+            if is_filled || c.has(F_GAP) {
+                infilled_sum = infilled_sum.saturating_add(h.max(0));
+            }
+            if c.samples() > 0 {
+                measured = measured.saturating_add(1);
+                inv_samples += 1.0 / f64::from(c.samples());
+            }
+            if c.has(F_HEAP) || c.has(F_HOLE) || is_filled || (c.has(F_GAP) && h > 0) {
+                footprint = footprint.saturating_add(1);
+            }
+            max_um = max_um.max(h);
+            if h > 0 {
+                let hw = h as f64;
+                wx += hw * f64::from(cx);
+                wy += hw * f64::from(cy);
+                wsum += hw;
+            }
+        }
+        let cell_m = plan.cell_m();
+        let area = cell_m * cell_m;
+        let volume_m3 = sum as f64 * 1.0e-6 * area;
+        let infilled_m3 = infilled_sum as f64 * 1.0e-6 * area;
+
+        // 6. Uncertainty: depth noise (per-cell means), the ground plane under the whole integrated area,
+        // the infilled guess and the depth scale, independent, in quadrature.
+        let focal = self.reference.map_or(1.0, |(_, k)| k.focal_px());
+        let s_inv = f64::from(cfg.noise.sigma_inv_depth(focal));
+        let sums = self.sums;
+        let mean_sq = if sums.heap_px > 0 { sums.noise_moment / sums.heap_px as f64 } else { 0.0 };
+        let var_noise = area * area * s_inv * s_inv * mean_sq * inv_samples * f64::from(cfg.noise.correlated_px);
+        let frames = f64::from(sums.frames.max(1));
+        let sigma_ground = math::sqrt_f64(sums.ground_var) / frames;
+        let v_ground = f64::from(area_cells) * area * sigma_ground;
+        let v_infill = infilled_m3 * f64::from(cfg.infill_rel_sigma);
+        let v_scale = volume_m3.abs() * 3.0 * f64::from(cfg.scale_rel_sigma);
+        let sigma_m3 = math::sqrt_f64(var_noise + v_ground * v_ground + v_infill * v_infill + v_scale * v_scale);
+
+        // 7. Centroid on the base plane, back in the first frame's camera and pixels.
+        let (ground, centroid_cam_m, centroid_px) = match self.reference {
+            Some((g, k)) if wsum > 0.0 => {
+                let c = cell_m as f32;
+                let a = plan.origin_m[0] + ((wx / wsum) as f32 + 0.5) * c;
+                let b = plan.origin_m[1] + ((wy / wsum) as f32 + 0.5) * c;
+                let (e1, e2) = g.plane.axes();
+                let n = g.plane.normal();
+                let d = g.plane.distance_m();
+                let p = [
+                    a * e1[0] + b * e2[0] + d * n[0],
+                    a * e1[1] + b * e2[1] + d * n[1],
+                    a * e1[2] + b * e2[2] + d * n[2],
+                ];
+                (g, p, k.project(p).unwrap_or([0.0, 0.0]))
+            }
+            Some((g, _)) => (g, [0.0; 3], [0.0; 2]),
+            // No frame was accumulated: an empty result over a placeholder plane.
+            None => (GroundFit::fixed(Plane::NADIR_1M, GroundMode::Given, 0.0), [0.0; 3], [0.0; 2]),
+        };
+        let footprint_m2 = f64::from(footprint) * area;
+        HeapMeasurement {
+            id: plan.id,
+            volume_m3,
+            sigma_m3,
+            infilled_m3,
+            footprint_m2,
+            max_height_m: (max_um as f64 * 1.0e-6) as f32,
+            mean_height_m: if footprint_m2 > 0.0 { (volume_m3 / footprint_m2) as f32 } else { 0.0 },
+            centroid_cam_m,
+            centroid_px,
+            cells_measured: measured,
+            cells_infilled: gaps.saturating_add(filled),
+            cell_m: cell_m as f32,
+            repose_deg: deg,
+            repose_source: source,
+            ground,
+            frames: sums.frames,
+            heap_pixels: sums.heap_px,
+            hole_pixels: sums.hole_px,
+            height_sum_um: sum,
+            cell_um: plan.cell_um,
+        }
+    }
+}
+
+/// Measures heap `id` in one frame: ground as `cfg.ground` asks, a grid in `cells`, repose infill.
+/// `cells` must hold at least [`GridPlan::cells`] cells of the plan this frame gives (see
+/// [`plan_heap`] to size it first).
+pub fn measure_heap(
+    obs: &Observation<'_>,
+    id: u16,
+    cfg: &MeasureConfig,
+    cells: &mut [Cell],
+) -> Result<HeapMeasurement, MeasureError> {
+    let (ground, plan) = plan_heap(obs, id, cfg)?;
+    let mut grid = HeapGrid::new(plan, cells)?;
+    grid.accumulate(obs, &ground, [0.0, 0.0]);
+    Ok(grid.finish(cfg))
+}
+
+/// The ground and the grid plan for heap `id`: how many cells [`measure_heap`] will need.
+pub fn plan_heap(obs: &Observation<'_>, id: u16, cfg: &MeasureConfig) -> Result<(GroundFit, GridPlan), MeasureError> {
+    if !cfg.is_valid() {
+        return Err(MeasureError::BadConfig);
+    }
+    let ground = ground::fit_for_heap(obs, id, &cfg.ground, &cfg.noise, &cfg.fit)?;
+    let plan = GridPlan::new(obs, id, &ground, &cfg.grid)?;
+    Ok((ground, plan))
+}

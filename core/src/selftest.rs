@@ -1,0 +1,209 @@
+//! Known-answer test: an analytic cone scene rendered in integers and measured end to end.
+//!
+//! The same code runs on the host and on a Cortex-M (`cargo xtask qemu`); equal [`Digest`]s prove the
+//! fixed-point path is bit-identical across targets. The benchmark renders a large version of it.
+
+use crate::camera::Intrinsics;
+use crate::frame::{DepthFrame, FrameError, Mask, Observation};
+use crate::grid::Cell;
+use crate::infill::Repose;
+use crate::math;
+use crate::measure::{HeapMeasurement, MeasureConfig, MeasureError, measure_heap};
+
+/// A cone on level ground under a nadir camera, with deterministic pseudo-noise and a hole.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct ConeScene {
+    /// Image width, pixels.
+    pub width: u32,
+    /// Image height, pixels.
+    pub height: u32,
+    /// Focal length, pixels (principal point at the image centre).
+    pub focal_px: f32,
+    /// Camera height above the ground, m.
+    pub camera_height_m: f32,
+    /// Cone base radius, m.
+    pub radius_m: f32,
+    /// Cone height, m.
+    pub height_m: f32,
+    /// Peak-to-peak uniform depth noise, m.
+    pub noise_m: f32,
+    /// Radius of a no-depth hole on the cone's flank, pixels (0 = none).
+    pub hole_px: u32,
+}
+
+/// Depth units per metre of the rendered frames (0.1 mm).
+pub const UNITS_PER_M: f32 = 10_000.0;
+
+impl ConeScene {
+    /// The vector `cargo xtask qemu` runs: 96 x 72 pixels, small enough for a microcontroller's RAM.
+    pub const REFERENCE: ConeScene = ConeScene {
+        width: 96,
+        height: 72,
+        focal_px: 70.0,
+        camera_height_m: 1.0,
+        radius_m: 0.30,
+        height_m: 0.20,
+        noise_m: 0.003,
+        hole_px: 3,
+    };
+
+    /// The benchmark frame: 1280 x 720, ZED Mini focal length, the cone covering about a quarter of it.
+    pub const BENCH_720P: ConeScene = ConeScene {
+        width: 1280,
+        height: 720,
+        focal_px: 700.0,
+        camera_height_m: 1.0,
+        radius_m: 0.385,
+        height_m: 0.26,
+        noise_m: 0.004,
+        hole_px: 12,
+    };
+
+    /// Pixels in one frame.
+    pub fn pixels(&self) -> usize {
+        self.width as usize * self.height as usize
+    }
+
+    /// Exact volume of the cone, m^3.
+    pub fn true_volume_m3(&self) -> f64 {
+        let r = f64::from(self.radius_m);
+        core::f64::consts::PI * r * r * f64::from(self.height_m) / 3.0
+    }
+
+    /// The camera.
+    pub fn camera(&self) -> Result<Intrinsics, crate::camera::CameraError> {
+        Intrinsics::new(
+            self.width,
+            self.height,
+            self.focal_px,
+            self.focal_px,
+            0.5 * (self.width as f32 - 1.0),
+            0.5 * (self.height as f32 - 1.0),
+        )
+    }
+
+    /// Renders depth (at [`UNITS_PER_M`]) and the heap's mask (id 1) into the caller's buffers.
+    pub fn render(&self, depth: &mut [u16], mask: &mut [u8]) -> Result<(), FrameError> {
+        let n = self.pixels();
+        let (Some(depth), Some(mask)) = (depth.get_mut(..n), mask.get_mut(..n)) else {
+            return Err(FrameError::LengthMismatch { expected: n as u32, found: depth.len().min(mask.len()) as u32 });
+        };
+        let k = self.camera().map_err(|_| FrameError::BadSize)?;
+        let (hc, r, h) = (self.camera_height_m, self.radius_m, self.height_m);
+        let slope = h / r;
+        // The hole sits on the flank, half way out along +x.
+        let hole_u = k.cx() + 0.5 * r / hc * self.focal_px;
+        let hole_v = k.cy();
+        let mut seed = 0x1234_5678u32;
+        for v in 0..self.height {
+            for u in 0..self.width {
+                let i = (v * self.width + u) as usize;
+                let ray = k.ray(u as f32, v as f32);
+                let rho = math::sqrt_f32(ray[0] * ray[0] + ray[1] * ray[1]);
+                let on_cone = rho * hc < r;
+                let z = if on_cone { (hc - h) / (1.0 - slope * rho) } else { hc };
+                seed ^= seed << 13;
+                seed ^= seed >> 17;
+                seed ^= seed << 5;
+                let unit = (seed >> 8) as f32 / (1u32 << 24) as f32 - 0.5;
+                let zq = math::round_i32((z + unit * self.noise_m) * UNITS_PER_M).clamp(1, 65_535) as u16;
+                let du = u as f32 - hole_u;
+                let dv = v as f32 - hole_v;
+                let in_hole = self.hole_px > 0 && du * du + dv * dv <= (self.hole_px * self.hole_px) as f32;
+                if let (Some(d), Some(m)) = (depth.get_mut(i), mask.get_mut(i)) {
+                    *d = if in_hole && on_cone { 0 } else { zq };
+                    *m = u8::from(on_cone);
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Every bit of a measurement that must agree across targets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Digest {
+    /// Fixed-point sum of cell heights, micrometres.
+    pub height_sum_um: i64,
+    /// Cell side, micrometres.
+    pub cell_um: u32,
+    /// Measured cells.
+    pub cells_measured: u32,
+    /// Infilled cells.
+    pub cells_infilled: u32,
+    /// `volume_m3.to_bits()`.
+    pub volume_bits: u64,
+    /// `sigma_m3.to_bits()`.
+    pub sigma_bits: u64,
+    /// The ground plane's normal and distance, `to_bits()`.
+    pub plane_bits: [u32; 4],
+}
+
+impl From<&HeapMeasurement> for Digest {
+    fn from(m: &HeapMeasurement) -> Self {
+        let n = m.ground.plane.normal();
+        Digest {
+            height_sum_um: m.height_sum_um,
+            cell_um: m.cell_um,
+            cells_measured: m.cells_measured,
+            cells_infilled: m.cells_infilled,
+            volume_bits: m.volume_m3.to_bits(),
+            sigma_bits: m.sigma_m3.to_bits(),
+            plane_bits: [n[0].to_bits(), n[1].to_bits(), n[2].to_bits(), m.ground.plane.distance_m().to_bits()],
+        }
+    }
+}
+
+/// Why the self-test could not run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum SelftestError {
+    /// Buffers or scene rejected.
+    Frame(FrameError),
+    /// Measurement failed.
+    Measure(MeasureError),
+}
+
+/// The configuration the self-test uses: mimicked repose, default everything else.
+pub fn config() -> MeasureConfig {
+    MeasureConfig { repose: Repose::Mimic { fallback_deg: 34.0 }, ..MeasureConfig::default() }
+}
+
+/// Renders `scene` into the buffers and measures it.
+pub fn run(
+    scene: &ConeScene,
+    depth: &mut [u16],
+    mask: &mut [u8],
+    cells: &mut [Cell],
+) -> Result<HeapMeasurement, SelftestError> {
+    scene.render(depth, mask).map_err(SelftestError::Frame)?;
+    let n = scene.pixels();
+    let k = scene.camera().map_err(|_| SelftestError::Frame(FrameError::BadSize))?;
+    let d = DepthFrame::from_u16(scene.width, scene.height, depth.get(..n).unwrap_or(&[]), UNITS_PER_M)
+        .map_err(SelftestError::Frame)?;
+    let m = Mask::from_u8(scene.width, scene.height, mask.get(..n).unwrap_or(&[])).map_err(SelftestError::Frame)?;
+    let obs = Observation::new(k, d, m).map_err(SelftestError::Frame)?;
+    measure_heap(&obs, 1, &config(), cells).map_err(SelftestError::Measure)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reference_cone_is_measured_closely() {
+        let s = ConeScene::REFERENCE;
+        let mut depth = [0u16; 96 * 72];
+        let mut mask = [0u8; 96 * 72];
+        let mut cells = [Cell::default(); 4096];
+        let m = run(&s, &mut depth, &mut mask, &mut cells).unwrap();
+        let err = (m.volume_m3 - s.true_volume_m3()) / s.true_volume_m3();
+        // 14 mm pixels on a 0.3 m cone: a coarse check; the accuracy tests use real resolutions.
+        assert!(err.abs() < 0.03, "error {err}, {m:?}");
+        assert!(m.cells_infilled > 0 && m.hole_pixels > 0);
+        let again = run(&s, &mut depth, &mut mask, &mut cells).unwrap();
+        assert_eq!(Digest::from(&m), Digest::from(&again));
+    }
+}
