@@ -24,7 +24,6 @@
         clippy::unimplemented
     )
 )]
-
 // `!(x > 0.0)` is how this crate rejects NaN along with non-positive values, on purpose.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 

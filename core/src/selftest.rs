@@ -156,6 +156,27 @@ impl From<&HeapMeasurement> for Digest {
     }
 }
 
+/// One line, identical on every target: what `cargo xtask qemu` compares.
+impl core::fmt::Display for Digest {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let p = self.plane_bits;
+        write!(
+            f,
+            "DIGEST sum_um={} cell_um={} measured={} infilled={} volume={:016x} sigma={:016x} plane={:08x},{:08x},{:08x},{:08x}",
+            self.height_sum_um,
+            self.cell_um,
+            self.cells_measured,
+            self.cells_infilled,
+            self.volume_bits,
+            self.sigma_bits,
+            p[0],
+            p[1],
+            p[2],
+            p[3]
+        )
+    }
+}
+
 /// Why the self-test could not run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]

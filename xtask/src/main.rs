@@ -1,2 +1,175 @@
-//! `cargo xtask`: project automation.
-fn main() {}
+//! `cargo xtask`: project automation in Rust instead of scattered shell scripts.
+//!
+//! ci      fmt check, clippy (warnings denied), the test suite, cross build, qemu, fuzz smoke
+//! cross   build talus-core for thumbv7em-none-eabihf (no std, no alloc) and print its code size
+//! qemu    run the known-answer vector on an emulated Cortex-M4 and compare it with the host, bit for bit
+//! bench   time the core (and the whole path) on a 1280x720 frame
+//! fuzz    run the cargo-fuzz targets for a bounded time (needs nightly and cargo-fuzz)
+
+mod elf;
+
+use anyhow::{Context, Result, bail};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const THUMB: &str = "thumbv7em-none-eabihf";
+const FIRMWARE: &str = "hil/qemu-m4";
+
+fn main() {
+    if let Err(e) = run() {
+        eprintln!("xtask: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run() -> Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let root = root();
+    std::env::set_current_dir(&root)?;
+    match args.first().map(String::as_str) {
+        Some("ci") => ci(&args[1..]),
+        Some("cross") => cross(),
+        Some("qemu") => qemu(),
+        Some("bench") => bench(),
+        Some("fuzz") => fuzz(args.get(1).map(|s| s.parse()).transpose().context("fuzz seconds")?.unwrap_or(30)),
+        _ => {
+            eprintln!("usage: cargo xtask <ci [--quick] | cross | qemu | bench | fuzz [SECONDS]>");
+            std::process::exit(2);
+        }
+    }
+}
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."))
+}
+
+fn cargo() -> Command {
+    Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
+}
+
+fn step(name: &str, cmd: &mut Command) -> Result<()> {
+    eprintln!("\n== {name}: {cmd:?}");
+    let status = cmd.status().with_context(|| format!("{name}: could not start {cmd:?}"))?;
+    if !status.success() {
+        bail!("{name} failed ({status})");
+    }
+    Ok(())
+}
+
+fn ci(args: &[String]) -> Result<()> {
+    let quick = args.iter().any(|a| a == "--quick");
+    step("fmt", cargo().args(["fmt", "--all", "--", "--check"]))?;
+    step("clippy", cargo().args(["clippy", "--workspace", "--all-targets", "--", "-D", "warnings"]))?;
+    step(
+        "clippy core no_std",
+        cargo().args(["clippy", "-p", "talus-core", "--target", THUMB, "--features", "defmt", "--", "-D", "warnings"]),
+    )?;
+    step("test", cargo().args(["test", "--workspace"]))?;
+    cross()?;
+    qemu()?;
+    if !quick {
+        fuzz(30)?;
+    }
+    eprintln!("\nxtask ci: all steps passed");
+    Ok(())
+}
+
+fn firmware_elf() -> PathBuf {
+    root().join(FIRMWARE).join("target").join(THUMB).join("release").join("talus-qemu-m4")
+}
+
+fn build_firmware() -> Result<()> {
+    // Run from the firmware's folder: its .cargo/config.toml (target, linker script) is found from there.
+    step("firmware", cargo().current_dir(FIRMWARE).args(["build", "--release"]))
+}
+
+fn cross() -> Result<()> {
+    step(
+        "core for Cortex-M (no std, no alloc)",
+        cargo().args(["build", "-p", "talus-core", "--release", "--target", THUMB]),
+    )?;
+    step(
+        "core for Cortex-M with defmt",
+        cargo().args(["build", "-p", "talus-core", "--release", "--target", THUMB, "--features", "defmt"]),
+    )?;
+    build_firmware()?;
+    let bytes = std::fs::read(firmware_elf()).context("reading the firmware ELF")?;
+    let sizes = elf::sizes(&bytes).context("parsing the firmware ELF")?;
+    println!("firmware {} ({THUMB}, opt-level s, LTO):", firmware_elf().display());
+    println!(
+        "  .text {:>7} B   .rodata {:>6} B   .data {:>5} B   .bss {:>5} B",
+        sizes.text, sizes.rodata, sizes.data, sizes.bss
+    );
+    println!(
+        "  of .text, talus-core functions: {} B (the rest is cortex-m-rt, semihosting and core::fmt)",
+        sizes.core_text
+    );
+    Ok(())
+}
+
+fn qemu() -> Result<()> {
+    build_firmware()?;
+    let elf = firmware_elf();
+    eprintln!("\n== qemu: mps2-an386 (Cortex-M4F)");
+    let out = Command::new("timeout")
+        .args(["120", "qemu-system-arm", "-M", "mps2-an386", "-cpu", "cortex-m4", "-nographic"])
+        .args(["-semihosting-config", "enable=on,target=native", "-kernel"])
+        .arg(&elf)
+        .output()
+        .context("running qemu-system-arm (apt-get install qemu-system-arm)")?;
+    let target = String::from_utf8_lossy(&out.stdout).to_string();
+    if !out.status.success() {
+        bail!("firmware failed ({}): {}{}", out.status, target, String::from_utf8_lossy(&out.stderr));
+    }
+    let target_line = target
+        .lines()
+        .find(|l| l.starts_with("DIGEST"))
+        .context("no DIGEST line from the firmware")?
+        .trim()
+        .to_string();
+    let host_line = host_digest()?;
+    println!("host      : {host_line}");
+    println!("cortex-m4 : {target_line}");
+    if host_line != target_line {
+        bail!("the Cortex-M result differs from the host's");
+    }
+    println!("qemu: bit-identical");
+    Ok(())
+}
+
+fn host_digest() -> Result<String> {
+    use talus_core::selftest::{self, ConeScene, Digest};
+    let s = ConeScene::REFERENCE;
+    let mut depth = vec![0u16; s.pixels()];
+    let mut mask = vec![0u8; s.pixels()];
+    let mut cells = vec![talus_core::Cell::default(); 4096];
+    let m =
+        selftest::run(&s, &mut depth, &mut mask, &mut cells).map_err(|e| anyhow::anyhow!("host selftest: {e:?}"))?;
+    Ok(Digest::from(&m).to_string())
+}
+
+fn bench() -> Result<()> {
+    step("core bench", cargo().args(["bench", "-p", "talus-core", "--bench", "frame"]))
+}
+
+fn fuzz(seconds: u32) -> Result<()> {
+    let has = Command::new("cargo")
+        .args(["+nightly", "fuzz", "--version"])
+        .output()
+        .map(|o| o.status.success())
+        .unwrap_or(false);
+    if !has {
+        bail!("cargo-fuzz on nightly is needed: rustup toolchain install nightly && cargo install cargo-fuzz");
+    }
+    step(
+        "fuzz measure",
+        Command::new("cargo").current_dir("core").args([
+            "+nightly",
+            "fuzz",
+            "run",
+            "measure",
+            "--",
+            &format!("-max_total_time={seconds}"),
+        ]),
+    )
+}
