@@ -1,0 +1,5 @@
+//! talus-companion: the companion-computer side of Talus (datasets, synthetic scenes, measurement).
+#![allow(missing_docs)]
+
+pub mod pipeline;
+pub mod scene;

@@ -1,0 +1,61 @@
+//! Frames in, per-heap measurements out: the one place the app drives talus-core.
+
+use anyhow::{Context, Result, anyhow, bail};
+use talus_core::{Cell, DepthFrame, HeapGrid, HeapMeasurement, Intrinsics, Mask, MeasureConfig, Observation, ground};
+
+/// Depth samples of one frame as they came from the source.
+pub enum Depth<'a> {
+    /// Integers with `units_per_m` per metre (16-bit PNG).
+    U16 { data: &'a [u16], units_per_m: f32 },
+    /// Metres.
+    F32(&'a [f32]),
+}
+
+/// One frame: depth and instance mask of the same size as the camera.
+pub struct FrameRef<'a> {
+    pub depth: Depth<'a>,
+    pub mask: &'a [u16],
+}
+
+/// Validates one frame against the camera.
+pub fn observation<'a>(k: Intrinsics, f: &'a FrameRef<'a>) -> Result<Observation<'a>> {
+    let (w, h) = (k.width(), k.height());
+    let depth = match f.depth {
+        Depth::U16 { data, units_per_m } => DepthFrame::from_u16(w, h, data, units_per_m),
+        Depth::F32(d) => DepthFrame::from_f32_m(w, h, d),
+    }
+    .map_err(|e| anyhow!("depth: {e:?}"))?;
+    let mask = Mask::from_u16(w, h, f.mask).map_err(|e| anyhow!("mask: {e:?}"))?;
+    Observation::new(k, depth, mask).map_err(|e| anyhow!("frame: {e:?}"))
+}
+
+/// Measures every heap id of the first frame, fusing all frames (a hover: same scene, new noise).
+/// Frames where a heap is missing, or its ground cannot be found, are skipped for that heap.
+pub fn measure_frames(k: Intrinsics, frames: &[FrameRef<'_>], cfg: &MeasureConfig) -> Result<Vec<HeapMeasurement>> {
+    let first = frames.first().context("no frames")?;
+    let obs0 = observation(k, first)?;
+    let ids = obs0.mask().ids::<256>();
+    let mut out = Vec::new();
+    for &id in &ids {
+        let (g0, plan) = talus_core::measure::plan_heap(&obs0, id, cfg).map_err(|e| anyhow!("heap {id}: {e:?}"))?;
+        let mut cells = vec![Cell::default(); plan.cells()];
+        let mut grid = HeapGrid::new(plan, &mut cells).map_err(|e| anyhow!("heap {id}: {e:?}"))?;
+        grid.accumulate(&obs0, &g0, [0.0, 0.0]);
+        for f in &frames[1..] {
+            let obs = observation(k, f)?;
+            let Ok(g) = ground::fit_for_heap(&obs, id, &cfg.ground, &cfg.noise, &cfg.fit) else { continue };
+            grid.accumulate(&obs, &g, [0.0, 0.0]);
+        }
+        out.push(grid.finish(cfg));
+    }
+    if out.is_empty() {
+        bail!("no heap in the mask");
+    }
+    Ok(out)
+}
+
+/// talus-core intrinsics from a scene camera.
+pub fn intrinsics(c: &crate::scene::CameraSpec) -> Result<Intrinsics> {
+    Intrinsics::new(c.width, c.height, c.fx as f32, c.fy as f32, c.cx as f32, c.cy as f32)
+        .map_err(|e| anyhow!("camera: {e:?}"))
+}

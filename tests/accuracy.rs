@@ -1,0 +1,91 @@
+//! Analytic shapes through the renderer and the core: nadir and tilted up to 15 degrees, flat and
+//! sloped ground, without and with ZED Mini stereo noise at 1280x720 from about 1 m.
+
+use talus_companion::pipeline::{self, Depth, FrameRef};
+use talus_companion::scene::{CameraSpec, Heap, NoiseSpec, Scene, Shape};
+use talus_core::MeasureConfig;
+
+pub fn scene(shape: Shape, tilt_deg: f64, slope: [f64; 2], noise: bool) -> Scene {
+    let mut s = Scene {
+        camera: CameraSpec::centred(1280, 720, 85.0),
+        camera_height_m: 1.0,
+        tilt_x_deg: tilt_deg,
+        tilt_y_deg: 0.4 * tilt_deg,
+        ground_slope: slope,
+        heaps: vec![Heap { id: 1, centre_m: [0.02, -0.03], shape, material: "sand".into() }],
+        noise: noise.then_some(NoiseSpec { sigma_disparity_px: 0.2, baseline_m: 0.063 }),
+        holes: vec![],
+        depth_scale: 1000.0,
+        max_range_m: 15.0,
+    };
+    let c = s.look_point_m();
+    s.heaps[0].centre_m = [c[0] + 0.02, c[1] - 0.03];
+    s
+}
+
+pub fn measure(s: &Scene, frames: u64) -> talus_core::HeapMeasurement {
+    let k = pipeline::intrinsics(&s.camera).unwrap();
+    let rendered: Vec<_> = (0..frames).map(|i| s.render(i)).collect();
+    let refs: Vec<_> = rendered.iter().map(|f| FrameRef { depth: Depth::F32(&f.depth_m), mask: &f.mask }).collect();
+    let mut cfg = MeasureConfig::default();
+    cfg.noise.sigma_disparity_px = 0.2;
+    pipeline::measure_frames(k, &refs, &cfg).unwrap().remove(0)
+}
+
+pub fn shapes() -> Vec<(&'static str, Shape)> {
+    let t34 = 34f64.to_radians().tan();
+    vec![
+        ("cone", Shape::Cone { radius_m: 0.33, height_m: 0.33 * t34 }),
+        ("frustum", Shape::Frustum { radius_m: 0.33, top_radius_m: 0.1, height_m: 0.23 * t34 }),
+        ("cap", Shape::Cap { radius_m: 0.3, height_m: 0.12 }),
+        ("paraboloid", Shape::Paraboloid { radius_m: 0.3, height_m: 0.15 }),
+        ("windrow", Shape::Windrow { radius_m: 0.2, height_m: 0.2 * t34, length_m: 0.4 }),
+        (
+            "irregular",
+            Shape::Irregular {
+                vertices_m: vec![[-0.3, -0.2], [0.25, -0.25], [0.3, 0.1], [0.0, 0.28], [-0.25, 0.15]],
+                repose_deg: 34.0,
+            },
+        ),
+    ]
+}
+
+fn check(tilt: f64, slope: [f64; 2], noise: bool, limit: f64) {
+    let mut worst = 0.0f64;
+    let mut report = String::new();
+    for (name, shape) in shapes() {
+        let s = scene(shape, tilt, slope, noise);
+        let truth = s.truth()[0].1;
+        let m = measure(&s, 1);
+        let err = (m.volume_m3 - truth) / truth;
+        report += &format!(
+            "{name:<11} truth {truth:.6} measured {:.6} error {:+.4} % sigma {:.4} %\n",
+            m.volume_m3,
+            100.0 * err,
+            100.0 * m.sigma_m3 / truth
+        );
+        worst = worst.max(err.abs());
+    }
+    println!("tilt {tilt} slope {slope:?} noise {noise}\n{report}");
+    assert!(worst < limit, "worst |error| {:.4} % > {:.2} %\n{report}", 100.0 * worst, 100.0 * limit);
+}
+
+#[test]
+fn noise_free_nadir_flat_within_0_2_percent() {
+    check(0.0, [0.0, 0.0], false, 0.002);
+}
+
+#[test]
+fn noise_free_tilted_sloped_within_0_2_percent() {
+    check(15.0, [0.08, -0.05], false, 0.002);
+}
+
+#[test]
+fn zed_mini_noise_at_1m_within_0_2_percent() {
+    check(0.0, [0.0, 0.0], true, 0.002);
+}
+
+#[test]
+fn zed_mini_noise_tilted_sloped_within_0_2_percent() {
+    check(10.0, [0.05, 0.03], true, 0.002);
+}
