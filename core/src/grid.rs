@@ -217,8 +217,12 @@ impl GridPlan {
         let cell_um = math::round_i32(cell_m * 1.0e6).max(100) as u32;
         let cell = cell_um as f32 * 1.0e-6;
         let margin = cfg.toe_margin_m + cfg.margin_fraction * (amax - amin).max(bmax - bmin) + 2.0 * cell;
-        let nx = math::ceil_i32((amax - amin + 2.0 * margin) / cell).max(1) as u32;
-        let ny = math::ceil_i32((bmax - bmin + 2.0 * margin) / cell).max(1) as u32;
+        // The corner sits on the lattice of whole cells from the ground frame's origin, so grids of
+        // the same plane share cell boundaries whatever the mask (and fused frames bin alike).
+        let ia0 = math::floor_i32((amin - margin) / cell);
+        let ib0 = math::floor_i32((bmin - margin) / cell);
+        let nx = (math::ceil_i32((amax + margin) / cell).saturating_sub(ia0)).max(1) as u32;
+        let ny = (math::ceil_i32((bmax + margin) / cell).saturating_sub(ib0)).max(1) as u32;
         let needed = u64::from(nx).saturating_mul(u64::from(ny));
         if needed > u64::from(cfg.max_cells) {
             return Err(PlanError::TooManyCells { needed: u32::try_from(needed).unwrap_or(u32::MAX) });
@@ -232,7 +236,7 @@ impl GridPlan {
             nx,
             ny,
             cell_um,
-            origin_m: [amin - margin, bmin - margin],
+            origin_m: [ia0 as f32 * cell, ib0 as f32 * cell],
             id,
             window,
             bbox,

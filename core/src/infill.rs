@@ -373,6 +373,34 @@ mod tests {
         }
     }
 
+    proptest::proptest! {
+        #[test]
+        fn infill_never_lowers_a_measured_cell(heights in proptest::collection::vec(-2_000i64..300_000, 400), holes in proptest::collection::vec(0usize..400, 0..120)) {
+            let (nx, ny) = (20u32, 20u32);
+            let mut cells = [Cell::default(); 400];
+            for (c, &h) in cells.iter_mut().zip(&heights) {
+                c.count_sample();
+                c.acc_um = h;
+                c.set(F_HEAP);
+            }
+            for &i in &holes {
+                cells[i] = Cell::default();
+            }
+            grow_region(&mut cells, nx, ny, 2);
+            fill_gaps(&mut cells, nx, ny);
+            let before = cells;
+            let top = heights.iter().copied().max().unwrap_or(0);
+            repose_fill(&mut cells, nx, ny, slope_costs(0.7, 2_000));
+            for (b, a) in before.iter().zip(cells.iter()) {
+                if b.samples() > 0 || b.has(F_GAP) {
+                    proptest::prop_assert_eq!(b.acc_um, a.acc_um);
+                } else if a.has(crate::grid::F_FILLED) {
+                    proptest::prop_assert!(a.acc_um > 0 && a.acc_um <= top);
+                }
+            }
+        }
+    }
+
     #[test]
     fn gap_takes_the_mean_of_its_neighbours() {
         let mut cells = [Cell::default(); 9];
