@@ -233,7 +233,14 @@ impl HeapGrid<'_> {
         let v_ground = f64::from(area_cells) * area * sigma_ground;
         let v_infill = infilled_m3 * f64::from(cfg.infill_rel_sigma);
         let v_scale = volume_m3.abs() * 3.0 * f64::from(cfg.scale_rel_sigma);
-        let sigma_m3 = math::sqrt_f64(var_noise + v_ground * v_ground + v_infill * v_infill + v_scale * v_scale);
+        // Heap edge: where the toe meets the ground, noisy samples decide which cells hold heap and how
+        // the thin ring is sampled; count one sample's height noise per boundary cell, fully correlated
+        // (a bias, not averaging out). The boundary is that of a compact footprint of the same area.
+        let footprint_area = f64::from(footprint) * area;
+        let boundary_cells = 2.0 * math::sqrt_f64(core::f64::consts::PI * footprint_area) / cell_m.max(1e-9);
+        let v_edge = boundary_cells * area * s_inv * math::sqrt_f64(mean_sq);
+        let sigma_m3 =
+            math::sqrt_f64(var_noise + v_ground * v_ground + v_infill * v_infill + v_scale * v_scale + v_edge * v_edge);
 
         // 7. Centroid on the base plane, back in the first frame's camera and pixels.
         let (ground, centroid_cam_m, centroid_px) = match self.reference {
@@ -255,7 +262,7 @@ impl HeapGrid<'_> {
             // No frame was accumulated: an empty result over a placeholder plane.
             None => (GroundFit::fixed(Plane::NADIR_1M, GroundMode::Given, 0.0), [0.0; 3], [0.0; 2]),
         };
-        let footprint_m2 = f64::from(footprint) * area;
+        let footprint_m2 = footprint_area;
         HeapMeasurement {
             id: plan.id,
             volume_m3,
