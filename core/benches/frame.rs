@@ -33,9 +33,10 @@ fn main() {
         let d = DepthFrame::from_u16(s.width, s.height, &depth, UNITS_PER_M).expect("frame");
         let m = Mask::from_u8(s.width, s.height, &mask).expect("mask");
         let obs = Observation::new(k, d, m).expect("observation");
-        let g = ground::fit_for_heap(&obs, 1, &cfg.ground, &cfg.noise, &cfg.fit).expect("ground");
+        let bbox = obs.mask().bbox(1).expect("heap pixels");
+        let g = ground::fit_for_box(&obs, Some(bbox), &cfg.ground, &cfg.noise, &cfg.fit).expect("ground");
         let t1 = Instant::now();
-        let plan = GridPlan::new(&obs, 1, &g, &cfg.grid).expect("plan");
+        let plan = GridPlan::for_box(&obs, 1, bbox, &g, &cfg.grid).expect("plan");
         let t2 = Instant::now();
         let mut grid = HeapGrid::new(plan, &mut cells).expect("cells");
         grid.accumulate(&obs, &g, [0.0, 0.0]);

@@ -169,6 +169,10 @@ impl<'a> Mask<'a> {
         fn scan<T: Copy + PartialEq>(rows: core::slice::ChunksExact<'_, T>, id: T) -> Option<PixelRect> {
             let mut r: Option<PixelRect> = None;
             for (v, row) in (0u32..).zip(rows) {
+                // Most rows hold no pixel of the heap: `contains` skips them at memchr speed for u8.
+                if !row.contains(&id) {
+                    continue;
+                }
                 let (Some(first), Some(last)) = (row.iter().position(|&x| x == id), row.iter().rposition(|&x| x == id))
                 else {
                     continue;

@@ -51,7 +51,7 @@ impl Default for GridConfig {
     fn default() -> Self {
         Self {
             cell_m: None,
-            cells_per_gsd: 2.0,
+            cells_per_gsd: 3.0,
             aggregate: Aggregate::Mean,
             toe_margin_m: 0.03,
             margin_fraction: 0.1,
@@ -86,6 +86,10 @@ pub(crate) const F_HOLE: u8 = 4;
 pub(crate) const F_REGION: u8 = 8;
 pub(crate) const F_FILLED: u8 = 16;
 pub(crate) const F_GAP: u8 = 32;
+
+const MEAN: u8 = 0;
+const MIN: u8 = 1;
+const MAX: u8 = 2;
 
 const COUNT_BITS: u32 = 26;
 const COUNT_MASK: u32 = (1 << COUNT_BITS) - 1;
@@ -161,6 +165,18 @@ fn to_ground(plane: &Plane, axes: &([f32; 3], [f32; 3]), p: [f32; 3]) -> (f32, f
 impl GridPlan {
     /// Sizes the grid for heap `id` over `ground` from the heap's pixels in `obs`.
     pub fn new(obs: &Observation<'_>, id: u16, ground: &GroundFit, cfg: &GridConfig) -> Result<Self, PlanError> {
+        let bbox = obs.mask().bbox(id).ok_or(PlanError::NoHeapPixels)?;
+        Self::for_box(obs, id, bbox, ground, cfg)
+    }
+
+    /// [`GridPlan::new`] for a heap whose pixel box (`Mask::bbox`) is already known.
+    pub fn for_box(
+        obs: &Observation<'_>,
+        id: u16,
+        bbox: PixelRect,
+        ground: &GroundFit,
+        cfg: &GridConfig,
+    ) -> Result<Self, PlanError> {
         let finite_pos = |x: f32| x.is_finite() && x > 0.0;
         let finite_nonneg = |x: f32| x.is_finite() && x >= 0.0;
         let ok = finite_pos(cfg.cells_per_gsd)
@@ -170,17 +186,16 @@ impl GridPlan {
         if !ok {
             return Err(PlanError::BadConfig);
         }
-        let bbox = obs.mask().bbox(id).ok_or(PlanError::NoHeapPixels)?;
         let k = obs.camera();
         let plane = ground.plane;
         let axes = plane.axes();
         let (mut amin, mut amax, mut bmin, mut bmax) = (f32::MAX, f32::MIN, f32::MAX, f32::MIN);
         let (mut zsum, mut zn, mut zmin) = (0.0f64, 0u32, f32::MAX);
-        // Only the extent and the mean depth are needed here: every other row and column is plenty
-        // (the margin covers the pixel this can miss).
-        for v in (bbox.v0..bbox.v1).step_by(2) {
+        // Only the extent and the mean depth are needed here: every fourth row and column is plenty
+        // (the margin is many times the three pixels this can miss).
+        for v in (bbox.v0..bbox.v1).step_by(4) {
             obs.for_row(v, bbox.u0, bbox.u1, |u, depth, pid| {
-                if pid != id || u % 2 != 0 {
+                if pid != id || u % 4 != 0 {
                     return;
                 }
                 let p = match depth {
@@ -227,9 +242,12 @@ impl GridPlan {
         if needed > u64::from(cfg.max_cells) {
             return Err(PlanError::TooManyCells { needed: u32::try_from(needed).unwrap_or(u32::MAX) });
         }
-        // The margin lies on the ground, so its size in pixels follows the ground's depth, not the peak's.
+        // Pixels are scanned out to the toe ring only (the grid's wider margin is room for infill, which
+        // grows from the heap's own cells and needs no measured ground there). The ring lies on the
+        // ground, so its size in pixels follows the ground's depth, not the peak's.
         let z_ground = plane.distance_m().max(zmin);
-        let margin_px = math::ceil_i32(margin * k.focal_px() / z_ground.max(1e-3) + 2.0).clamp(0, 1 << 15) as u32;
+        let scan_m = cfg.toe_margin_m + 3.0 * cell;
+        let margin_px = math::ceil_i32(scan_m * k.focal_px() / z_ground.max(1e-3) + 2.0).clamp(0, 1 << 15) as u32;
         let window = bbox.grown(margin_px, margin_px, obs.width(), obs.height());
         let toe_cells = math::ceil_i32(cfg.toe_margin_m / cell).max(0) as u32;
         Ok(Self {
@@ -300,6 +318,15 @@ impl<'c> HeapGrid<'c> {
     /// ground frame, e.g. from the flight controller's local position; zero for a steady hover).
     /// Returns the number of this heap's pixels that landed in the grid.
     pub fn accumulate(&mut self, obs: &Observation<'_>, ground: &GroundFit, offset_m: [f32; 2]) -> u32 {
+        // The rule is fixed per grid: choose the loop once, not per pixel.
+        match self.plan.aggregate {
+            Aggregate::Mean => self.accumulate_as::<MEAN>(obs, ground, offset_m),
+            Aggregate::Min => self.accumulate_as::<MIN>(obs, ground, offset_m),
+            Aggregate::Max => self.accumulate_as::<MAX>(obs, ground, offset_m),
+        }
+    }
+
+    fn accumulate_as<const AGG: u8>(&mut self, obs: &Observation<'_>, ground: &GroundFit, offset_m: [f32; 2]) -> u32 {
         let id = self.plan.id;
         let (bbox, window) = if self.reference.is_none() {
             (self.plan.bbox, self.plan.window)
@@ -314,11 +341,12 @@ impl<'c> HeapGrid<'c> {
         let (e1, e2) = plane.axes();
         let n = plane.normal();
         let d = plane.distance_m();
+        // Ground-frame coordinates are computed directly in cells: scale the axes once, not per pixel.
         let inv_cell = 1.0e6 / self.plan.cell_um as f32;
-        let ox = self.plan.origin_m[0] - offset_m[0];
-        let oy = self.plan.origin_m[1] - offset_m[1];
+        let ox = (self.plan.origin_m[0] - offset_m[0]) * inv_cell;
+        let oy = (self.plan.origin_m[1] - offset_m[1]) * inv_cell;
+        let (e1, e2) = (e1.map(|x| x * inv_cell), e2.map(|x| x * inv_cell));
         let (nx, ny) = (self.plan.nx as i32, self.plan.ny as i32);
-        let aggregate = self.plan.aggregate;
         let (ifx, ify) = (1.0 / k.fx(), 1.0 / k.fy());
         let mut landed = 0u32;
         let mut sums = self.sums;
@@ -330,6 +358,8 @@ impl<'c> HeapGrid<'c> {
             let (n_s, n_c) = dot_row(n, yn);
             let (a_s, a_c) = dot_row(e1, yn);
             let (b_s, b_c) = dot_row(e2, yn);
+            // Summed per row in f32 (deterministic order), then into the f64 total.
+            let mut row_moment = 0.0f32;
             obs.for_row(
                 v,
                 window.u0,
@@ -343,13 +373,15 @@ impl<'c> HeapGrid<'c> {
                         None if pid == id && nr > 1e-6 => (d / nr, true),
                         None => return,
                     };
-                    let ia = math::floor_i32((z * (a_s * uf + a_c) - ox) * inv_cell);
-                    let ib = math::floor_i32((z * (b_s * uf + b_c) - oy) * inv_cell);
-                    if ia < 0 || ib < 0 || ia >= nx || ib >= ny {
+                    const LIM: f32 = 1.0e9;
+                    let ia = math::floor_i32_small((z * (a_s * uf + a_c) - ox).clamp(-LIM, LIM));
+                    let ib = math::floor_i32_small((z * (b_s * uf + b_c) - oy).clamp(-LIM, LIM));
+                    // Negative indices become huge as u32: one compare per axis.
+                    if ia as u32 >= nx as u32 || ib as u32 >= ny as u32 {
                         return;
                     }
                     // ia < nx, ib < ny and nx * ny fits the slice: the product cannot overflow.
-                    let ci = (ib as usize).saturating_mul(nx as usize).saturating_add(ia as usize);
+                    let ci = (ib as usize).wrapping_mul(nx as usize).wrapping_add(ia as usize);
                     let Some(cell) = cells.get_mut(ci) else { return };
                     if pid != 0 && pid != id {
                         cell.set(F_FOREIGN);
@@ -361,37 +393,28 @@ impl<'c> HeapGrid<'c> {
                         return;
                     }
                     // Heights are clamped to +-1000 m, so i64 sums cannot overflow before the count saturates.
-                    let h_um = i64::from(math::round_half_up_i32(((d - z * nr) * 1.0e6).clamp(-1.0e9, 1.0e9)));
+                    let h_um = i64::from(math::floor_i32_small(((d - z * nr) * 1.0e6).clamp(-1.0e9, 1.0e9) + 0.5));
                     let first = cell.samples() == 0;
                     if !cell.count_sample() {
                         return;
                     }
-                    cell.acc_um = match aggregate {
-                        // An empty cell holds 0, so the mean path needs no first-sample branch.
-                        Aggregate::Mean => cell.acc_um.saturating_add(h_um),
-                        Aggregate::Min => {
-                            if first {
-                                h_um
-                            } else {
-                                cell.acc_um.min(h_um)
-                            }
-                        }
-                        Aggregate::Max => {
-                            if first {
-                                h_um
-                            } else {
-                                cell.acc_um.max(h_um)
-                            }
-                        }
+                    // Heights are within +-1e9 and a cell takes < 2^26 samples: the sum stays far inside
+                    // i64, so the plain add is exact. An empty cell holds 0: the mean needs no first case.
+                    cell.acc_um = match AGG {
+                        MEAN => cell.acc_um.wrapping_add(h_um),
+                        MIN if !first => cell.acc_um.min(h_um),
+                        MAX if !first => cell.acc_um.max(h_um),
+                        _ => h_um,
                     };
                     if pid == id {
                         cell.set(F_HEAP);
                         landed = landed.saturating_add(1);
-                        let m = f64::from(z * z * nr);
-                        sums.noise_moment += m * m;
+                        let m = z * z * nr;
+                        row_moment += m * m;
                     }
                 },
             );
+            sums.noise_moment += f64::from(row_moment);
         }
         sums.heap_px = sums.heap_px.saturating_add(u64::from(landed));
         sums.frames = sums.frames.saturating_add(1);

@@ -158,7 +158,7 @@ pub struct FitConfig {
 
 impl Default for FitConfig {
     fn default() -> Self {
-        Self { iterations: 64, min_inlier_m: 0.006, min_points: 200, window_grow: 0.6, max_points: 40_000 }
+        Self { iterations: 64, min_inlier_m: 0.006, min_points: 200, window_grow: 0.6, max_points: 25_000 }
     }
 }
 
@@ -322,9 +322,9 @@ pub fn fit_window(
         }
         obs.depth().depth_m(i).map(|z| 1.0 / f64::from(z))
     };
-    // Coarse lattice for scoring hypotheses: ~2000 pixels.
+    // Coarse lattice for scoring hypotheses: ~1000 pixels is plenty to rank planes.
     let area = u64::from(ww) * u64::from(wh);
-    let coarse = stride_for(area, 2_000);
+    let coarse = stride_for(area, 1_000);
     let fine = stride_for(area, u64::from(cfg.max_points.max(1)));
 
     // Reference depth for the threshold: mean over the coarse lattice.
@@ -466,9 +466,20 @@ pub fn fit_for_heap(
     noise: &StereoNoise,
     cfg: &FitConfig,
 ) -> Result<GroundFit, GroundError> {
+    fit_for_box(obs, obs.mask().bbox(id), spec, noise, cfg)
+}
+
+/// [`fit_for_heap`] for a heap whose pixel box is already known (`None`: no pixels, fit the frame).
+pub fn fit_for_box(
+    obs: &Observation<'_>,
+    bbox: Option<PixelRect>,
+    spec: &GroundSpec,
+    noise: &StereoNoise,
+    cfg: &FitConfig,
+) -> Result<GroundFit, GroundError> {
     let fit = || -> Result<GroundFit, GroundError> {
         let full = PixelRect { u0: 0, v0: 0, u1: obs.width(), v1: obs.height() };
-        let Some(b) = obs.mask().bbox(id) else { return fit_window(obs, full, noise, cfg) };
+        let Some(b) = bbox else { return fit_window(obs, full, noise, cfg) };
         let grow = |x: u32| (x as f32 * cfg.window_grow) as u32 + 8;
         let win = b.grown(grow(b.width().max(b.height())), grow(b.width().max(b.height())), obs.width(), obs.height());
         match fit_window(obs, win, noise, cfg) {

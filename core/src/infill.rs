@@ -71,6 +71,47 @@ pub(crate) struct Rect {
     pub y1: u32,
 }
 
+impl Rect {
+    /// Grows by `d` cells on every side, clipped to an `nx` x `ny` grid.
+    pub fn grown(self, d: u32, nx: u32, ny: u32) -> Rect {
+        Rect {
+            x0: self.x0.saturating_sub(d),
+            y0: self.y0.saturating_sub(d),
+            x1: self.x1.saturating_add(d).min(nx),
+            y1: self.y1.saturating_add(d).min(ny),
+        }
+    }
+    /// The smallest rectangle holding both (an empty one, x1 == 0, holds nothing).
+    pub fn union(self, o: Rect) -> Rect {
+        if self.x1 == 0 {
+            return o;
+        }
+        if o.x1 == 0 {
+            return self;
+        }
+        Rect { x0: self.x0.min(o.x0), y0: self.y0.min(o.y0), x1: self.x1.max(o.x1), y1: self.y1.max(o.y1) }
+    }
+    /// No cell at all.
+    pub const EMPTY: Rect = Rect { x0: u32::MAX, y0: u32::MAX, x1: 0, y1: 0 };
+    /// Adds cell (x, y).
+    pub fn include(self, x: u32, y: u32) -> Rect {
+        Rect {
+            x0: self.x0.min(x),
+            y0: self.y0.min(y),
+            x1: self.x1.max(x.saturating_add(1)),
+            y1: self.y1.max(y.saturating_add(1)),
+        }
+    }
+    /// Row-major index ranges of the rectangle's rows in a grid `nx` wide.
+    pub fn rows(self, nx: u32) -> impl Iterator<Item = core::ops::Range<usize>> {
+        let (nx, x0, x1) = (nx as usize, self.x0 as usize, self.x1.max(self.x0) as usize);
+        (self.y0..self.y1.max(self.y0)).map(move |y| {
+            let start = (y as usize).saturating_mul(nx);
+            start.saturating_add(x0)..start.saturating_add(x1)
+        })
+    }
+}
+
 /// aux(c) = max(aux(c), aux(m) - cost(c, m)) over all cells m of `rect`, by a forward and a backward
 /// raster pass. `cost` is indexed by the length class above.
 pub(crate) fn propagate_max(cells: &mut [Cell], nx: u32, rect: Rect, cost: [i32; 3]) {
@@ -126,13 +167,13 @@ pub(crate) fn slope_costs(tan: f64, cell_um: u32) -> [i32; 3] {
 /// The distance is the city-block distance from separable sweeps (four cheap passes instead of a
 /// 2-D propagation); allowing 1.25 x `toe_cells` makes the diamond reach at least 0.88 x `toe_cells`
 /// along diagonals: the toe ring only has to be "a few centimetres", not exact.
-pub(crate) fn grow_region(cells: &mut [Cell], nx: u32, ny: u32, toe_cells: u32) {
+pub(crate) fn grow_region(cells: &mut [Cell], nx: u32, area: Rect, toe_cells: u32) {
     const FAR: i32 = i32::MAX / 4;
-    let nx = nx.max(1) as usize;
-    for c in cells.iter_mut() {
-        c.aux = if c.has(F_HEAP) { 0 } else { FAR };
-    }
-    for row in cells.chunks_exact_mut(nx) {
+    for r in area.rows(nx) {
+        let Some(row) = cells.get_mut(r) else { continue };
+        for c in row.iter_mut() {
+            c.aux = if c.has(F_HEAP) { 0 } else { FAR };
+        }
         let mut run = FAR;
         for c in row.iter_mut() {
             run = c.aux.min(run.saturating_add(1));
@@ -144,35 +185,40 @@ pub(crate) fn grow_region(cells: &mut [Cell], nx: u32, ny: u32, toe_cells: u32) 
             c.aux = run;
         }
     }
-    let rows = ny as usize;
-    for y in 1..rows {
-        let (above, below) = cells.split_at_mut(y.saturating_mul(nx));
-        let prev = above.get(y.saturating_sub(1).saturating_mul(nx)..).unwrap_or(&[]);
-        for (c, p) in below.iter_mut().take(nx).zip(prev) {
+    // Column sweeps, a row at a time over row slices (no per-cell indexing).
+    let (x0, x1, nxu) = (area.x0 as usize, area.x1 as usize, nx as usize);
+    let vertical = |cells: &mut [Cell], y: usize, from: usize| {
+        let (lo, hi) = (y.min(from), y.max(from));
+        let (head, tail) = cells.split_at_mut(hi.saturating_mul(nxu));
+        let (Some(low), Some(high)) = (head.get_mut(lo.saturating_mul(nxu)..), tail.get_mut(..nxu)) else { return };
+        let (src, dst) = if from < y { (&*low, high) } else { (&*high, low) };
+        for (c, p) in dst.iter_mut().zip(src.iter()).take(x1).skip(x0) {
             c.aux = c.aux.min(p.aux.saturating_add(1));
         }
+    };
+    for y in area.y0.saturating_add(1)..area.y1 {
+        vertical(cells, y as usize, y.saturating_sub(1) as usize);
     }
-    for y in (0..rows.saturating_sub(1)).rev() {
-        let (above, below) = cells.split_at_mut(y.saturating_add(1).saturating_mul(nx));
-        let cur = above.get_mut(y.saturating_mul(nx)..).unwrap_or(&mut []);
-        for (c, nb) in cur.iter_mut().zip(below.iter().take(nx)) {
-            c.aux = c.aux.min(nb.aux.saturating_add(1));
-        }
+    for y in (area.y0..area.y1.saturating_sub(1)).rev() {
+        vertical(cells, y as usize, y.saturating_add(1) as usize);
     }
     let reach = i32::try_from(toe_cells.saturating_mul(5) / 4).unwrap_or(FAR);
-    for c in cells.iter_mut() {
-        if c.samples() > 0 && c.aux <= reach && (c.has(F_HEAP) || !c.has(F_FOREIGN)) {
-            c.set(F_REGION);
+    for r in area.rows(nx) {
+        let Some(row) = cells.get_mut(r) else { continue };
+        for c in row.iter_mut() {
+            if c.samples() > 0 && c.aux <= reach && (c.has(F_HEAP) || !c.has(F_FOREIGN)) {
+                c.set(F_REGION);
+            }
         }
     }
 }
 
 /// Fills single-cell sampling gaps (an empty cell with at least six measured neighbours of eight) with
 /// the mean of those neighbours; a gap next to the region joins it. Returns the cells filled.
-pub(crate) fn fill_gaps(cells: &mut [Cell], nx: u32, ny: u32) -> u32 {
+pub(crate) fn fill_gaps(cells: &mut [Cell], nx: u32, ny: u32, area: Rect) -> u32 {
     let mut filled = 0u32;
-    for y in 0..ny {
-        for x in 0..nx {
+    for y in area.y0..area.y1 {
+        for x in area.x0..area.x1 {
             let i = (y as usize).saturating_mul(nx as usize).saturating_add(x as usize);
             let Some(c) = cells.get(i) else { continue };
             if c.samples() > 0 || c.has(F_FOREIGN) {
@@ -232,6 +278,13 @@ pub(crate) fn mimic_slope_deg(cells: &[Cell], nx: u32, ny: u32, cell_um: u32) ->
         if c.has(F_REGION) { Some(c.acc_um) } else { None }
     };
     let base = 2.0 * f64::from(k) * f64::from(cell_um);
+    // Bin edges as squared slopes, so a sample needs no arctangent: bin d holds [d, d+1) degrees.
+    let mut edges = [0.0f64; 90];
+    for (d, e) in edges.iter_mut().enumerate() {
+        let t = math::tan_deg(d as f64).unwrap_or(f64::MAX);
+        *e = t * t;
+    }
+    let min_sq = edges.get(8).copied().unwrap_or(0.0);
     let mut n = 0u32;
     for y in (k..nyi.saturating_sub(k)).step_by(k as usize) {
         for x in (k..nxi.saturating_sub(k)).step_by(k as usize) {
@@ -250,11 +303,11 @@ pub(crate) fn mimic_slope_deg(cells: &[Cell], nx: u32, ny: u32, cell_um: u32) ->
             }
             let gx = (xp.saturating_sub(xm)) as f64 / base;
             let gy = (yp.saturating_sub(ym)) as f64 / base;
-            let deg = math::atan_deg(math::sqrt_f64(gx * gx + gy * gy));
-            if deg < 8.0 {
+            let g2 = gx * gx + gy * gy;
+            if g2 < min_sq {
                 continue;
             }
-            let bin = (deg as usize).min(89);
+            let bin = edges.partition_point(|&e| e <= g2).saturating_sub(1).min(89);
             if let Some(b) = hist.get_mut(bin) {
                 *b = b.saturating_add(1);
                 n = n.saturating_add(1);
@@ -279,22 +332,23 @@ fn unseen(c: &Cell) -> bool {
 }
 
 /// Fills every unseen, non-foreign cell with the repose lower bound where it is above the ground.
-/// Sources are the region's cells (measured and gap-filled). Returns the cells filled.
+/// Sources are the heap's own cells and gaps among them. Returns the cells filled.
 ///
 /// The propagation runs only around the unseen cells that can receive fill: those with a region
 /// neighbour more than one slope step above the ground (any other unseen cell's bound is at most zero).
 /// Where measured slopes respect the angle, the bound from a far cell is implied by the bound from the
 /// hole's rim (the path from the far cell crosses the rim), so the rim's box grown by two cells is enough.
 /// Unseen strips beside plain ground (out of view, say) therefore cost nothing.
-pub(crate) fn repose_fill(cells: &mut [Cell], nx: u32, ny: u32, costs: [i32; 3]) -> u32 {
-    let mut r = Rect { x0: u32::MAX, y0: u32::MAX, x1: 0, y1: 0 };
+pub(crate) fn repose_fill(cells: &mut [Cell], nx: u32, ny: u32, area: Rect, costs: [i32; 3]) -> (u32, Rect) {
+    // Sources: the heap's own cells and the gaps among them, not the toe ring of plain ground, whose
+    // noise would otherwise seep a little volume into every unseen cell beside it.
+    let source = |c: &Cell| c.has(F_REGION) && (c.has(F_HEAP) || c.has(F_GAP));
     let step = i64::from(costs[0]);
     let (nxi, nyi) = (nx as i32, ny as i32);
-    for c in cells.iter_mut() {
-        c.aux = if c.has(F_REGION) { i32::try_from(c.acc_um).unwrap_or(NONE).max(NONE) } else { NONE };
-    }
-    for y in 0..nyi {
-        for x in 0..nxi {
+    let mut r = Rect::EMPTY;
+    let scan = area.grown(1, nx, ny);
+    for y in scan.y0 as i32..scan.y1 as i32 {
+        for x in scan.x0 as i32..scan.x1 as i32 {
             let i = (y as usize).saturating_mul(nx as usize).saturating_add(x as usize);
             if !cells.get(i).is_some_and(unseen) {
                 continue;
@@ -306,41 +360,39 @@ pub(crate) fn repose_fill(cells: &mut [Cell], nx: u32, ny: u32, costs: [i32; 3])
                     continue;
                 }
                 let j = (yy as usize).saturating_mul(nx as usize).saturating_add(xx as usize);
-                if cells.get(j).is_some_and(|nb| nb.has(F_REGION) && nb.acc_um > step) {
+                if cells.get(j).is_some_and(|nb| source(nb) && nb.acc_um > step) {
                     feeds = true;
                     break;
                 }
             }
             if feeds {
-                let (x, y) = (x as u32, y as u32);
-                r = Rect {
-                    x0: r.x0.min(x),
-                    y0: r.y0.min(y),
-                    x1: r.x1.max(x.saturating_add(1)),
-                    y1: r.y1.max(y.saturating_add(1)),
-                };
+                r = r.include(x as u32, y as u32);
             }
         }
     }
     if r.x1 == 0 {
-        return 0;
+        return (0, Rect::EMPTY);
     }
-    let grown = Rect {
-        x0: r.x0.saturating_sub(2),
-        y0: r.y0.saturating_sub(2),
-        x1: r.x1.saturating_add(2).min(nx),
-        y1: r.y1.saturating_add(2).min(ny),
-    };
-    propagate_max(cells, nx, grown, costs);
-    let mut filled = 0u32;
-    for c in cells.iter_mut() {
-        if unseen(c) && c.aux > 0 {
-            c.set(crate::grid::F_FILLED);
-            c.acc_um = i64::from(c.aux);
-            filled = filled.saturating_add(1);
+    let grown = r.grown(2, nx, ny);
+    for rows in grown.rows(nx) {
+        let Some(row) = cells.get_mut(rows) else { continue };
+        for c in row.iter_mut() {
+            c.aux = if source(c) { i32::try_from(c.acc_um).unwrap_or(NONE).max(NONE) } else { NONE };
         }
     }
-    filled
+    propagate_max(cells, nx, grown, costs);
+    let mut filled = 0u32;
+    for rows in grown.rows(nx) {
+        let Some(row) = cells.get_mut(rows) else { continue };
+        for c in row.iter_mut() {
+            if unseen(c) && c.aux > 0 {
+                c.set(crate::grid::F_FILLED);
+                c.acc_um = i64::from(c.aux);
+                filled = filled.saturating_add(1);
+            }
+        }
+    }
+    (filled, grown)
 }
 
 #[cfg(test)]
@@ -386,11 +438,12 @@ mod tests {
             for &i in &holes {
                 cells[i] = Cell::default();
             }
-            grow_region(&mut cells, nx, ny, 2);
-            fill_gaps(&mut cells, nx, ny);
+            let all = Rect { x0: 0, y0: 0, x1: nx, y1: ny };
+            grow_region(&mut cells, nx, all, 2);
+            fill_gaps(&mut cells, nx, ny, all);
             let before = cells;
             let top = heights.iter().copied().max().unwrap_or(0);
-            repose_fill(&mut cells, nx, ny, slope_costs(0.7, 2_000));
+            repose_fill(&mut cells, nx, ny, all, slope_costs(0.7, 2_000));
             for (b, a) in before.iter().zip(cells.iter()) {
                 if b.samples() > 0 || b.has(F_GAP) {
                     proptest::prop_assert_eq!(b.acc_um, a.acc_um);
@@ -410,7 +463,7 @@ mod tests {
                 c.acc_um = 100 * i as i64;
             }
         }
-        assert_eq!(fill_gaps(&mut cells, 3, 3), 1);
+        assert_eq!(fill_gaps(&mut cells, 3, 3, Rect { x0: 0, y0: 0, x1: 3, y1: 3 }), 1);
         assert_eq!(cells[4].acc_um, 400);
         assert_eq!(div_round(-7, 2), -4);
     }

@@ -159,6 +159,15 @@ pub fn floor_i32(x: f32) -> i32 {
     t.saturating_sub(i32::from((t as f32) > x))
 }
 
+/// floor(x) for |x| <= 1e9 (the caller clamps): the cheapest exact form, for per-pixel use.
+/// Outside that range the result is still an i32 but not the floor.
+#[inline(always)]
+pub fn floor_i32_small(x: f32) -> i32 {
+    let t = x as i32;
+    // |x| <= 1e9 < 2^31: t is exact-truncated, and subtracting 0 or 1 cannot wrap.
+    t.wrapping_sub(i32::from((t as f32) > x))
+}
+
 /// Nearest integer, halves rounded up (floor(x + 0.5)), saturating; 0 for NaN. Branch-free.
 #[inline]
 pub fn round_half_up_i32(x: f32) -> i32 {
@@ -221,5 +230,8 @@ mod tests {
         assert_eq!(round_half_up_i32(-2.5), -2);
         assert_eq!(round_half_up_i32(-2.6), -3);
         assert_eq!(round_half_up_i32(2.5), 3);
+        for x in [-1e9f32, -3.5, -3.0, -0.2, 0.0, 0.7, 5.0, 1e9] {
+            assert_eq!(floor_i32_small(x), floor_i32(x), "{x}");
+        }
     }
 }

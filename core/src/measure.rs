@@ -157,63 +157,67 @@ impl HeapGrid<'_> {
         let plan = self.plan;
         let (nx, ny) = (plan.nx, plan.ny);
         let cells = self.cells;
-        // 1. Cell heights.
-        for c in cells.iter_mut() {
-            if c.samples() > 0 && plan.aggregate() == Aggregate::Mean {
-                // f64 division is exactly rounded on every target and far cheaper than i64 division;
-                // sums beyond 2^53 (never from real frames) take the integer path.
-                c.acc_um = if c.acc_um.unsigned_abs() < (1u64 << 53) {
-                    math::round_i64(c.acc_um as f64 / f64::from(c.samples()))
-                } else {
-                    infill::div_round(c.acc_um, i64::from(c.samples()))
-                };
+        // 1. Cell heights, and the box of the heap's own cells: everything below only looks near it.
+        let mut own = infill::Rect::EMPTY;
+        for (y, row) in (0u32..).zip(cells.chunks_exact_mut(nx.max(1) as usize)) {
+            for (x, c) in (0u32..).zip(row.iter_mut()) {
+                if c.samples() > 0 && plan.aggregate() == Aggregate::Mean {
+                    // f64 division is exactly rounded on every target and far cheaper than i64
+                    // division; sums beyond 2^53 (never from real frames) take the integer path.
+                    c.acc_um = if c.acc_um.unsigned_abs() < (1u64 << 53) {
+                        math::round_i64(c.acc_um as f64 / f64::from(c.samples()))
+                    } else {
+                        infill::div_round(c.acc_um, i64::from(c.samples()))
+                    };
+                }
+                if c.has(F_HEAP) {
+                    own = own.include(x, y);
+                }
             }
         }
+        let area = if own.x1 == 0 { own } else { own.grown(plan.toe_cells().saturating_mul(5) / 4 + 3, nx, ny) };
         // 2-3. Region (own cells + toe ring), then single-cell gaps.
-        infill::grow_region(cells, nx, ny, plan.toe_cells());
-        let gaps = infill::fill_gaps(cells, nx, ny);
+        infill::grow_region(cells, nx, area, plan.toe_cells());
+        let gaps = infill::fill_gaps(cells, nx, ny, area);
         // 4. Repose-bounded infill of everything still unseen.
         let (deg, source) = repose_deg(&cfg.repose, cells, &plan);
         let tan = math::tan_deg(f64::from(deg)).unwrap_or(1.0);
-        let filled = infill::repose_fill(cells, nx, ny, infill::slope_costs(tan, plan.cell_um));
+        let (filled, fill_rect) = infill::repose_fill(cells, nx, ny, area, infill::slope_costs(tan, plan.cell_um));
 
         // 5. Integer totals.
         let (mut sum, mut infilled_sum) = (0i64, 0i64);
         let (mut measured, mut footprint, mut max_um) = (0u32, 0u32, 0i64);
         let (mut inv_samples, mut wx, mut wy, mut wsum, mut area_cells) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0u32);
-        let (mut x, mut y) = (0u32, 0u32);
-        for c in cells.iter() {
-            // Row and column kept as counters: a division per cell would cost more than the loop.
-            let (cx, cy) = (x, y);
-            x = x.wrapping_add(1);
-            if x == nx {
-                x = 0;
-                y = y.wrapping_add(1);
-            }
-            let in_region = c.has(F_REGION);
-            let is_filled = c.has(F_FILLED);
-            if !in_region && !is_filled {
-                continue;
-            }
-            let h = c.acc_um;
-            sum = sum.saturating_add(h);
-            area_cells = area_cells.saturating_add(1);
-            if is_filled || c.has(F_GAP) {
-                infilled_sum = infilled_sum.saturating_add(h.max(0));
-            }
-            if c.samples() > 0 {
-                measured = measured.saturating_add(1);
-                inv_samples += 1.0 / f64::from(c.samples());
-            }
-            if c.has(F_HEAP) || c.has(F_HOLE) || is_filled || (c.has(F_GAP) && h > 0) {
-                footprint = footprint.saturating_add(1);
-            }
-            max_um = max_um.max(h);
-            if h > 0 {
-                let hw = h as f64;
-                wx += hw * f64::from(cx);
-                wy += hw * f64::from(cy);
-                wsum += hw;
+        let span = area.union(fill_rect);
+        for (y, rows) in (span.y0..).zip(span.rows(nx)) {
+            let Some(row) = cells.get(rows) else { continue };
+            for (x, c) in (span.x0..).zip(row.iter()) {
+                let (cx, cy) = (x, y);
+                let in_region = c.has(F_REGION);
+                let is_filled = c.has(F_FILLED);
+                if !in_region && !is_filled {
+                    continue;
+                }
+                let h = c.acc_um;
+                sum = sum.saturating_add(h);
+                area_cells = area_cells.saturating_add(1);
+                if is_filled || c.has(F_GAP) {
+                    infilled_sum = infilled_sum.saturating_add(h.max(0));
+                }
+                if c.samples() > 0 {
+                    measured = measured.saturating_add(1);
+                    inv_samples += 1.0 / f64::from(c.samples());
+                }
+                if c.has(F_HEAP) || c.has(F_HOLE) || is_filled || (c.has(F_GAP) && h > 0) {
+                    footprint = footprint.saturating_add(1);
+                }
+                max_um = max_um.max(h);
+                if h > 0 {
+                    let hw = h as f64;
+                    wx += hw * f64::from(cx);
+                    wy += hw * f64::from(cy);
+                    wsum += hw;
+                }
             }
         }
         let cell_m = plan.cell_m();
@@ -308,7 +312,8 @@ pub fn plan_heap(obs: &Observation<'_>, id: u16, cfg: &MeasureConfig) -> Result<
     if !cfg.is_valid() {
         return Err(MeasureError::BadConfig);
     }
-    let ground = ground::fit_for_heap(obs, id, &cfg.ground, &cfg.noise, &cfg.fit)?;
-    let plan = GridPlan::new(obs, id, &ground, &cfg.grid)?;
+    let bbox = obs.mask().bbox(id).ok_or(MeasureError::Plan(PlanError::NoHeapPixels))?;
+    let ground = ground::fit_for_box(obs, Some(bbox), &cfg.ground, &cfg.noise, &cfg.fit)?;
+    let plan = GridPlan::for_box(obs, id, bbox, &ground, &cfg.grid)?;
     Ok((ground, plan))
 }
