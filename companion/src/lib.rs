@@ -1,6 +1,12 @@
-//! talus-companion: the companion-computer side of Talus (datasets, synthetic scenes, measurement).
+//! talus-companion: the companion-computer side of Talus: datasets, synthetic scenes with exact truth,
+//! the geometric segmenter, measuring, report pictures.
 #![allow(missing_docs)]
 
-pub mod demo;
+pub mod dataset;
+pub mod measure;
 pub mod pipeline;
+pub mod report;
 pub mod scene;
+pub mod seed;
+pub mod segment;
+pub mod synth;

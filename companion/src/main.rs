@@ -1,9 +1,13 @@
-//! `talus`: the companion-computer command line. Arguments are parsed here, work happens in the library.
+//! `talus`: the companion-computer command line. Arguments are parsed here; work happens in the library.
+//! Exit codes: 0 success, 2 bad input (one line on stderr naming the file and the problem), 1 other failures.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use talus_companion::demo;
+use talus_companion::dataset::{Dataset, InputError};
+use talus_companion::{measure, report, seed, synth};
 
 #[derive(Parser)]
 #[command(name = "talus", version, about = "Heap volumes from a depth camera, on the fly")]
@@ -14,12 +18,62 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Synthesize the seed paper's test bed (mason sand heaps of 4-25 L under a ZED Mini at 1 m) and
-    /// measure it against the exact volumes.
+    /// Measure the heaps in an RGB-D dataset folder (camera.json + frames/NNNNNN.depth.png ...).
+    Measure {
+        /// The dataset folder.
+        dataset: PathBuf,
+        /// Print exactly one JSON object on stdout instead of the table.
+        #[arg(long)]
+        json: bool,
+        /// Material, for its angle of repose (sand, gravel, crushed-stone, iron-ore, ...).
+        #[arg(long, conflicts_with = "repose_deg")]
+        material: Option<String>,
+        /// Angle of repose for the infill, degrees (default: mimicked from the heap's own slopes).
+        #[arg(long)]
+        repose_deg: Option<f32>,
+        /// Camera height above the ground, m: used only when the ground is not visible (and said so).
+        #[arg(long)]
+        camera_height: Option<f32>,
+        /// Grid cell side, mm (default: derived from the ground sample distance).
+        #[arg(long)]
+        grid_mm: Option<f32>,
+        /// Disparity noise of the stereo camera, pixels (default 0.2, or camera.json's).
+        #[arg(long)]
+        sigma_disparity: Option<f32>,
+        /// Stereo baseline, m (default 0.063 (ZED Mini), or camera.json's).
+        #[arg(long)]
+        baseline_m: Option<f32>,
+        /// Write a picture: height colour map, heap outlines, ids and volumes.
+        #[arg(long)]
+        report: Option<PathBuf>,
+    },
+    /// Write a synthetic dataset with exact volumes (truth.json) from a preset scene.
+    Synth {
+        /// Output folder.
+        out: PathBuf,
+        /// Scene preset (test-bed-4l .. test-bed-25l, irregular-masks, holes, tilt-slope, two-heaps,
+        /// windrow-vga, yard).
+        #[arg(long)]
+        preset: String,
+        /// Seed for placement and noise.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// The built-in default: synthesize the seed paper's test bed (mason sand heaps of 4-25 L under a
+    /// ZED Mini at 1 m), measure it, print measured vs truth, and write a report picture.
     Demo {
-        /// Hover frames fused per heap.
+        /// Folder for the synthesized datasets and pictures (default: a folder in the temp dir).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Accuracy table over every preset, with the seed method as a baseline (`cargo xtask accuracy`).
+    Accuracy {
+        /// Seeds per preset.
         #[arg(long, default_value_t = 3)]
-        frames: u64,
+        seeds: u64,
+        /// Folder for the synthesized datasets (default: a folder in the temp dir).
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
 }
 
@@ -27,53 +81,233 @@ fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("talus: {e:#}");
-            ExitCode::from(2)
+            if let Some(input) = e.downcast_ref::<InputError>() {
+                eprintln!("talus: {input}");
+                ExitCode::from(2)
+            } else {
+                eprintln!("talus: {e:#}");
+                ExitCode::from(1)
+            }
         }
+    }
+}
+
+fn progress_bar(done: usize, total: usize) {
+    let mut err = std::io::stderr();
+    if total < 2 || !err.is_terminal() {
+        return;
+    }
+    let width = 30;
+    let filled = done * width / total.max(1);
+    let _ = write!(err, "\r[{}{}] frame {done}/{total}", "=".repeat(filled), " ".repeat(width - filled));
+    if done == total {
+        let _ = writeln!(err);
     }
 }
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Demo { frames } => {
-            println!(
-                "Test bed: mason sand cones at 34 deg, ZED Mini 1280x720 from 1.0 m, {frames} frames fused per heap"
-            );
-            println!(
-                "{:>6} {:>10} {:>10} {:>9} {:>9} {:>9} {:>8}",
-                "heap", "truth L", "measured L", "error %", "sigma L", "infill %", "ground"
-            );
-            let mut sum = 0.0;
-            let mut worst = 0.0f64;
-            let mut inside = 0;
-            let rows = demo::run(frames, |r| {
-                let m = &r.measured;
-                let err = (m.volume_m3 - r.truth_m3) / r.truth_m3 * 100.0;
-                println!(
-                    "{:>4.0} L {:>10.3} {:>10.3} {:>+9.3} {:>9.3} {:>9.2} {:>8}",
-                    r.litres,
-                    r.truth_m3 * 1e3,
-                    m.volume_m3 * 1e3,
-                    err,
-                    m.sigma_m3 * 1e3,
-                    m.infilled_fraction() * 100.0,
-                    m.ground.mode.name()
-                );
-            })?;
-            for r in &rows {
-                let e = (r.measured.volume_m3 - r.truth_m3).abs();
-                sum += e / r.truth_m3;
-                worst = worst.max(e / r.truth_m3);
-                inside += usize::from(e <= 2.0 * r.measured.sigma_m3);
+        Command::Measure {
+            dataset,
+            json,
+            material,
+            repose_deg,
+            camera_height,
+            grid_mm,
+            sigma_disparity,
+            baseline_m,
+            report: picture,
+        } => {
+            let opts = measure::Options {
+                material,
+                repose_deg,
+                camera_height_m: camera_height,
+                grid_mm,
+                sigma_disparity_px: sigma_disparity,
+                baseline_m,
+            };
+            opts.config()?;
+            let ds = Dataset::open(&dataset)?;
+            let (r, _, mask) = measure::measure(&ds, &opts, progress_bar)?;
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                print!("{}", measure::table(&r));
             }
-            println!(
-                "mean |error| {:.3} %, max {:.3} % (seed paper: 4.49 % mean, 9.8 % max); truth within 2 sigma: {}/{}",
-                100.0 * sum / rows.len() as f64,
-                100.0 * worst,
-                inside,
-                rows.len()
-            );
+            if let Some(p) = picture {
+                report::write(&p, &ds.intrinsics, &ds.frames[0].depth, ds.camera.depth_scale as f32, &mask, &r)?;
+                if !json {
+                    println!("report: {}", p.display());
+                }
+            }
             Ok(())
         }
+        Command::Synth { out, preset, seed } => {
+            let p = synth::preset(&preset, seed)?;
+            synth::write(&p, seed, &out)?;
+            println!("wrote {} ({} frames, truth.json)", out.display(), p.frames);
+            Ok(())
+        }
+        Command::Demo { out } => demo(&out.unwrap_or_else(|| std::env::temp_dir().join("talus-demo"))),
+        Command::Accuracy { seeds, out } => {
+            accuracy(seeds, &out.unwrap_or_else(|| std::env::temp_dir().join("talus-accuracy")))
+        }
     }
+}
+
+#[derive(serde::Deserialize)]
+struct TruthHeap {
+    id: u16,
+    volume_m3: f64,
+}
+#[derive(serde::Deserialize)]
+struct Truth {
+    heaps: Vec<TruthHeap>,
+}
+
+fn truth(dir: &Path) -> Result<Truth> {
+    let p = dir.join("truth.json");
+    serde_json::from_str(&std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?)
+        .with_context(|| format!("parsing {}", p.display()))
+}
+
+/// Measures one synthesized dataset: (id, truth, measured, sigma, seed-method) per heap.
+fn evaluate(
+    dir: &Path,
+    opts: &measure::Options,
+    camera_height_m: f64,
+) -> Result<(Vec<(u16, f64, f64, f64, f64)>, measure::Report, Dataset, Vec<u16>)> {
+    let ds = Dataset::open(dir)?;
+    let t = truth(dir)?;
+    let (r, _, mask) = measure::measure(&ds, opts, |_, _| {})?;
+    let m = ds.camera.intrinsic_matrix;
+    let rows = t
+        .heaps
+        .iter()
+        .map(|th| {
+            let got = r.heaps.iter().find(|h| h.id == th.id);
+            let seed_v =
+                seed::volume_m3(&ds.frames[0].depth, ds.camera.depth_scale, &mask, th.id, m[0], m[4], camera_height_m);
+            (th.id, th.volume_m3, got.map_or(0.0, |h| h.volume_m3), got.map_or(0.0, |h| h.sigma_m3), seed_v)
+        })
+        .collect();
+    Ok((rows, r, ds, mask))
+}
+
+fn demo(out: &Path) -> Result<()> {
+    println!("Test bed: mason sand cones at their 34 deg repose, ZED Mini 1280x720 from 1.0 m, 3 hover frames each");
+    println!("datasets and pictures: {}", out.display());
+    println!(
+        "{:>8} {:>10} {:>11} {:>9} {:>9} {:>10} {:>9}",
+        "heap", "truth L", "measured L", "error %", "sigma L", "seed L", "seed err"
+    );
+    let (mut sum, mut worst, mut inside, mut n) = (0.0, 0.0f64, 0, 0);
+    let opts = measure::Options { material: Some("sand".into()), ..Default::default() };
+    for litres in [4, 5, 10, 15, 20, 25] {
+        let name = format!("test-bed-{litres}l");
+        let dir = out.join(&name);
+        let p = synth::preset(&name, 1)?;
+        synth::write(&p, 1, &dir)?;
+        let (rows, r, ds, mask) = evaluate(&dir, &opts, p.scene.camera_height_m)?;
+        report::write(
+            &dir.join("report.png"),
+            &ds.intrinsics,
+            &ds.frames[0].depth,
+            ds.camera.depth_scale as f32,
+            &mask,
+            &r,
+        )?;
+        for (_, t, v, s, sv) in rows {
+            let e = (v - t) / t;
+            println!(
+                "{:>6} L {:>10.3} {:>11.3} {:>+9.3} {:>9.3} {:>10.3} {:>+8.2}%",
+                litres,
+                t * 1e3,
+                v * 1e3,
+                100.0 * e,
+                s * 1e3,
+                sv * 1e3,
+                100.0 * (sv - t) / t
+            );
+            sum += e.abs();
+            worst = worst.max(e.abs());
+            inside += usize::from((v - t).abs() <= 2.0 * s);
+            n += 1;
+        }
+    }
+    println!(
+        "mean |error| {:.3} %, max {:.3} % (seed paper: 4.49 % mean, 9.8 % max); truth within 2 sigma: {inside}/{n}",
+        100.0 * sum / n as f64,
+        100.0 * worst
+    );
+    println!("report picture: {}", out.join("test-bed-25l").join("report.png").display());
+    Ok(())
+}
+
+fn accuracy(seeds: u64, out: &Path) -> Result<()> {
+    println!(
+        "{:<16} {:>4} {:>3} {:>13} {:>13} {:>9} {:>9} {:>10}",
+        "preset", "seed", "id", "truth m3", "measured m3", "error %", "sigma %", "seed err %"
+    );
+    let mut all = Vec::new();
+    let mut per_preset: Vec<(String, f64, f64, f64, usize)> = Vec::new();
+    for name in synth::PRESETS {
+        let (mut sum, mut worst, mut seed_sum, mut n) = (0.0, 0.0f64, 0.0, 0usize);
+        for s in 1..=seeds {
+            let dir = out.join(format!("{name}-{s}"));
+            let p = synth::preset(name, s)?;
+            synth::write(&p, s, &dir)?;
+            let (rows, ..) = evaluate(&dir, &measure::Options::default(), p.scene.camera_height_m)?;
+            for (id, t, v, sg, sv) in rows {
+                let e = (v - t) / t;
+                println!(
+                    "{name:<16} {s:>4} {id:>3} {t:>13.6} {v:>13.6} {:>+9.3} {:>9.3} {:>+10.2}",
+                    100.0 * e,
+                    100.0 * sg / t,
+                    100.0 * (sv - t) / t
+                );
+                sum += e.abs();
+                worst = worst.max(e.abs());
+                seed_sum += ((sv - t) / t).abs();
+                n += 1;
+                all.push((e, (v - t).abs() <= 2.0 * sg));
+            }
+        }
+        per_preset.push((name.to_string(), sum / n as f64, worst, seed_sum / n as f64, n));
+    }
+    println!(
+        "\n{:<16} {:>4} {:>12} {:>11} {:>16} {:>8}",
+        "preset", "n", "mean |err| %", "max |err| %", "seed mean |err| %", "target"
+    );
+    let mut ok = true;
+    for (name, mean, worst, seed_mean, n) in &per_preset {
+        let (target_mean, target_max) =
+            if name.starts_with("test-bed") { (0.002, 0.006) } else { (0.007, f64::INFINITY) };
+        let pass = *mean < target_mean && *worst < target_max;
+        ok &= pass;
+        println!(
+            "{name:<16} {n:>4} {:>12.3} {:>11.3} {:>16.2} {:>8}",
+            100.0 * mean,
+            100.0 * worst,
+            100.0 * seed_mean,
+            if pass { "met" } else { "MISSED" }
+        );
+    }
+    let bed: Vec<f64> = per_preset.iter().filter(|p| p.0.starts_with("test-bed")).map(|p| p.1 * p.4 as f64).collect();
+    let bed_n: usize = per_preset.iter().filter(|p| p.0.starts_with("test-bed")).map(|p| p.4).sum();
+    let bed_max = per_preset.iter().filter(|p| p.0.starts_with("test-bed")).map(|p| p.2).fold(0.0, f64::max);
+    let inside = all.iter().filter(|x| x.1).count();
+    let share = inside as f64 / all.len() as f64;
+    println!(
+        "\ntest bed: mean |error| {:.3} % (target < 0.2), max {:.3} % (target < 0.6); truth within 2 sigma: {inside}/{} = {:.0} % (target >= 90 %)",
+        100.0 * bed.iter().sum::<f64>() / bed_n as f64,
+        100.0 * bed_max,
+        all.len(),
+        100.0 * share
+    );
+    ok &= share >= 0.9;
+    if !ok {
+        anyhow::bail!("accuracy targets missed");
+    }
+    Ok(())
 }

@@ -32,8 +32,25 @@ pub fn observation<'a>(k: Intrinsics, f: &'a FrameRef<'a>) -> Result<Observation
 /// Measures every heap id of the first frame, fusing all frames (a hover: same scene, new noise).
 /// Frames where a heap is missing, or its ground cannot be found, are skipped for that heap.
 pub fn measure_frames(k: Intrinsics, frames: &[FrameRef<'_>], cfg: &MeasureConfig) -> Result<Vec<HeapMeasurement>> {
-    let first = frames.first().context("no frames")?;
-    let obs0 = observation(k, first)?;
+    measure_frames_with_progress(k, frames, cfg, |_| {})
+}
+
+/// [`measure_frames`], calling `progress(frames_done)` as frames are validated.
+pub fn measure_frames_with_progress(
+    k: Intrinsics,
+    frames: &[FrameRef<'_>],
+    cfg: &MeasureConfig,
+    mut progress: impl FnMut(usize),
+) -> Result<Vec<HeapMeasurement>> {
+    if frames.is_empty() {
+        bail!("no frames");
+    }
+    let mut observations = Vec::with_capacity(frames.len());
+    for (i, f) in frames.iter().enumerate() {
+        observations.push(observation(k, f).with_context(|| format!("frame {i}"))?);
+        progress(i + 1);
+    }
+    let obs0 = observations[0];
     let ids = obs0.mask().ids::<256>();
     let mut out = Vec::new();
     for &id in &ids {
@@ -41,10 +58,9 @@ pub fn measure_frames(k: Intrinsics, frames: &[FrameRef<'_>], cfg: &MeasureConfi
         let mut cells = vec![Cell::default(); plan.cells()];
         let mut grid = HeapGrid::new(plan, &mut cells).map_err(|e| anyhow!("heap {id}: {e:?}"))?;
         grid.accumulate(&obs0, &g0, [0.0, 0.0]);
-        for f in &frames[1..] {
-            let obs = observation(k, f)?;
-            let Ok(g) = ground::fit_for_heap(&obs, id, &cfg.ground, &cfg.noise, &cfg.fit) else { continue };
-            grid.accumulate(&obs, &g, [0.0, 0.0]);
+        for obs in &observations[1..] {
+            let Ok(g) = ground::fit_for_heap(obs, id, &cfg.ground, &cfg.noise, &cfg.fit) else { continue };
+            grid.accumulate(obs, &g, [0.0, 0.0]);
         }
         out.push(grid.finish(cfg));
     }

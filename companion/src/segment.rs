@@ -1,0 +1,151 @@
+//! Weight-free geometric segmenter: heaps are connected regions rising above the fitted ground.
+//!
+//! Heights are smoothed before deciding "heap or ground" (a box filter over valid pixels), so noise is
+//! never a heap. Touching heaps are split by flooding from the top: each pixel joins the tallest
+//! neighbouring region; where two regions meet, the lower one survives as its own heap only if its peak
+//! stands at least `prominence_m` above the saddle (a watershed that ignores noise bumps).
+
+use talus_core::ground::{self, FitConfig};
+use talus_core::{Observation, PixelRect, StereoNoise};
+
+/// Segmenter settings.
+#[derive(Debug, Clone, Copy)]
+pub struct SegmentConfig {
+    /// Smoothing box radius, pixels.
+    pub smooth_px: u32,
+    /// Smoothed height above the ground that makes a pixel part of a heap, metres.
+    pub min_height_m: f32,
+    /// A heap's peak must stand this far above the saddle to its neighbour to stay separate, metres.
+    pub prominence_m: f32,
+    /// Smallest heap footprint, pixels.
+    pub min_pixels: usize,
+    /// Smallest peak height, metres.
+    pub min_peak_m: f32,
+}
+
+impl Default for SegmentConfig {
+    fn default() -> Self {
+        Self { smooth_px: 4, min_height_m: 0.012, prominence_m: 0.04, min_pixels: 400, min_peak_m: 0.03 }
+    }
+}
+
+/// Instance mask (0 = ground, 1.. = heaps ordered left to right) for one frame, or `None` when the
+/// ground cannot be found.
+pub fn segment(obs: &Observation<'_>, noise: &StereoNoise, cfg: &SegmentConfig) -> Option<Vec<u16>> {
+    let (w, h) = (obs.width() as usize, obs.height() as usize);
+    let full = PixelRect { u0: 0, v0: 0, u1: obs.width(), v1: obs.height() };
+    let g = ground::fit_window(obs, full, noise, &FitConfig::default()).ok()?;
+    let k = obs.camera();
+    // Height map, NaN where there is no depth.
+    let mut height = vec![f32::NAN; w * h];
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            if let Some(z) = obs.depth().depth_m(i) {
+                height[i] = g.plane.height_m(k.back_project(u as f32, v as f32, z));
+            }
+        }
+    }
+    let smooth = box_mean(&height, w, h, cfg.smooth_px as usize);
+    // Flood from the top.
+    let mut order: Vec<u32> = (0..w * h).filter(|&i| smooth[i] > cfg.min_height_m).map(|i| i as u32).collect();
+    order.sort_by(|&a, &b| smooth[b as usize].total_cmp(&smooth[a as usize]).then(a.cmp(&b)));
+    let mut label = vec![0u32; w * h];
+    let mut parent: Vec<u32> = vec![0];
+    let mut peak: Vec<f32> = vec![0.0];
+    fn find(parent: &mut [u32], mut x: u32) -> u32 {
+        while parent[x as usize] != x {
+            parent[x as usize] = parent[parent[x as usize] as usize];
+            x = parent[x as usize];
+        }
+        x
+    }
+    for &p in &order {
+        let p = p as usize;
+        let (pu, pv) = ((p % w) as i64, (p / w) as i64);
+        let hp = smooth[p];
+        let mut roots: [u32; 8] = [0; 8];
+        let mut n = 0;
+        for dv in -1..=1i64 {
+            for du in -1..=1i64 {
+                let (u, v) = (pu + du, pv + dv);
+                if (du == 0 && dv == 0) || u < 0 || v < 0 || u >= w as i64 || v >= h as i64 {
+                    continue;
+                }
+                let l = label[(v as usize) * w + u as usize];
+                if l != 0 {
+                    let r = find(&mut parent, l);
+                    if !roots[..n].contains(&r) {
+                        roots[n] = r;
+                        n += 1;
+                    }
+                }
+            }
+        }
+        if n == 0 {
+            parent.push(parent.len() as u32);
+            peak.push(hp);
+            label[p] = (parent.len() - 1) as u32;
+            continue;
+        }
+        let winner = *roots[..n]
+            .iter()
+            .max_by(|&&a, &&b| peak[a as usize].total_cmp(&peak[b as usize]).then(b.cmp(&a)))
+            .unwrap_or(&roots[0]);
+        for &r in &roots[..n] {
+            if r != winner && peak[r as usize] - hp < cfg.prominence_m {
+                parent[r as usize] = winner;
+            }
+        }
+        label[p] = winner;
+    }
+    // Final ids: roots with enough pixels and a tall enough peak, numbered by centroid column.
+    let mut stats: std::collections::BTreeMap<u32, (usize, f64)> = Default::default();
+    for i in 0..w * h {
+        if label[i] != 0 {
+            let r = find(&mut parent, label[i]);
+            label[i] = r;
+            let e = stats.entry(r).or_insert((0, 0.0));
+            e.0 += 1;
+            e.1 += (i % w) as f64;
+        }
+    }
+    let mut keep: Vec<(f64, u32)> = stats
+        .iter()
+        .filter(|(r, (count, _))| *count >= cfg.min_pixels && peak[**r as usize] >= cfg.min_peak_m)
+        .map(|(r, (count, su))| (su / *count as f64, *r))
+        .collect();
+    keep.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let ids: std::collections::HashMap<u32, u16> =
+        keep.iter().enumerate().map(|(i, &(_, r))| (r, (i + 1) as u16)).collect();
+    Some(label.iter().map(|l| ids.get(l).copied().unwrap_or(0)).collect())
+}
+
+/// Mean of the finite values in a (2r+1)^2 box around each pixel (NaN where none), by summed-area tables.
+fn box_mean(x: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
+    let mut sum = vec![0f64; (w + 1) * (h + 1)];
+    let mut cnt = vec![0u32; (w + 1) * (h + 1)];
+    for v in 0..h {
+        for u in 0..w {
+            let val = x[v * w + u];
+            let (s, c) = if val.is_finite() { (f64::from(val), 1) } else { (0.0, 0) };
+            let i = (v + 1) * (w + 1) + u + 1;
+            sum[i] = s + sum[i - 1] + sum[i - (w + 1)] - sum[i - (w + 1) - 1];
+            cnt[i] = c + cnt[i - 1] + cnt[i - (w + 1)] - cnt[i - (w + 1) - 1];
+        }
+    }
+    let mut out = vec![f32::NAN; w * h];
+    for v in 0..h {
+        let (v0, v1) = (v.saturating_sub(r), (v + r + 1).min(h));
+        for u in 0..w {
+            let (u0, u1) = (u.saturating_sub(r), (u + r + 1).min(w));
+            let at = |vv: usize, uu: usize| vv * (w + 1) + uu;
+            let c = cnt[at(v1, u1)] + cnt[at(v0, u0)] - cnt[at(v0, u1)] - cnt[at(v1, u0)];
+            if c > 0 {
+                let s = sum[at(v1, u1)] + sum[at(v0, u0)] - sum[at(v0, u1)] - sum[at(v1, u0)];
+                out[v * w + u] = (s / f64::from(c)) as f32;
+            }
+        }
+    }
+    out
+}
