@@ -278,41 +278,71 @@ impl Scene {
         let n = (k.width * k.height) as usize;
         let mut depth_m = vec![0.0f32; n];
         let mut mask = vec![0u16; n];
-        let mut rng = Rng::new(seed ^ 0x7a15_d00d);
-        for v in 0..k.height {
-            for u in 0..k.width {
-                let i = (v * k.width + u) as usize;
-                let r = [(f64::from(u) - k.cx) / k.fx, (f64::from(v) - k.cy) / k.fy, 1.0];
-                // World direction for unit Z-depth.
-                let dir = [
-                    rows[0][0] * r[0] + rows[1][0] * r[1] + rows[2][0] * r[2],
-                    rows[0][1] * r[0] + rows[1][1] * r[1] + rows[2][1] * r[2],
-                    rows[0][2] * r[0] + rows[1][2] * r[1] + rows[2][2] * r[2],
-                ];
-                let Some((t, id)) = self.trace(c, dir, max_h, lipschitz) else { continue };
-                if t > self.max_range_m {
+        let w = k.width as usize;
+        // Rows are independent and each has its own noise stream, so any split across threads gives
+        // the same frame.
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(16);
+        let rows_per = (k.height as usize).div_ceil(threads).max(1);
+        std::thread::scope(|sc| {
+            for (chunk, (d_rows, m_rows)) in
+                depth_m.chunks_mut(rows_per * w).zip(mask.chunks_mut(rows_per * w)).enumerate()
+            {
+                sc.spawn(move || {
+                    for (r, (d_row, m_row)) in d_rows.chunks_mut(w).zip(m_rows.chunks_mut(w)).enumerate() {
+                        let v = (chunk * rows_per + r) as u32;
+                        self.render_row(v, seed, rows, c, max_h, lipschitz, d_row, m_row);
+                    }
+                });
+            }
+        });
+        Frame { depth_m, mask }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn render_row(
+        &self,
+        v: u32,
+        seed: u64,
+        rows: [[f64; 3]; 3],
+        c: [f64; 3],
+        max_h: f64,
+        lipschitz: f64,
+        depth: &mut [f32],
+        mask: &mut [u16],
+    ) {
+        let k = self.camera;
+        let mut rng = Rng::new(seed ^ 0x7a15_d00d ^ (u64::from(v) << 32).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        for u in 0..k.width {
+            let i = u as usize;
+            let r = [(f64::from(u) - k.cx) / k.fx, (f64::from(v) - k.cy) / k.fy, 1.0];
+            // World direction for unit Z-depth.
+            let dir = [
+                rows[0][0] * r[0] + rows[1][0] * r[1] + rows[2][0] * r[2],
+                rows[0][1] * r[0] + rows[1][1] * r[1] + rows[2][1] * r[2],
+                rows[0][2] * r[0] + rows[1][2] * r[1] + rows[2][2] * r[2],
+            ];
+            let Some((t, id)) = self.trace(c, dir, max_h, lipschitz) else { continue };
+            if t > self.max_range_m {
+                continue;
+            }
+            let mut z = t;
+            if let Some(nz) = self.noise {
+                let fb = k.fx * nz.baseline_m;
+                let d = fb / z + nz.sigma_disparity_px * rng.gauss();
+                if d <= 0.0 {
                     continue;
                 }
-                let mut z = t;
-                if let Some(nz) = self.noise {
-                    let fb = k.fx * nz.baseline_m;
-                    let d = fb / z + nz.sigma_disparity_px * rng.gauss();
-                    if d <= 0.0 {
-                        continue;
-                    }
-                    z = fb / d;
-                }
-                let in_hole = self
-                    .holes
-                    .iter()
-                    .any(|h| (f64::from(u) - h.u).powi(2) + (f64::from(v) - h.v).powi(2) <= h.radius_px * h.radius_px);
-                mask[i] = id;
-                if !in_hole {
-                    depth_m[i] = z as f32;
-                }
+                z = fb / d;
+            }
+            let in_hole = self
+                .holes
+                .iter()
+                .any(|h| (f64::from(u) - h.u).powi(2) + (f64::from(v) - h.v).powi(2) <= h.radius_px * h.radius_px);
+            mask[i] = id;
+            if !in_hole {
+                depth[i] = z as f32;
             }
         }
-        Frame { depth_m, mask }
     }
 
     /// Z-depth where the ray c + t * dir meets the surface, and the heap id there.

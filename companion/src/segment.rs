@@ -21,11 +21,21 @@ pub struct SegmentConfig {
     pub min_pixels: usize,
     /// Smallest peak height, metres.
     pub min_peak_m: f32,
+    /// Grow each heap this far onto the ground, metres: the toe below `min_height_m` then stays out of
+    /// the ground fit, and the extra ring only adds zero-mean ground to the integral.
+    pub dilate_m: f32,
 }
 
 impl Default for SegmentConfig {
     fn default() -> Self {
-        Self { smooth_px: 4, min_height_m: 0.012, prominence_m: 0.04, min_pixels: 400, min_peak_m: 0.03 }
+        Self {
+            smooth_px: 4,
+            min_height_m: 0.012,
+            prominence_m: 0.04,
+            min_pixels: 400,
+            min_peak_m: 0.03,
+            dilate_m: 0.025,
+        }
     }
 }
 
@@ -36,20 +46,44 @@ pub fn segment(obs: &Observation<'_>, noise: &StereoNoise, cfg: &SegmentConfig) 
     let full = PixelRect { u0: 0, v0: 0, u1: obs.width(), v1: obs.height() };
     let g = ground::fit_window(obs, full, noise, &FitConfig::default()).ok()?;
     let k = obs.camera();
+    // Frames wider than 640 px are segmented at half resolution: heap outlines need no finer grid
+    // (the core measures a toe ring beyond the mask anyway), and every stage gets four times cheaper.
+    let step = if w >= 640 { 2 } else { 1 };
+    let (fw, fh) = (w, h);
+    let (w, h) = (fw.div_ceil(step), fh.div_ceil(step));
     // Height map, NaN where there is no depth.
     let mut height = vec![f32::NAN; w * h];
     for v in 0..h {
         for u in 0..w {
-            let i = v * w + u;
-            if let Some(z) = obs.depth().depth_m(i) {
-                height[i] = g.plane.height_m(k.back_project(u as f32, v as f32, z));
+            let (fu, fv) = (u * step, v * step);
+            if let Some(z) = obs.depth().depth_m(fv * fw + fu) {
+                height[v * w + u] = g.plane.height_m(k.back_project(fu as f32, fv as f32, z));
             }
         }
     }
-    let smooth = box_mean(&height, w, h, cfg.smooth_px as usize);
-    // Flood from the top.
-    let mut order: Vec<u32> = (0..w * h).filter(|&i| smooth[i] > cfg.min_height_m).map(|i| i as u32).collect();
-    order.sort_by(|&a, &b| smooth[b as usize].total_cmp(&smooth[a as usize]).then(a.cmp(&b)));
+    let smooth = box_mean(&height, w, h, (cfg.smooth_px as usize).div_ceil(step));
+    // Flood from the top: pixels in decreasing height, by a counting sort on 0.1 mm steps (ties in
+    // index order, so the result is deterministic).
+    const Q: f32 = 1.0e4;
+    let key = |x: f32| (x * Q) as usize;
+    let above: Vec<u32> = (0..w * h).filter(|&i| smooth[i] > cfg.min_height_m).map(|i| i as u32).collect();
+    let top = above.iter().map(|&i| key(smooth[i as usize])).max().unwrap_or(0);
+    let mut bucket = vec![0u32; top + 2];
+    for &i in &above {
+        bucket[top - key(smooth[i as usize])] += 1;
+    }
+    let mut start = 0u32;
+    for b in bucket.iter_mut() {
+        let c = *b;
+        *b = start;
+        start += c;
+    }
+    let mut order = vec![0u32; above.len()];
+    for &i in &above {
+        let b = &mut bucket[top - key(smooth[i as usize])];
+        order[*b as usize] = i;
+        *b += 1;
+    }
     let mut label = vec![0u32; w * h];
     let mut parent: Vec<u32> = vec![0];
     let mut peak: Vec<f32> = vec![0.0];
@@ -112,13 +146,51 @@ pub fn segment(obs: &Observation<'_>, noise: &StereoNoise, cfg: &SegmentConfig) 
     }
     let mut keep: Vec<(f64, u32)> = stats
         .iter()
-        .filter(|(r, (count, _))| *count >= cfg.min_pixels && peak[**r as usize] >= cfg.min_peak_m)
+        .filter(|(r, (count, _))| *count * step * step >= cfg.min_pixels && peak[**r as usize] >= cfg.min_peak_m)
         .map(|(r, (count, su))| (su / *count as f64, *r))
         .collect();
     keep.sort_by(|a, b| a.0.total_cmp(&b.0));
     let ids: std::collections::HashMap<u32, u16> =
         keep.iter().enumerate().map(|(i, &(_, r))| (r, (i + 1) as u16)).collect();
-    Some(label.iter().map(|l| ids.get(l).copied().unwrap_or(0)).collect())
+    let mut small: Vec<u16> = label.iter().map(|l| ids.get(l).copied().unwrap_or(0)).collect();
+    let grow_px = (cfg.dilate_m * k.focal_px() / g.plane.distance_m() / step as f32).ceil() as usize;
+    // City-block distance to the nearest heap, carrying its label: one forward and one backward pass.
+    let mut dist: Vec<u32> = small.iter().map(|&l| if l != 0 { 0 } else { u32::MAX / 2 }).collect();
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            for j in [(u > 0).then(|| i - 1), (v > 0).then(|| i - w)].into_iter().flatten() {
+                if dist[j] + 1 < dist[i] {
+                    dist[i] = dist[j] + 1;
+                    small[i] = small[j];
+                }
+            }
+        }
+    }
+    for v in (0..h).rev() {
+        for u in (0..w).rev() {
+            let i = v * w + u;
+            for j in [(u + 1 < w).then(|| i + 1), (v + 1 < h).then(|| i + w)].into_iter().flatten() {
+                if dist[j] + 1 < dist[i] {
+                    dist[i] = dist[j] + 1;
+                    small[i] = small[j];
+                }
+            }
+        }
+    }
+    for (l, d) in small.iter_mut().zip(&dist) {
+        if *d as usize > grow_px {
+            *l = 0;
+        }
+    }
+    // Back to full resolution: each pixel takes its block's label.
+    let mut out = vec![0u16; fw * fh];
+    for v in 0..fh {
+        for u in 0..fw {
+            out[v * fw + u] = small[(v / step) * w + u / step];
+        }
+    }
+    Some(out)
 }
 
 /// Mean of the finite values in a (2r+1)^2 box around each pixel (NaN where none), by summed-area tables.

@@ -5,6 +5,7 @@
 //! qemu    run the known-answer vector on an emulated Cortex-M4 and compare it with the host, bit for bit
 //! bench   time the core (and the whole path) on a 1280x720 frame
 //! fuzz    run the cargo-fuzz targets for a bounded time (needs nightly and cargo-fuzz)
+//! accuracy  every synthetic preset measured against its exact volumes, with the seed method beside
 
 mod elf;
 
@@ -31,9 +32,15 @@ fn run() -> Result<()> {
         Some("cross") => cross(),
         Some("qemu") => qemu(),
         Some("bench") => bench(),
+        Some("accuracy") => step(
+            "accuracy",
+            cargo().args(["run", "--release", "--quiet", "-p", "talus-companion", "--", "accuracy"]).args(&args[1..]),
+        ),
         Some("fuzz") => fuzz(args.get(1).map(|s| s.parse()).transpose().context("fuzz seconds")?.unwrap_or(30)),
         _ => {
-            eprintln!("usage: cargo xtask <ci [--quick] | cross | qemu | bench | fuzz [SECONDS]>");
+            eprintln!(
+                "usage: cargo xtask <ci [--quick] | cross | qemu | bench | accuracy [--seeds N] | fuzz [SECONDS]>"
+            );
             std::process::exit(2);
         }
     }
@@ -149,7 +156,8 @@ fn host_digest() -> Result<String> {
 }
 
 fn bench() -> Result<()> {
-    step("core bench", cargo().args(["bench", "-p", "talus-core", "--bench", "frame"]))
+    step("core bench", cargo().args(["bench", "-p", "talus-core", "--bench", "frame"]))?;
+    step("whole-path bench", cargo().args(["bench", "-p", "talus-companion", "--bench", "pipeline"]))
 }
 
 fn fuzz(seconds: u32) -> Result<()> {
