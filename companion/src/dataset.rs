@@ -79,7 +79,25 @@ struct Png {
     data: Vec<u16>,
 }
 
+/// Width and height from a PNG's IHDR, read before any decoding, so a hostile header is refused with
+/// what it claims rather than an allocation failure or a decoder error.
+fn claimed_size(path: &Path) -> Result<Option<(u32, u32)>> {
+    use std::io::Read;
+    let mut head = [0u8; 24];
+    let mut f = fs::File::open(path).map_err(|e| bad(path, format!("cannot open: {e}")))?;
+    if f.read_exact(&mut head).is_err() || &head[..8] != b"\x89PNG\r\n\x1a\n" || &head[12..16] != b"IHDR" {
+        return Ok(None);
+    }
+    let be = |i: usize| u32::from_be_bytes([head[i], head[i + 1], head[i + 2], head[i + 3]]);
+    Ok(Some((be(16), be(20))))
+}
+
 fn read_png(path: &Path) -> Result<Png> {
+    if let Some((w, h)) = claimed_size(path)? {
+        if w == 0 || h == 0 || w > MAX_SIDE_PX || h > MAX_SIDE_PX {
+            return Err(bad(path, format!("PNG claims {w}x{h} pixels; at most {MAX_SIDE_PX} per side is accepted")));
+        }
+    }
     let file = fs::File::open(path).map_err(|e| bad(path, format!("cannot open: {e}")))?;
     let mut decoder = png::Decoder::new(std::io::BufReader::new(file));
     // Bounds the decoder's allocation before it reads pixel data.

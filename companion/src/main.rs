@@ -171,12 +171,24 @@ fn truth(dir: &Path) -> Result<Truth> {
         .with_context(|| format!("parsing {}", p.display()))
 }
 
-/// Measures one synthesized dataset: (id, truth, measured, sigma, seed-method) per heap.
-fn evaluate(
-    dir: &Path,
-    opts: &measure::Options,
-    camera_height_m: f64,
-) -> Result<(Vec<(u16, f64, f64, f64, f64)>, measure::Report, Dataset, Vec<u16>)> {
+/// One heap of a synthesized dataset: exact, measured, 1-sigma and the seed method's volume, m^3.
+struct Row {
+    id: u16,
+    truth: f64,
+    measured: f64,
+    sigma: f64,
+    seed: f64,
+}
+
+/// A synthesized dataset measured against its truth.
+struct Evaluation {
+    rows: Vec<Row>,
+    report: measure::Report,
+    dataset: Dataset,
+    mask: Vec<u16>,
+}
+
+fn evaluate(dir: &Path, opts: &measure::Options, camera_height_m: f64) -> Result<Evaluation> {
     let ds = Dataset::open(dir)?;
     let t = truth(dir)?;
     let (r, _, mask) = measure::measure(&ds, opts, |_, _| {})?;
@@ -186,12 +198,24 @@ fn evaluate(
         .iter()
         .map(|th| {
             let got = r.heaps.iter().find(|h| h.id == th.id);
-            let seed_v =
-                seed::volume_m3(&ds.frames[0].depth, ds.camera.depth_scale, &mask, th.id, m[0], m[4], camera_height_m);
-            (th.id, th.volume_m3, got.map_or(0.0, |h| h.volume_m3), got.map_or(0.0, |h| h.sigma_m3), seed_v)
+            Row {
+                id: th.id,
+                truth: th.volume_m3,
+                measured: got.map_or(0.0, |h| h.volume_m3),
+                sigma: got.map_or(0.0, |h| h.sigma_m3),
+                seed: seed::volume_m3(
+                    &ds.frames[0].depth,
+                    ds.camera.depth_scale,
+                    &mask,
+                    th.id,
+                    m[0],
+                    m[4],
+                    camera_height_m,
+                ),
+            }
         })
         .collect();
-    Ok((rows, r, ds, mask))
+    Ok(Evaluation { rows, report: r, dataset: ds, mask })
 }
 
 fn demo(out: &Path) -> Result<()> {
@@ -208,16 +232,17 @@ fn demo(out: &Path) -> Result<()> {
         let dir = out.join(&name);
         let p = synth::preset(&name, 1)?;
         synth::write(&p, 1, &dir)?;
-        let (rows, r, ds, mask) = evaluate(&dir, &opts, p.scene.camera_height_m)?;
+        let ev = evaluate(&dir, &opts, p.scene.camera_height_m)?;
+        let ds = &ev.dataset;
         report::write(
             &dir.join("report.png"),
             &ds.intrinsics,
             &ds.frames[0].depth,
             ds.camera.depth_scale as f32,
-            &mask,
-            &r,
+            &ev.mask,
+            &ev.report,
         )?;
-        for (_, t, v, s, sv) in rows {
+        for Row { truth: t, measured: v, sigma: s, seed: sv, .. } in ev.rows {
             let e = (v - t) / t;
             println!(
                 "{:>6} L {:>10.3} {:>11.3} {:>+9.3} {:>9.3} {:>10.3} {:>+8.2}%",
@@ -257,8 +282,8 @@ fn accuracy(seeds: u64, out: &Path) -> Result<()> {
             let dir = out.join(format!("{name}-{s}"));
             let p = synth::preset(name, s)?;
             synth::write(&p, s, &dir)?;
-            let (rows, ..) = evaluate(&dir, &measure::Options::default(), p.scene.camera_height_m)?;
-            for (id, t, v, sg, sv) in rows {
+            let ev = evaluate(&dir, &measure::Options::default(), p.scene.camera_height_m)?;
+            for Row { id, truth: t, measured: v, sigma: sg, seed: sv } in ev.rows {
                 let e = (v - t) / t;
                 println!(
                     "{name:<16} {s:>4} {id:>3} {t:>13.6} {v:>13.6} {:>+9.3} {:>9.3} {:>+10.2}",

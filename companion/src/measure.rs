@@ -44,7 +44,7 @@ impl Options {
             cfg.ground = GroundSpec::FitElse { plane, sigma_m: 0.01 };
         }
         if let Some(mm) = self.grid_mm {
-            if !(mm >= 0.1 && mm <= 10_000.0) {
+            if !(0.1..=10_000.0).contains(&mm) {
                 return Err(InputError(format!("--grid-mm: {mm} mm is outside 0.1 .. 10000")).into());
             }
             cfg.grid.cell_m = Some(mm * 1e-3);

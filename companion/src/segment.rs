@@ -135,10 +135,10 @@ pub fn segment(obs: &Observation<'_>, noise: &StereoNoise, cfg: &SegmentConfig) 
     }
     // Final ids: roots with enough pixels and a tall enough peak, numbered by centroid column.
     let mut stats: std::collections::BTreeMap<u32, (usize, f64)> = Default::default();
-    for i in 0..w * h {
-        if label[i] != 0 {
-            let r = find(&mut parent, label[i]);
-            label[i] = r;
+    for (i, l) in label.iter_mut().enumerate() {
+        if *l != 0 {
+            let r = find(&mut parent, *l);
+            *l = r;
             let e = stats.entry(r).or_insert((0, 0.0));
             e.0 += 1;
             e.1 += (i % w) as f64;

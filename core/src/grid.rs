@@ -101,7 +101,8 @@ pub struct Cell {
     pub(crate) acc_um: i64,
     /// Sample count (low 26 bits) and flags (high 6 bits).
     meta: u32,
-    /// Scratch for the distance and infill passes.
+    /// While accumulating (mean mode): the sum of sample weights. Later: scratch for the distance and
+    /// infill passes.
     pub(crate) aux: i32,
 }
 
@@ -120,14 +121,14 @@ impl Cell {
     pub(crate) fn set(&mut self, flag: u8) {
         self.meta |= u32::from(flag) << COUNT_BITS;
     }
-    /// Counts one more sample; false (and nothing counted) when the count is full.
+    /// Counts `n` more samples; false (and nothing counted) when they do not fit.
     #[inline]
-    pub(crate) fn count_sample(&mut self) -> bool {
-        if self.samples() == COUNT_MASK {
+    pub(crate) fn count_samples(&mut self, n: u32) -> bool {
+        if n > COUNT_MASK.saturating_sub(self.samples()) {
             return false;
         }
-        // samples() < COUNT_MASK, so the increment stays inside the count bits.
-        self.meta = self.meta.wrapping_add(1);
+        // samples() + n <= COUNT_MASK, so the sum stays inside the count bits.
+        self.meta = self.meta.wrapping_add(n);
         true
     }
 }
@@ -153,6 +154,8 @@ pub struct GridPlan {
     margin_px: u32,
     aggregate: Aggregate,
     toe_cells: u32,
+    /// sigma(1/z)^2 of the stereo noise model, 1/m^2 (0: no correction).
+    inv_depth_var: f32,
 }
 
 /// Ground-frame coordinates of a camera-frame point: (along e1, along e2, height), metres.
@@ -261,7 +264,17 @@ impl GridPlan {
             margin_px,
             aggregate: cfg.aggregate,
             toe_cells,
+            inv_depth_var: 0.0,
         })
+    }
+
+    /// Corrects each depth for the bias of stereo: depth is f B / d with noise symmetric in the
+    /// disparity d, so it reads high by z (sigma_inv z)^2 on average, while the in-frame ground fit (in
+    /// inverse depth) is unbiased. Uncorrected, heaps sit that much too low against their ground.
+    pub fn with_stereo_debias(mut self, noise: &crate::noise::StereoNoise, focal_px: f32) -> Self {
+        let s = noise.sigma_inv_depth(focal_px);
+        self.inv_depth_var = if s.is_finite() { s * s } else { 0.0 };
+        self
     }
 
     /// Cells this plan needs in the caller's buffer.
@@ -348,6 +361,8 @@ impl<'c> HeapGrid<'c> {
         let (e1, e2) = (e1.map(|x| x * inv_cell), e2.map(|x| x * inv_cell));
         let (nx, ny) = (self.plan.nx as i32, self.plan.ny as i32);
         let (ifx, ify) = (1.0 / k.fx(), 1.0 / k.fy());
+        let footprint_scale = 1024.0 / (d * d).max(1e-6);
+        let var_inv = self.plan.inv_depth_var;
         let mut landed = 0u32;
         let mut sums = self.sums;
         // Dot products with the ray are affine in u along a row: x_n = (u - cx) / fx.
@@ -369,7 +384,8 @@ impl<'c> HeapGrid<'c> {
                     let uf = u as f32;
                     let nr = n_s * uf + n_c;
                     let (z, hole) = match depth {
-                        Some(z) => (z, false),
+                        // z / (1 + s^2 z^2) to first order; the rest is ~ (s z)^4, below 1e-8 here.
+                        Some(z) => (z * (1.0 - var_inv * z * z), false),
                         None if pid == id && nr > 1e-6 => (d / nr, true),
                         None => return,
                     };
@@ -382,36 +398,45 @@ impl<'c> HeapGrid<'c> {
                     }
                     // ia < nx, ib < ny and nx * ny fits the slice: the product cannot overflow.
                     let ci = (ib as usize).wrapping_mul(nx as usize).wrapping_add(ia as usize);
-                    let Some(cell) = cells.get_mut(ci) else { return };
-                    if pid != 0 && pid != id {
-                        cell.set(F_FOREIGN);
+                    if (pid != 0 && pid != id) || hole {
+                        if let Some(cell) = cells.get_mut(ci) {
+                            cell.set(if hole { F_HOLE } else { F_FOREIGN });
+                        }
+                        sums.hole_px = sums.hole_px.saturating_add(u64::from(hole));
                         return;
                     }
-                    if hole {
-                        cell.set(F_HOLE);
-                        sums.hole_px = sums.hole_px.saturating_add(1);
-                        return;
-                    }
-                    // Heights are clamped to +-1000 m, so i64 sums cannot overflow before the count saturates.
                     let h_um = i64::from(math::floor_i32_small(((d - z * nr) * 1.0e6).clamp(-1.0e9, 1.0e9) + 0.5));
-                    let first = cell.samples() == 0;
-                    if !cell.count_sample() {
-                        return;
-                    }
-                    // Heights are within +-1e9 and a cell takes < 2^26 samples: the sum stays far inside
-                    // i64, so the plain add is exact. An empty cell holds 0: the mean needs no first case.
-                    cell.acc_um = match AGG {
-                        MEAN => cell.acc_um.wrapping_add(h_um),
-                        MIN if !first => cell.acc_um.min(h_um),
-                        MAX if !first => cell.acc_um.max(h_um),
-                        _ => h_um,
-                    };
                     if pid == id {
-                        cell.set(F_HEAP);
                         landed = landed.saturating_add(1);
                         let m = z * z * nr;
                         row_moment += m * m;
                     }
+                    let Some(cell) = cells.get_mut(ci) else { return };
+                    let first = cell.samples() == 0;
+                    if !cell.count_samples(1) {
+                        return;
+                    }
+                    if pid == id {
+                        cell.set(F_HEAP);
+                    }
+                    cell.acc_um = match AGG {
+                        MEAN => {
+                            // The mean is weighted by the pixel's horizontal footprint, z^2 / (n . r): a
+                            // noisy depth slides its point along the ray, and high readings bunch up
+                            // while low ones spread out, so an unweighted mean would read 2 sigma_z^2 / z
+                            // too high in every cell. The weight undoes that density change. Within one
+                            // cell n . r is constant to first order and cancels from the weighted mean,
+                            // so z^2 alone is used, quantised to 1/1024 of its value at the plane's
+                            // distance, and summed in `aux` until finish.
+                            let w = math::floor_i32_small((z * z * footprint_scale).clamp(1.0, 1.0e6));
+                            cell.aux = cell.aux.saturating_add(w);
+                            // |h| <= 1e9 < 2^30 and w <= 1e6 < 2^20: the product is exact in i64.
+                            cell.acc_um.saturating_add(h_um.wrapping_mul(i64::from(w)))
+                        }
+                        MIN if !first => cell.acc_um.min(h_um),
+                        MAX if !first => cell.acc_um.max(h_um),
+                        _ => h_um,
+                    };
                 },
             );
             sums.noise_moment += f64::from(row_moment);

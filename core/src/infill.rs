@@ -431,7 +431,7 @@ mod tests {
             let (nx, ny) = (20u32, 20u32);
             let mut cells = [Cell::default(); 400];
             for (c, &h) in cells.iter_mut().zip(&heights) {
-                c.count_sample();
+                c.count_samples(1);
                 c.acc_um = h;
                 c.set(F_HEAP);
             }
@@ -459,7 +459,7 @@ mod tests {
         let mut cells = [Cell::default(); 9];
         for (i, c) in cells.iter_mut().enumerate() {
             if i != 4 {
-                c.count_sample();
+                c.count_samples(1);
                 c.acc_um = 100 * i as i64;
             }
         }

@@ -162,12 +162,13 @@ impl HeapGrid<'_> {
         for (y, row) in (0u32..).zip(cells.chunks_exact_mut(nx.max(1) as usize)) {
             for (x, c) in (0u32..).zip(row.iter_mut()) {
                 if c.samples() > 0 && plan.aggregate() == Aggregate::Mean {
-                    // f64 division is exactly rounded on every target and far cheaper than i64
-                    // division; sums beyond 2^53 (never from real frames) take the integer path.
+                    // Footprint-weighted mean (weights in aux). f64 division is exactly rounded on every
+                    // target and far cheaper than i64 division; sums beyond 2^53 take the integer path.
+                    let wsum = i64::from(c.aux.max(1));
                     c.acc_um = if c.acc_um.unsigned_abs() < (1u64 << 53) {
-                        math::round_i64(c.acc_um as f64 / f64::from(c.samples()))
+                        math::round_i64(c.acc_um as f64 / wsum as f64)
                     } else {
-                        infill::div_round(c.acc_um, i64::from(c.samples()))
+                        infill::div_round(c.acc_um, wsum)
                     };
                 }
                 if c.has(F_HEAP) {
@@ -314,6 +315,7 @@ pub fn plan_heap(obs: &Observation<'_>, id: u16, cfg: &MeasureConfig) -> Result<
     }
     let bbox = obs.mask().bbox(id).ok_or(MeasureError::Plan(PlanError::NoHeapPixels))?;
     let ground = ground::fit_for_box(obs, Some(bbox), &cfg.ground, &cfg.noise, &cfg.fit)?;
-    let plan = GridPlan::for_box(obs, id, bbox, &ground, &cfg.grid)?;
+    let plan =
+        GridPlan::for_box(obs, id, bbox, &ground, &cfg.grid)?.with_stereo_debias(&cfg.noise, obs.camera().focal_px());
     Ok((ground, plan))
 }

@@ -187,9 +187,12 @@ pub enum SelftestError {
     Measure(MeasureError),
 }
 
-/// The configuration the self-test uses: mimicked repose, default everything else.
+/// The configuration the self-test uses: mimicked repose, and a noise model that describes the scene's
+/// noise (uniform, 0.9 mm rms at 1 m, i.e. 0.004 px of disparity here), so the stereo debias matches it.
 pub fn config() -> MeasureConfig {
-    MeasureConfig { repose: Repose::Mimic { fallback_deg: 34.0 }, ..MeasureConfig::default() }
+    let mut cfg = MeasureConfig { repose: Repose::Mimic { fallback_deg: 34.0 }, ..MeasureConfig::default() };
+    cfg.noise.sigma_disparity_px = 0.004;
+    cfg
 }
 
 /// Renders `scene` into the buffers and measures it.

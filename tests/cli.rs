@@ -1,0 +1,290 @@
+//! The `talus` binary as a user meets it: golden datasets with expected JSON, and every bad input
+//! answered with exit code 2 and one line naming the file and the problem.
+//!
+//! Golden cases live in `tests/data/measure/<case>/`: `scene.json` (rendered to a dataset at test
+//! time, deterministically), `args` (extra command-line arguments, optional), `masks` (present: write
+//! the scene's masks; absent: the geometric segmenter runs) and `expected.json`. `UPDATE_EXPECT=1`
+//! rewrites the expected files.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use talus_companion::dataset::{self, CameraJson};
+use talus_companion::scene::Scene;
+
+/// The `talus` binary, brought up to date once per test run: `cargo test -p talus-tests` alone does not
+/// rebuild other packages' binaries, and a stale one would test old code.
+pub fn talus() -> Command {
+    static BIN: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    let bin = BIN.get_or_init(|| {
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let out = Command::new(cargo)
+            .args(["build", "--quiet", "-p", "talus-companion", "--bin", "talus", "--message-format", "json"])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .filter_map(|v| v["executable"].as_str().map(PathBuf::from))
+            .next_back()
+            .expect("cargo reports the talus executable")
+    });
+    Command::new(bin)
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("talus-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(d.join("frames")).unwrap();
+    d
+}
+
+/// Writes a scene as a dataset (1 frame unless `frames`), with or without masks.
+pub fn write_scene(dir: &Path, scene: &Scene, frames: u32, masks: bool) {
+    std::fs::create_dir_all(dir.join("frames")).unwrap();
+    let k = scene.camera;
+    dataset::write_camera(
+        dir,
+        &CameraJson {
+            width: k.width,
+            height: k.height,
+            intrinsic_matrix: [k.fx, 0.0, 0.0, 0.0, k.fy, 0.0, k.cx, k.cy, 1.0],
+            depth_scale: scene.depth_scale,
+            stereo_baseline_m: scene.noise.map(|n| n.baseline_m),
+            sigma_disparity_px: scene.noise.map(|n| n.sigma_disparity_px),
+        },
+    )
+    .unwrap();
+    for f in 0..frames {
+        let fr = scene.render(u64::from(f) + 7);
+        let d: Vec<u16> = fr.depth_m.iter().map(|&z| (f64::from(z) * scene.depth_scale).round() as u16).collect();
+        dataset::write_gray_png(&dir.join(format!("frames/{f:06}.depth.png")), k.width, k.height, &d, true).unwrap();
+        if masks {
+            dataset::write_gray_png(&dir.join(format!("frames/{f:06}.mask.png")), k.width, k.height, &fr.mask, false)
+                .unwrap();
+        }
+    }
+}
+
+fn run(args: &[&str]) -> Output {
+    talus().args(args).output().unwrap()
+}
+
+/// Compares `actual` with the file, or rewrites it under UPDATE_EXPECT=1.
+fn check(expected: &Path, actual: &str) {
+    if std::env::var_os("UPDATE_EXPECT").is_some() {
+        std::fs::write(expected, actual).unwrap();
+        return;
+    }
+    let want = std::fs::read_to_string(expected)
+        .unwrap_or_else(|_| panic!("{} missing: run with UPDATE_EXPECT=1", expected.display()));
+    assert_eq!(want.trim_end(), actual.trim_end(), "{} differs (UPDATE_EXPECT=1 rewrites it)", expected.display());
+}
+
+#[test]
+fn golden_measure_cases() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/measure");
+    let mut cases: Vec<_> =
+        std::fs::read_dir(&root).unwrap().map(|e| e.unwrap().path()).filter(|p| p.is_dir()).collect();
+    cases.sort();
+    assert!(cases.len() >= 3, "golden cases missing in {}", root.display());
+    for case in cases {
+        let scene: Scene = serde_json::from_str(&std::fs::read_to_string(case.join("scene.json")).unwrap()).unwrap();
+        let name = case.file_name().unwrap().to_string_lossy().into_owned();
+        let dir = tmp(&name);
+        write_scene(&dir, &scene, 2, case.join("masks").exists());
+        let extra = std::fs::read_to_string(case.join("args")).unwrap_or_default();
+        let mut args = vec!["measure", dir.to_str().unwrap(), "--json"];
+        args.extend(extra.split_whitespace());
+        let out = run(&args);
+        assert!(out.status.success(), "{name}: {}", String::from_utf8_lossy(&out.stderr));
+        let stdout = String::from_utf8(out.stdout).unwrap();
+        assert_eq!(stdout.lines().count(), 1, "{name}: --json prints exactly one line");
+        let mut v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+        v["dataset"] = "<dataset>".into();
+        check(&case.join("expected.json"), &serde_json::to_string_pretty(&v).unwrap());
+        // The exact volumes are known: the golden output must also be right, not just unchanged.
+        for (h, truth) in v["heaps"].as_array().unwrap().iter().zip(scene.truth()) {
+            let err = (h["volume_m3"].as_f64().unwrap() - truth.1) / truth.1;
+            assert!(err.abs() < 0.01, "{name}: heap {} error {:.3} %", truth.0, 100.0 * err);
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
+
+#[test]
+fn json_schema() {
+    let scene: Scene = serde_json::from_str(
+        &std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("data/measure/0001_cone_mask/scene.json"))
+            .unwrap(),
+    )
+    .unwrap();
+    let dir = tmp("schema");
+    write_scene(&dir, &scene, 1, true);
+    let out = run(&["measure", dir.to_str().unwrap(), "--json"]);
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["frames_used"].as_u64() == Some(1));
+    assert!(v["ground"].is_object() && v["ground"]["mode"] == "fitted");
+    let h = &v["heaps"][0];
+    for key in ["volume_m3", "sigma_m3", "footprint_m2", "max_height_m", "infilled_fraction"] {
+        assert!(h[key].is_number(), "{key}");
+    }
+    assert!(h["id"].as_u64() == Some(1));
+    assert!(h["label"].is_string());
+    assert_eq!(h["centroid_px"].as_array().map(Vec::len), Some(2));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Runs `measure` on a dataset broken by `breakit`, expecting exit code 2 and `message` on stderr.
+fn bad(name: &str, breakit: impl Fn(&Path), message: &str) {
+    let scene: Scene = serde_json::from_str(
+        &std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("data/measure/0001_cone_mask/scene.json"))
+            .unwrap(),
+    )
+    .unwrap();
+    let dir = tmp(name);
+    write_scene(&dir, &scene, 1, true);
+    breakit(&dir);
+    let out = run(&["measure", dir.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{name}: {err}");
+    assert!(err.contains(message), "{name}: expected {message:?} in {err:?}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{name}: one line: {err:?}");
+    assert!(!err.contains("panicked"), "{name}: {err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn missing_camera_json() {
+    bad("nocam", |d| std::fs::remove_file(d.join("camera.json")).unwrap(), "camera.json: missing");
+}
+
+#[test]
+fn depth_that_is_not_16_bit() {
+    bad(
+        "8bit",
+        |d| {
+            dataset::write_gray_png(&d.join("frames/000000.depth.png"), 640, 360, &vec![100; 640 * 360], false).unwrap()
+        },
+        "000000.depth.png: depth must be a 16-bit single-channel PNG, found 8-bit",
+    );
+}
+
+#[test]
+fn frame_size_differs_from_intrinsics() {
+    bad(
+        "framesize",
+        |d| dataset::write_gray_png(&d.join("frames/000000.depth.png"), 100, 50, &vec![900; 5000], true).unwrap(),
+        "000000.depth.png: 100x50 pixels but camera.json says 640x360",
+    );
+}
+
+#[test]
+fn mask_size_differs_from_frame() {
+    bad(
+        "masksize",
+        |d| dataset::write_gray_png(&d.join("frames/000000.mask.png"), 10, 10, &[1; 100], false).unwrap(),
+        "000000.mask.png: 10x10 pixels but the depth frame is 640x360",
+    );
+}
+
+#[test]
+fn all_empty_depth() {
+    bad(
+        "empty",
+        |d| dataset::write_gray_png(&d.join("frames/000000.depth.png"), 640, 360, &vec![0; 640 * 360], true).unwrap(),
+        "000000.depth.png: no pixel has depth (all zero)",
+    );
+}
+
+#[test]
+fn impossible_intrinsics() {
+    bad(
+        "intrinsics",
+        |d| {
+            let p = d.join("camera.json");
+            let mut c: CameraJson = serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+            c.intrinsic_matrix[0] = 0.0;
+            std::fs::write(&p, serde_json::to_string(&c).unwrap()).unwrap();
+        },
+        "camera.json: impossible intrinsics (BadFocal)",
+    );
+}
+
+fn crc32(bytes: &[u8]) -> u32 {
+    let mut c = 0xFFFF_FFFFu32;
+    for &b in bytes {
+        c ^= u32::from(b);
+        for _ in 0..8 {
+            c = if c & 1 != 0 { 0xEDB8_8320 ^ (c >> 1) } else { c >> 1 };
+        }
+    }
+    !c
+}
+
+#[test]
+fn png_claiming_huge_dimensions() {
+    bad(
+        "huge",
+        |d| {
+            // A valid signature and IHDR that claims 100000 x 100000 16-bit pixels, and no data.
+            let mut ihdr = b"IHDR".to_vec();
+            ihdr.extend(100_000u32.to_be_bytes());
+            ihdr.extend(100_000u32.to_be_bytes());
+            ihdr.extend([16, 0, 0, 0, 0]);
+            let mut png = vec![0x89, b'P', b'N', b'G', b'\r', b'\n', 0x1a, b'\n'];
+            png.extend(13u32.to_be_bytes());
+            png.extend(&ihdr);
+            png.extend(crc32(&ihdr).to_be_bytes());
+            png.extend(0u32.to_be_bytes());
+            png.extend(b"IEND");
+            png.extend(crc32(b"IEND").to_be_bytes());
+            std::fs::write(d.join("frames/000000.depth.png"), png).unwrap();
+        },
+        "000000.depth.png: PNG claims 100000x100000 pixels; at most 16384 per side is accepted",
+    );
+}
+
+#[test]
+fn unknown_material_and_bad_angle() {
+    let out = run(&["measure", "/nonexistent", "--material", "cheese"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--material: unknown material \"cheese\""));
+    let out = run(&["measure", "/nonexistent", "--repose-deg", "95"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--repose-deg: 95 is not an angle"));
+    let out = run(&["measure", "/nonexistent"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent: not a dataset folder"));
+}
+
+#[test]
+fn synth_then_measure_round_trip_and_report() {
+    let dir = tmp("synth");
+    let out = run(&["synth", dir.to_str().unwrap(), "--preset", "two-heaps", "--seed", "3"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
+    // Without the masks the geometric segmenter must find both heaps.
+    for f in 0..3 {
+        std::fs::remove_file(dir.join(format!("frames/{f:06}.mask.png"))).unwrap();
+    }
+    let pic = dir.join("report.png");
+    let out = run(&["measure", dir.to_str().unwrap(), "--json", "--report", pic.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["segmentation"], "geometric");
+    let heaps = v["heaps"].as_array().unwrap();
+    assert_eq!(heaps.len(), 2, "{v}");
+    for (h, t) in heaps.iter().zip(truth["heaps"].as_array().unwrap()) {
+        let err =
+            (h["volume_m3"].as_f64().unwrap() - t["volume_m3"].as_f64().unwrap()) / t["volume_m3"].as_f64().unwrap();
+        assert!(err.abs() < 0.01, "heap {}: {:.3} %", h["id"], 100.0 * err);
+    }
+    let png = std::fs::read(&pic).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    let out = run(&["synth", dir.to_str().unwrap(), "--preset", "nope"]);
+    assert_eq!(out.status.code(), Some(2));
+    let _ = std::fs::remove_dir_all(&dir);
+}
