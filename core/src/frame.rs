@@ -293,49 +293,37 @@ impl<'a> Observation<'a> {
         self.camera.height()
     }
 
-    /// Calls `f(u, depth, id)` for columns `u0..u1` of row `v` (clipped to the image), matching the
-    /// depth and mask sample types once per row rather than once per pixel.
+    /// Copies columns `u0..u0 + depth.len()` of row `v` into `depth` (metres; 0 = no data) and `ids`
+    /// (clipped to the image; returns how many were filled). A plain copy loop the compiler vectorises.
     #[inline]
-    pub(crate) fn for_row(&self, v: u32, u0: u32, u1: u32, mut f: impl FnMut(u32, Option<f32>, u16)) {
+    pub(crate) fn row_chunk(&self, v: u32, u0: u32, depth: &mut [f32], ids: &mut [u16]) -> usize {
         let w = self.width();
-        let (u1, u0) = (u1.min(w), u0.min(u1.min(w)));
-        if v >= self.height() {
-            return;
+        if v >= self.height() || u0 >= w {
+            return 0;
         }
-        let start = v as usize * w as usize;
-        let (a, b) = (start + u0 as usize, start + u1 as usize);
+        let n = depth.len().min(ids.len()).min((w - u0) as usize);
+        let a = v as usize * w as usize + u0 as usize;
         let (lo, hi) = (self.depth.min_m, self.depth.max_m);
-        let keep = |z: f32| if z >= lo && z <= hi { Some(z) } else { None };
-        macro_rules! rows {
-            ($depth:expr, $conv:expr) => {{
-                let depth = $depth.get(a..b).unwrap_or(&[]);
-                match self.mask.data {
-                    MaskData::U8(m) => {
-                        let m = m.get(a..b).unwrap_or(&[]);
-                        for ((u, &d), &id) in (u0..).zip(depth).zip(m) {
-                            f(u, $conv(d), u16::from(id));
-                        }
-                    }
-                    MaskData::U16(m) => {
-                        let m = m.get(a..b).unwrap_or(&[]);
-                        for ((u, &d), &id) in (u0..).zip(depth).zip(m) {
-                            f(u, $conv(d), id);
-                        }
-                    }
-                    MaskData::Empty => {
-                        for (u, &d) in (u0..).zip(depth) {
-                            f(u, $conv(d), 0);
-                        }
-                    }
-                }
-            }};
-        }
+        let keep = |z: f32| if z >= lo && z <= hi { z } else { 0.0 };
         match self.depth.data {
             DepthData::U16 { data, m_per_unit } => {
-                rows!(data, |raw: u16| if raw == 0 { None } else { keep(f32::from(raw) * m_per_unit) })
+                for (o, &raw) in depth.iter_mut().zip(data.get(a..a + n).unwrap_or(&[])) {
+                    // raw 0 maps to 0.0, which `keep` rejects (lo > 0).
+                    *o = keep(f32::from(raw) * m_per_unit);
+                }
             }
-            DepthData::F32 { data } => rows!(data, |z: f32| keep(z)),
+            DepthData::F32 { data } => {
+                for (o, &z) in depth.iter_mut().zip(data.get(a..a + n).unwrap_or(&[])) {
+                    *o = keep(z);
+                }
+            }
         }
+        match self.mask.data {
+            MaskData::U8(m) => ids.iter_mut().zip(m.get(a..a + n).unwrap_or(&[])).for_each(|(o, &x)| *o = u16::from(x)),
+            MaskData::U16(m) => ids.iter_mut().zip(m.get(a..a + n).unwrap_or(&[])).for_each(|(o, &x)| *o = x),
+            MaskData::Empty => ids.iter_mut().take(n).for_each(|o| *o = 0),
+        }
+        n
     }
 }
 

@@ -197,11 +197,12 @@ impl GridPlan {
         // Only the extent and the mean depth are needed here: every fourth row and column is plenty
         // (the margin is many times the three pixels this can miss).
         for v in (bbox.v0..bbox.v1).step_by(4) {
-            obs.for_row(v, bbox.u0, bbox.u1, |u, depth, pid| {
-                if pid != id || u % 4 != 0 {
-                    return;
+            for u in (bbox.u0..bbox.u1).step_by(4) {
+                let i = (v as usize).saturating_mul(obs.width() as usize).saturating_add(u as usize);
+                if obs.mask().id(i) != id {
+                    continue;
                 }
-                let p = match depth {
+                let p = match obs.depth().depth_m(i) {
                     Some(z) => {
                         zsum += f64::from(z);
                         zn = zn.saturating_add(1);
@@ -210,7 +211,7 @@ impl GridPlan {
                     }
                     None => match plane.intersect(k, u as f32, v as f32) {
                         Some(p) => p,
-                        None => return,
+                        None => continue,
                     },
                 };
                 let (a, b, _) = to_ground(&plane, &axes, p);
@@ -218,7 +219,7 @@ impl GridPlan {
                 amax = amax.max(a);
                 bmin = bmin.min(b);
                 bmax = bmax.max(b);
-            });
+            }
         }
         if !(amax >= amin) || !(bmax >= bmin) {
             return Err(PlanError::NoHeapPixels);
@@ -368,6 +369,15 @@ impl<'c> HeapGrid<'c> {
         // Dot products with the ray are affine in u along a row: x_n = (u - cx) / fx.
         let dot_row = |e: [f32; 3], yn: f32| (e[0] * ifx, e[1] * yn + e[2] - e[0] * k.cx() * ifx);
         let cells = &mut *self.cells;
+        // Per row, 64-pixel chunks in two phases: first the arithmetic for every pixel, straight-line
+        // and branch-free so the compiler vectorises it (the same IEEE operations per element, so the
+        // same bits as scalar code); then the branchy part, cell updates, one pixel at a time.
+        const CHUNK: usize = 64;
+        const LIM: f32 = 1.0e9;
+        let mut depth = [0.0f32; CHUNK];
+        let mut ids = [0u16; CHUNK];
+        let (mut ia, mut ib, mut hq, mut wq) = ([0i32; CHUNK], [0i32; CHUNK], [0i32; CHUNK], [0i32; CHUNK]);
+        let mut moment = [0.0f32; CHUNK];
         for v in window.v0..window.v1 {
             let yn = (v as f32 - k.cy()) * ify;
             let (n_s, n_c) = dot_row(n, yn);
@@ -375,70 +385,94 @@ impl<'c> HeapGrid<'c> {
             let (b_s, b_c) = dot_row(e2, yn);
             // Summed per row in f32 (deterministic order), then into the f64 total.
             let mut row_moment = 0.0f32;
-            obs.for_row(
-                v,
-                window.u0,
-                window.u1,
-                #[inline(always)]
-                |u, depth, pid| {
-                    let uf = u as f32;
+            let mut u0 = window.u0;
+            while u0 < window.u1 {
+                let want = (window.u1.saturating_sub(u0) as usize).min(CHUNK);
+                let got = obs.row_chunk(v, u0, depth.get_mut(..want).unwrap_or(&mut []), &mut ids);
+                if got == 0 {
+                    break;
+                }
+                // Visible to the compiler: every index below is < CHUNK, so no bounds checks remain.
+                let got = got.min(CHUNK);
+                let lanes = depth
+                    .iter()
+                    .zip(ia.iter_mut().zip(ib.iter_mut()))
+                    .zip(hq.iter_mut().zip(wq.iter_mut()))
+                    .zip(moment.iter_mut());
+                for (j, (((&z0, (ia, ib)), (hq, wq)), mo)) in lanes.enumerate().take(got) {
+                    let uf = (u0 as usize).wrapping_add(j) as f32;
                     let nr = n_s * uf + n_c;
-                    let (z, hole) = match depth {
-                        // z / (1 + s^2 z^2) to first order; the rest is ~ (s z)^4, below 1e-8 here.
-                        Some(z) => (z * (1.0 - var_inv * z * z), false),
-                        None if pid == id && nr > 1e-6 => (d / nr, true),
-                        None => return,
-                    };
-                    const LIM: f32 = 1.0e9;
-                    let ia = math::floor_i32_small((z * (a_s * uf + a_c) - ox).clamp(-LIM, LIM));
-                    let ib = math::floor_i32_small((z * (b_s * uf + b_c) - oy).clamp(-LIM, LIM));
-                    // Negative indices become huge as u32: one compare per axis.
-                    if ia as u32 >= nx as u32 || ib as u32 >= ny as u32 {
-                        return;
-                    }
-                    // ia < nx, ib < ny and nx * ny fits the slice: the product cannot overflow.
-                    let ci = (ib as usize).wrapping_mul(nx as usize).wrapping_add(ia as usize);
-                    if (pid != 0 && pid != id) || hole {
-                        if let Some(cell) = cells.get_mut(ci) {
-                            cell.set(if hole { F_HOLE } else { F_FOREIGN });
+                    // z / (1 + s^2 z^2) to first order; the rest is ~ (s z)^4, below 1e-8 here.
+                    let z = z0 * (1.0 - var_inv * z0 * z0);
+                    *ia = math::floor_i32_small((z * (a_s * uf + a_c) - ox).clamp(-LIM, LIM));
+                    *ib = math::floor_i32_small((z * (b_s * uf + b_c) - oy).clamp(-LIM, LIM));
+                    *hq = math::floor_i32_small(((d - z * nr) * 1.0e6).clamp(-LIM, LIM) + 0.5);
+                    // The mean is weighted by the pixel's horizontal footprint, z^2 / (n . r): a noisy
+                    // depth slides its point along the ray, and high readings bunch up while low ones
+                    // spread out, so an unweighted mean would read 2 sigma_z^2 / z too high in every
+                    // cell. The weight undoes that density change. Within one cell n . r is constant to
+                    // first order and cancels from the weighted mean, so z^2 alone is used, quantised to
+                    // 1/1024 of its value at the plane's distance, and summed in `aux` until finish.
+                    *wq = math::floor_i32_small((z * z * footprint_scale).clamp(1.0, 1.0e6));
+                    let m = z * z * nr;
+                    *mo = m * m;
+                }
+                for j in 0..got {
+                    let (Some(&z0), Some(&pid)) = (depth.get(j), ids.get(j)) else { break };
+                    let (mut cx, mut cy) = (ia.get(j).copied().unwrap_or(-1), ib.get(j).copied().unwrap_or(-1));
+                    let hole = !(z0 > 0.0);
+                    if hole {
+                        // A heap pixel without depth: where its ray meets the ground marks a hole.
+                        if pid != id {
+                            continue;
                         }
+                        let uf = (u0 as usize).wrapping_add(j) as f32;
+                        let nr = n_s * uf + n_c;
+                        if !(nr > 1e-6) {
+                            continue;
+                        }
+                        let z = d / nr;
+                        cx = math::floor_i32_small((z * (a_s * uf + a_c) - ox).clamp(-LIM, LIM));
+                        cy = math::floor_i32_small((z * (b_s * uf + b_c) - oy).clamp(-LIM, LIM));
+                    }
+                    // Negative indices become huge as u32: one compare per axis.
+                    if cx as u32 >= nx as u32 || cy as u32 >= ny as u32 {
+                        continue;
+                    }
+                    // cx < nx, cy < ny and nx * ny fits the slice: the product cannot overflow.
+                    let ci = (cy as usize).wrapping_mul(nx as usize).wrapping_add(cx as usize);
+                    let Some(cell) = cells.get_mut(ci) else { continue };
+                    if hole || (pid != 0 && pid != id) {
+                        cell.set(if hole { F_HOLE } else { F_FOREIGN });
                         sums.hole_px = sums.hole_px.saturating_add(u64::from(hole));
-                        return;
+                        continue;
                     }
-                    let h_um = i64::from(math::floor_i32_small(((d - z * nr) * 1.0e6).clamp(-1.0e9, 1.0e9) + 0.5));
-                    if pid == id {
-                        landed = landed.saturating_add(1);
-                        let m = z * z * nr;
-                        row_moment += m * m;
-                    }
-                    let Some(cell) = cells.get_mut(ci) else { return };
+                    let h_um = i64::from(hq.get(j).copied().unwrap_or(0));
+                    let w = wq.get(j).copied().unwrap_or(1);
                     let first = cell.samples() == 0;
+                    // A cell that cannot take another sample (its count or, in mean mode, its i32 weight
+                    // sum is full) keeps the mean of the samples it has. With the weight sum bounded by
+                    // 2^31 and |h| <= 2^30, the i64 height sum cannot overflow: a plain add is exact.
+                    let aux = if AGG == MEAN { cell.aux.checked_add(w) } else { Some(cell.aux) };
+                    let Some(aux) = aux else { continue };
                     if !cell.count_samples(1) {
-                        return;
+                        continue;
                     }
                     if pid == id {
                         cell.set(F_HEAP);
+                        landed = landed.saturating_add(1);
+                        row_moment += moment.get(j).copied().unwrap_or(0.0);
                     }
+                    cell.aux = aux;
                     cell.acc_um = match AGG {
-                        MEAN => {
-                            // The mean is weighted by the pixel's horizontal footprint, z^2 / (n . r): a
-                            // noisy depth slides its point along the ray, and high readings bunch up
-                            // while low ones spread out, so an unweighted mean would read 2 sigma_z^2 / z
-                            // too high in every cell. The weight undoes that density change. Within one
-                            // cell n . r is constant to first order and cancels from the weighted mean,
-                            // so z^2 alone is used, quantised to 1/1024 of its value at the plane's
-                            // distance, and summed in `aux` until finish.
-                            let w = math::floor_i32_small((z * z * footprint_scale).clamp(1.0, 1.0e6));
-                            cell.aux = cell.aux.saturating_add(w);
-                            // |h| <= 1e9 < 2^30 and w <= 1e6 < 2^20: the product is exact in i64.
-                            cell.acc_um.saturating_add(h_um.wrapping_mul(i64::from(w)))
-                        }
+                        MEAN => cell.acc_um.wrapping_add(h_um.wrapping_mul(i64::from(w))),
                         MIN if !first => cell.acc_um.min(h_um),
                         MAX if !first => cell.acc_um.max(h_um),
                         _ => h_um,
                     };
-                },
-            );
+                }
+                u0 = u0.saturating_add(got as u32);
+            }
             sums.noise_moment += f64::from(row_moment);
         }
         sums.heap_px = sums.heap_px.saturating_add(u64::from(landed));

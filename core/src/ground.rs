@@ -144,7 +144,7 @@ pub enum GroundSpec {
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct FitConfig {
-    /// RANSAC hypotheses.
+    /// RANSAC hypotheses (32 leave a 1e-8 chance of missing the plane when 3 in 4 pixels are ground).
     pub iterations: u16,
     /// Smallest inlier threshold, metres (ground roughness); the noise model may raise it.
     pub min_inlier_m: f32,
@@ -158,7 +158,7 @@ pub struct FitConfig {
 
 impl Default for FitConfig {
     fn default() -> Self {
-        Self { iterations: 64, min_inlier_m: 0.006, min_points: 200, window_grow: 0.6, max_points: 25_000 }
+        Self { iterations: 32, min_inlier_m: 0.006, min_points: 200, window_grow: 0.6, max_points: 12_000 }
     }
 }
 
