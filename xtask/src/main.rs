@@ -1,6 +1,6 @@
 //! `cargo xtask`: project automation in Rust instead of scattered shell scripts.
 //!
-//! ci      fmt check, clippy (warnings denied), the test suite, cross build, qemu, fuzz smoke
+//! ci      fmt check, clippy (warnings denied), the test suite, cross build, qemu, accuracy, fuzz smoke
 //! cross   build talus-core for thumbv7em-none-eabihf (no std, no alloc) and print its code size
 //! qemu    run the known-answer vector on an emulated Cortex-M4 and compare it with the host, bit for bit
 //! bench   time the core (and the whole path) on a 1280x720 frame
@@ -74,6 +74,11 @@ fn ci(args: &[String]) -> Result<()> {
     step("test", cargo().args(["test", "--workspace"]))?;
     cross()?;
     qemu()?;
+    // Deterministic (seeded scenes): a regression guard on the accuracy targets, not a timing.
+    step(
+        "accuracy",
+        cargo().args(["run", "--release", "--quiet", "-p", "talus-companion", "--", "accuracy", "--seeds", "1"]),
+    )?;
     if !quick {
         fuzz(30)?;
     }
