@@ -288,3 +288,57 @@ fn synth_then_measure_round_trip_and_report() {
     assert_eq!(out.status.code(), Some(2));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// No ground in view: the tlog's rangefinder becomes the (declared) ground; without it, a clear error.
+#[test]
+fn telemetry_rangefinder_is_the_declared_fallback() {
+    use mavlink::dialects::common::*;
+    let scene: Scene = serde_json::from_str(
+        &std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("data/measure/0001_cone_mask/scene.json"))
+            .unwrap(),
+    )
+    .unwrap();
+    let dir = tmp("tlog");
+    write_scene(&dir, &scene, 1, true);
+    // Mark every pixel as the heap: no ground pixels are left to fit.
+    let k = scene.camera;
+    dataset::write_gray_png(
+        &dir.join("frames/000000.mask.png"),
+        k.width,
+        k.height,
+        &vec![1; (k.width * k.height) as usize],
+        false,
+    )
+    .unwrap();
+    let out = run(&["measure", dir.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("the ground is not visible around a heap; give --camera-height"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    let range = DISTANCE_SENSOR_DATA {
+        min_distance: 20,
+        max_distance: 1200,
+        current_distance: 100,
+        orientation: MavSensorOrientation::MAV_SENSOR_ROTATION_PITCH_270,
+        ..Default::default()
+    };
+    let att = ATTITUDE_DATA::default();
+    let mut log = talus_companion::telemetry::encode(&[
+        (1, MavMessage::DISTANCE_SENSOR(range.clone())),
+        (2, MavMessage::ATTITUDE(att)),
+        (3, MavMessage::DISTANCE_SENSOR(range)),
+    ]);
+    log.extend([0u8, 1, 2, 3, 0xFD, 9, 9]); // a torn last record: skipped, not fatal
+    std::fs::write(dir.join("telemetry.tlog"), log).unwrap();
+    let out = run(&["measure", dir.to_str().unwrap(), "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["telemetry"]["decoded"], 3);
+    assert_eq!(v["heaps"][0]["ground"]["mode"], "camera-height");
+    let err = (v["heaps"][0]["volume_m3"].as_f64().unwrap() - scene.truth()[0].1) / scene.truth()[0].1;
+    assert!(err.abs() < 0.01, "{:.3} % {v}", 100.0 * err);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -67,7 +67,8 @@ pub struct Dataset {
     pub camera: CameraJson,
     pub intrinsics: Intrinsics,
     pub frames: Vec<Frame>,
-    pub has_telemetry: bool,
+    /// `telemetry.tlog`, when the dataset has one.
+    pub telemetry: Option<crate::telemetry::Telemetry>,
 }
 
 /// A decoded PNG: size, bit depth, channels, samples (8-bit widened to u16).
@@ -93,10 +94,10 @@ fn claimed_size(path: &Path) -> Result<Option<(u32, u32)>> {
 }
 
 fn read_png(path: &Path) -> Result<Png> {
-    if let Some((w, h)) = claimed_size(path)? {
-        if w == 0 || h == 0 || w > MAX_SIDE_PX || h > MAX_SIDE_PX {
-            return Err(bad(path, format!("PNG claims {w}x{h} pixels; at most {MAX_SIDE_PX} per side is accepted")));
-        }
+    if let Some((w, h)) = claimed_size(path)?
+        && (w == 0 || h == 0 || w > MAX_SIDE_PX || h > MAX_SIDE_PX)
+    {
+        return Err(bad(path, format!("PNG claims {w}x{h} pixels; at most {MAX_SIDE_PX} per side is accepted")));
     }
     let file = fs::File::open(path).map_err(|e| bad(path, format!("cannot open: {e}")))?;
     let mut decoder = png::Decoder::new(std::io::BufReader::new(file));
@@ -141,10 +142,10 @@ fn frame_paths(dir: &Path) -> Result<Vec<(u32, PathBuf)>> {
     for e in entries {
         let e = e.with_context(|| format!("listing {}", dir.display()))?;
         let name = e.file_name().to_string_lossy().into_owned();
-        if let Some(stem) = name.strip_suffix(".depth.png") {
-            if let Ok(n) = stem.parse::<u32>() {
-                out.push((n, e.path()));
-            }
+        if let Some(stem) = name.strip_suffix(".depth.png")
+            && let Ok(n) = stem.parse::<u32>()
+        {
+            out.push((n, e.path()));
         }
     }
     out.sort();
@@ -242,13 +243,9 @@ impl Dataset {
             };
             frames.push(Frame { index, depth: png.data, mask, rgb });
         }
-        Ok(Self {
-            root: root.to_path_buf(),
-            camera,
-            intrinsics,
-            frames,
-            has_telemetry: root.join("telemetry.tlog").exists(),
-        })
+        let tlog = root.join("telemetry.tlog");
+        let telemetry = if tlog.exists() { Some(crate::telemetry::read(&tlog)?) } else { None };
+        Ok(Self { root: root.to_path_buf(), camera, intrinsics, frames, telemetry })
     }
 }
 

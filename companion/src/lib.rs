@@ -10,3 +10,4 @@ pub mod scene;
 pub mod seed;
 pub mod segment;
 pub mod synth;
+pub mod telemetry;

@@ -117,7 +117,20 @@ pub struct Report {
     /// "mask" (the dataset's masks) or "geometric" (the segmenter).
     pub segmentation: &'static str,
     pub ground: Option<GroundJson>,
+    /// What `telemetry.tlog` gave, when the dataset has one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub telemetry: Option<TelemetryJson>,
     pub heaps: Vec<HeapJson>,
+}
+
+/// The tlog summary in the report.
+#[derive(Debug, Clone, Serialize)]
+pub struct TelemetryJson {
+    pub decoded: usize,
+    pub skipped: usize,
+    pub range_m: Option<f32>,
+    pub roll_deg: f32,
+    pub pitch_deg: f32,
 }
 
 fn heap_json(m: &HeapMeasurement, label: &str) -> HeapJson {
@@ -151,15 +164,22 @@ pub fn measure(
     mut progress: impl FnMut(usize, usize),
 ) -> Result<(Report, Vec<HeapMeasurement>, Vec<u16>)> {
     let (mut cfg, label) = opts.config()?;
-    if let Some(b) = ds.camera.stereo_baseline_m {
-        if opts.baseline_m.is_none() {
-            cfg.noise.baseline_m = b as f32;
-        }
+    if let Some(b) = ds.camera.stereo_baseline_m
+        && opts.baseline_m.is_none()
+    {
+        cfg.noise.baseline_m = b as f32;
     }
-    if let Some(s) = ds.camera.sigma_disparity_px {
-        if opts.sigma_disparity_px.is_none() {
-            cfg.noise.sigma_disparity_px = s as f32;
-        }
+    if let Some(s) = ds.camera.sigma_disparity_px
+        && opts.sigma_disparity_px.is_none()
+    {
+        cfg.noise.sigma_disparity_px = s as f32;
+    }
+    // A rangefinder in the telemetry is the fallback when no height was given (declared, never silent:
+    // the heap's ground mode then reads "camera-height").
+    if opts.camera_height_m.is_none()
+        && let Some(plane) = ds.telemetry.as_ref().and_then(|t| t.ground_plane())
+    {
+        cfg.ground = GroundSpec::FitElse { plane, sigma_m: (0.01 * plane.distance_m()).max(0.01) };
     }
     let k = ds.intrinsics;
     let scale = ds.camera.depth_scale as f32;
@@ -194,7 +214,17 @@ pub fn measure(
     let measured = if mask.iter().all(|&m| m == 0) {
         Vec::new()
     } else {
-        pipeline::measure_frames_with_progress(k, &refs, &cfg, |i| progress(i, n))?
+        pipeline::measure_frames_with_progress(k, &refs, &cfg, |i| progress(i, n)).map_err(|e| {
+            if format!("{e:#}").contains("TooFewGroundPixels") {
+                InputError(format!(
+                    "{}: the ground is not visible around a heap; give --camera-height M or a telemetry.tlog with a downward rangefinder",
+                    ds.root.display()
+                ))
+                .into()
+            } else {
+                e
+            }
+        })?
     };
     let heaps: Vec<HeapJson> = measured.iter().map(|m| heap_json(m, &label)).collect();
     let report = Report {
@@ -202,6 +232,13 @@ pub fn measure(
         frames_used: n,
         segmentation,
         ground: heaps.first().map(|h| h.ground.clone()),
+        telemetry: ds.telemetry.as_ref().map(|t| TelemetryJson {
+            decoded: t.decoded,
+            skipped: t.skipped,
+            range_m: t.range_m,
+            roll_deg: t.roll_deg,
+            pitch_deg: t.pitch_deg,
+        }),
         heaps,
     };
     Ok((report, measured, mask))

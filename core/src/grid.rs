@@ -121,6 +121,13 @@ impl Cell {
     pub(crate) fn set(&mut self, flag: u8) {
         self.meta |= u32::from(flag) << COUNT_BITS;
     }
+    /// Forgets the cell's samples (its flags stay): it becomes unseen.
+    pub(crate) fn clear_samples(&mut self) {
+        self.meta &= !COUNT_MASK;
+        self.acc_um = 0;
+        self.aux = 0;
+    }
+
     /// Counts `n` more samples; false (and nothing counted) when they do not fit.
     #[inline]
     pub(crate) fn count_samples(&mut self, n: u32) -> bool {

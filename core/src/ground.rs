@@ -375,10 +375,10 @@ pub fn fit_window(
         let model = InvModel { a: x.x, b: x.y, c: x.z };
         let mut score = 0u32;
         lattice(win, coarse, |u, v| {
-            if let Some(iz) = ground_inv(u, v) {
-                if (iz - model.predict(f64::from(u) - u0, f64::from(v) - v0)).abs() < thr_inv {
-                    score += 1;
-                }
+            if let Some(iz) = ground_inv(u, v)
+                && (iz - model.predict(f64::from(u) - u0, f64::from(v) - v0)).abs() < thr_inv
+            {
+                score += 1;
             }
         });
         if best.is_none_or(|(_, s)| score > s) {

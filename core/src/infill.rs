@@ -242,15 +242,15 @@ pub(crate) fn fill_gaps(cells: &mut [Cell], nx: u32, ny: u32, area: Rect) -> u32
                     }
                 }
             }
-            if n >= 6 {
-                if let Some(c) = cells.get_mut(i) {
-                    c.acc_um = div_round(sum, n);
-                    c.set(F_GAP);
-                    if region {
-                        c.set(F_REGION);
-                    }
-                    filled = filled.saturating_add(1);
+            if n >= 6
+                && let Some(c) = cells.get_mut(i)
+            {
+                c.acc_um = div_round(sum, n);
+                c.set(F_GAP);
+                if region {
+                    c.set(F_REGION);
                 }
+                filled = filled.saturating_add(1);
             }
         }
     }

@@ -177,6 +177,11 @@ impl HeapGrid<'_> {
             }
         }
         let area = if own.x1 == 0 { own } else { own.grown(plan.toe_cells().saturating_mul(5) / 4 + 3, nx, ny) };
+        // Cells outside the first frame's view hold only points that noise pushed outward across the
+        // image edge, which are the far (low) readings: treat them as unseen, as they are.
+        if let Some((g, k)) = self.reference {
+            drop_out_of_view(cells, &plan, area, &g.plane, &k);
+        }
         // 2-3. Region (own cells + toe ring), then single-cell gaps.
         infill::grow_region(cells, nx, area, plan.toe_cells());
         let gaps = infill::fill_gaps(cells, nx, ny, area);
@@ -289,6 +294,60 @@ impl HeapGrid<'_> {
             hole_pixels: sums.hole_px,
             height_sum_um: sum,
             cell_um: plan.cell_um,
+        }
+    }
+}
+
+/// The image's footprint on `plane` as four edge lines in grid-cell coordinates (inside: >= 0), or
+/// `None` when a corner ray misses the plane (horizon in view: no bound is applied).
+fn view_edges(plan: &GridPlan, plane: &Plane, k: &crate::camera::Intrinsics) -> Option<[[f32; 3]; 4]> {
+    let (w, h) = (k.width() as f32 - 0.5, k.height() as f32 - 0.5);
+    let (e1, e2) = plane.axes();
+    let cell = plan.cell_m() as f32;
+    let mut c = [[0.0f32; 2]; 4];
+    for (slot, (u, v)) in c.iter_mut().zip([(-0.5, -0.5), (w, -0.5), (w, h), (-0.5, h)]) {
+        let p = plane.intersect(k, u, v)?;
+        let a = e1[0] * p[0] + e1[1] * p[1] + e1[2] * p[2];
+        let b = e2[0] * p[0] + e2[1] * p[1] + e2[2] * p[2];
+        *slot = [(a - plan.origin_m[0]) / cell, (b - plan.origin_m[1]) / cell];
+    }
+    // Orientation from the signed area, so "inside" is >= 0 whatever the winding.
+    let mut area2 = 0.0f32;
+    for i in 0..4 {
+        let (p, q) = (c.get(i).copied().unwrap_or_default(), c.get((i + 1) % 4).copied().unwrap_or_default());
+        area2 += p[0] * q[1] - q[0] * p[1];
+    }
+    let sign = if area2 >= 0.0 { 1.0 } else { -1.0 };
+    let mut edges = [[0.0f32; 3]; 4];
+    for (i, e) in edges.iter_mut().enumerate() {
+        let (p, q) = (c.get(i).copied().unwrap_or_default(), c.get((i + 1) % 4).copied().unwrap_or_default());
+        let (nx, ny) = (-(q[1] - p[1]) * sign, (q[0] - p[0]) * sign);
+        *e = [nx, ny, -(nx * p[0] + ny * p[1])];
+    }
+    Some(edges)
+}
+
+/// Clears the samples of cells in `area` whose centre lies outside the view (skipped when the whole
+/// area is inside, the usual case).
+fn drop_out_of_view(
+    cells: &mut [Cell],
+    plan: &GridPlan,
+    area: infill::Rect,
+    plane: &Plane,
+    k: &crate::camera::Intrinsics,
+) {
+    let Some(edges) = view_edges(plan, plane, k) else { return };
+    let inside = |x: f32, y: f32| edges.iter().all(|e| e[0] * x + e[1] * y + e[2] >= 0.0);
+    let (x0, y0, x1, y1) = (area.x0 as f32, area.y0 as f32, area.x1 as f32, area.y1 as f32);
+    if area.x1 == 0 || [(x0, y0), (x1, y0), (x1, y1), (x0, y1)].iter().all(|&(x, y)| inside(x, y)) {
+        return;
+    }
+    for (y, rows) in (area.y0..).zip(area.rows(plan.nx)) {
+        let Some(row) = cells.get_mut(rows) else { continue };
+        for (x, c) in (area.x0..).zip(row.iter_mut()) {
+            if c.samples() > 0 && !inside(x as f32 + 0.5, y as f32 + 0.5) {
+                c.clear_samples();
+            }
         }
     }
 }

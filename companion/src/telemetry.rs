@@ -1,0 +1,120 @@
+//! `telemetry.tlog` beside a dataset: MAVLink records (8-byte big-endian microsecond timestamp, then one
+//! raw frame) from which the hover's rangefinder height and attitude are taken, for the declared
+//! camera-height fallback when no ground is visible.
+
+use crate::dataset::InputError;
+use anyhow::Result;
+use mavlink::dialects::common::{MavMessage, MavSensorOrientation};
+use std::path::Path;
+
+/// What the log says about the hover.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Telemetry {
+    /// Median downward rangefinder reading, m.
+    pub range_m: Option<f32>,
+    /// Mean roll and pitch, degrees.
+    pub roll_deg: f32,
+    pub pitch_deg: f32,
+    /// Frames decoded, and frames skipped (unknown message, bad checksum, truncated).
+    pub decoded: usize,
+    pub skipped: usize,
+}
+
+/// Length of the MAVLink frame starting at `b[0]` (v1 0xFE or v2 0xFD), if the header is complete.
+fn frame_len(b: &[u8]) -> Option<usize> {
+    match *b.first()? {
+        0xFD => {
+            let len = usize::from(*b.get(1)?);
+            let signed = b.get(2)? & 1 != 0;
+            Some(10 + len + 2 + if signed { 13 } else { 0 })
+        }
+        0xFE => Some(6 + usize::from(*b.get(1)?) + 2),
+        _ => None,
+    }
+}
+
+/// Decodes every record it can; a record that fails is skipped and counted, never fatal.
+pub fn parse(bytes: &[u8]) -> Telemetry {
+    let mut t = Telemetry::default();
+    let (mut ranges, mut roll, mut pitch, mut att_n) = (Vec::new(), 0.0f64, 0.0f64, 0u32);
+    let mut p = 0usize;
+    while p + 8 < bytes.len() {
+        let frame = &bytes[p + 8..];
+        let Some(n) = frame_len(frame).filter(|&n| n <= frame.len()) else {
+            // Not at a record: resynchronise on the next start byte.
+            t.skipped += 1;
+            match bytes[p + 1..].iter().position(|&c| c == 0xFD || c == 0xFE) {
+                Some(k) if p + 1 + k >= 8 => p = p + 1 + k - 8,
+                _ => break,
+            }
+            continue;
+        };
+        let mut reader = mavlink::MavlinkReader::new(&frame[..n]);
+        match reader.read_any_message::<MavMessage>() {
+            Ok((_, msg)) => {
+                t.decoded += 1;
+                match msg {
+                    MavMessage::DISTANCE_SENSOR(d)
+                        if d.orientation == MavSensorOrientation::MAV_SENSOR_ROTATION_PITCH_270
+                            && d.current_distance > 0
+                            && d.current_distance >= d.min_distance
+                            && d.current_distance <= d.max_distance =>
+                    {
+                        ranges.push(f32::from(d.current_distance) * 0.01);
+                    }
+                    MavMessage::ATTITUDE(a) => {
+                        roll += f64::from(a.roll);
+                        pitch += f64::from(a.pitch);
+                        att_n += 1;
+                    }
+                    _ => {}
+                }
+            }
+            Err(_) => t.skipped += 1,
+        }
+        p += 8 + n;
+    }
+    if !ranges.is_empty() {
+        ranges.sort_by(f32::total_cmp);
+        t.range_m = Some(ranges[ranges.len() / 2]);
+    }
+    if att_n > 0 {
+        t.roll_deg = (roll / f64::from(att_n)).to_degrees() as f32;
+        t.pitch_deg = (pitch / f64::from(att_n)).to_degrees() as f32;
+    }
+    t
+}
+
+/// Reads a tlog file.
+pub fn read(path: &Path) -> Result<Telemetry> {
+    let bytes = std::fs::read(path).map_err(|e| InputError(format!("{}: cannot read: {e}", path.display())))?;
+    Ok(parse(&bytes))
+}
+
+impl Telemetry {
+    /// The level-ground plane this telemetry implies for a camera looking straight down through the
+    /// body (image top towards the nose): height = range * cos(roll) * cos(pitch), and the camera's
+    /// down direction from the attitude.
+    pub fn ground_plane(&self) -> Option<talus_core::Plane> {
+        let r = self.range_m?;
+        let (roll, pitch) = (f64::from(self.roll_deg).to_radians(), f64::from(self.pitch_deg).to_radians());
+        let height = f64::from(r) * roll.cos() * pitch.cos();
+        // Gravity in camera axes (x = body right, y = body back, z = body down):
+        // (sin roll cos pitch, sin pitch, cos roll cos pitch); our plane takes (tan tilt_y, tan tilt_x, 1).
+        let tilt_y = roll.to_degrees();
+        let tilt_x = (pitch.tan() / roll.cos()).atan().to_degrees();
+        talus_core::Plane::from_camera_height(height as f32, tilt_x as f32, tilt_y as f32)
+    }
+}
+
+/// Writes records (test and recording helper): each frame with its timestamp.
+pub fn encode(records: &[(u64, MavMessage)]) -> Vec<u8> {
+    let mut out = Vec::new();
+    for (i, (t_us, msg)) in records.iter().enumerate() {
+        out.extend(t_us.to_be_bytes());
+        let header = mavlink::MavHeader { system_id: 1, component_id: 1, sequence: i as u8 };
+        // Writing into a Vec cannot fail.
+        let _ = mavlink::write_v2_msg(&mut out, header, msg);
+    }
+    out
+}
