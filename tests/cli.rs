@@ -17,10 +17,11 @@ pub fn talus() -> Command {
     static BIN: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
     let bin = BIN.get_or_init(|| {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let out = Command::new(cargo)
-            .args(["build", "--quiet", "-p", "talus-companion", "--bin", "talus", "--message-format", "json"])
-            .output()
-            .unwrap();
+        let mut args = vec!["build", "--quiet", "-p", "talus-companion", "--bin", "talus", "--message-format", "json"];
+        if cfg!(feature = "onnx") {
+            args.extend(["--features", "talus-companion/onnx"]);
+        }
+        let out = Command::new(cargo).args(&args).output().unwrap();
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         String::from_utf8_lossy(&out.stdout)
             .lines()
@@ -32,7 +33,7 @@ pub fn talus() -> Command {
     Command::new(bin)
 }
 
-fn tmp(name: &str) -> PathBuf {
+pub fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("talus-test-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(d.join("frames")).unwrap();
@@ -66,7 +67,7 @@ pub fn write_scene(dir: &Path, scene: &Scene, frames: u32, masks: bool) {
     }
 }
 
-fn run(args: &[&str]) -> Output {
+pub fn run(args: &[&str]) -> Output {
     talus().args(args).output().unwrap()
 }
 

@@ -3,7 +3,10 @@
 //! - `accuracy`: analytic shapes rendered by the scene renderer and measured end to end
 //! - `properties`: invariants (volume >= 0, monotone in the mask, holes, determinism)
 //! - `cli`: the `talus` binary: golden datasets, JSON schema, every bad input (exit 2), synth round trip
+//! - `onnx` (feature `onnx`): both model layouts through ONNX Runtime, and `talus measure --detector onnx:`
 
 mod accuracy;
 mod cli;
+#[cfg(feature = "onnx")]
+mod onnx;
 mod properties;

@@ -3,6 +3,7 @@
 #![allow(missing_docs)]
 
 pub mod dataset;
+pub mod detect;
 pub mod measure;
 pub mod pipeline;
 pub mod report;

@@ -46,6 +46,16 @@ enum Command {
         /// Write a picture: height colour map, heap outlines, ids and volumes.
         #[arg(long)]
         report: Option<PathBuf>,
+        /// Heap detector where the dataset has no masks: `geometric` or `onnx:<model.onnx>` (a sidecar
+        /// `<model>.json` gives classes -> materials and thresholds).
+        #[arg(long)]
+        detector: Option<String>,
+        /// ONNX execution provider: cpu, cuda or tensorrt (no silent fallback to the CPU).
+        #[arg(long)]
+        provider: Option<String>,
+        /// Measure only detections at least this confident (default: the sidecar's, else 0.9).
+        #[arg(long)]
+        min_score: Option<f32>,
     },
     /// Write a synthetic dataset with exact volumes (truth.json) from a preset scene.
     Synth {
@@ -117,6 +127,9 @@ fn run(cli: Cli) -> Result<()> {
             sigma_disparity,
             baseline_m,
             report: picture,
+            detector,
+            provider,
+            min_score,
         } => {
             let opts = measure::Options {
                 material,
@@ -125,6 +138,9 @@ fn run(cli: Cli) -> Result<()> {
                 grid_mm,
                 sigma_disparity_px: sigma_disparity,
                 baseline_m,
+                detector,
+                provider,
+                min_score,
             };
             opts.config()?;
             let ds = Dataset::open(&dataset)?;

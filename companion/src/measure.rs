@@ -2,10 +2,10 @@
 
 use crate::dataset::{Dataset, InputError};
 use crate::pipeline::{self, Depth, FrameRef};
-use crate::segment::{self, SegmentConfig};
+use crate::segment::SegmentConfig;
 use anyhow::Result;
 use serde::Serialize;
-use talus_core::{GroundSpec, HeapMeasurement, Material, MeasureConfig, Plane, Repose, StereoNoise};
+use talus_core::{GroundSpec, HeapMeasurement, Material, MeasureConfig, Plane, Repose};
 
 /// What the user asked for on the command line.
 #[derive(Debug, Clone, Default)]
@@ -16,6 +16,12 @@ pub struct Options {
     pub grid_mm: Option<f32>,
     pub sigma_disparity_px: Option<f32>,
     pub baseline_m: Option<f32>,
+    /// `geometric` (default) or `onnx:<model.onnx>`; dataset masks replace detection.
+    pub detector: Option<String>,
+    /// Execution provider for ONNX models: cpu, cuda, tensorrt.
+    pub provider: Option<String>,
+    /// Confidence gate for detections (default: the model sidecar's, else 0.9).
+    pub min_score: Option<f32>,
 }
 
 impl Options {
@@ -114,8 +120,8 @@ pub struct HeapJson {
 pub struct Report {
     pub dataset: String,
     pub frames_used: usize,
-    /// "mask" (the dataset's masks) or "geometric" (the segmenter).
-    pub segmentation: &'static str,
+    /// "mask" (the dataset's masks), "geometric" (the segmenter) or "onnx:<model>".
+    pub segmentation: String,
     pub ground: Option<GroundJson>,
     /// What `telemetry.tlog` gave, when the dataset has one.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -184,23 +190,9 @@ pub fn measure(
     let k = ds.intrinsics;
     let scale = ds.camera.depth_scale as f32;
     let first = &ds.frames[0];
-    let (mask, segmentation) = match &first.mask {
-        Some(m) => (m.clone(), "mask"),
-        None => {
-            let empty = vec![0u16; first.depth.len()];
-            let f = FrameRef { depth: Depth::U16 { data: &first.depth, units_per_m: scale }, mask: &empty };
-            let obs = pipeline::observation(k, &f)
-                .map_err(|e| InputError(format!("{}: frame {:06}: {e:#}", ds.root.display(), first.index)))?;
-            let noise: StereoNoise = cfg.noise;
-            let m = segment::segment(&obs, &noise, &SegmentConfig::default()).ok_or_else(|| {
-                InputError(format!(
-                    "{}: frame {:06}: no ground plane found to segment heaps against",
-                    ds.root.display(),
-                    first.index
-                ))
-            })?;
-            (m, "geometric")
-        }
+    let (mask, segmentation, labels) = match &first.mask {
+        Some(m) => (m.clone(), "mask".to_string(), Vec::new()),
+        None => detect(ds, opts, &cfg)?,
     };
     let masks: Vec<&[u16]> = ds.frames.iter().map(|f| f.mask.as_deref().unwrap_or(&mask)).collect();
     let refs: Vec<FrameRef<'_>> = ds
@@ -211,10 +203,19 @@ pub fn measure(
         .collect();
     let n = refs.len();
     progress(0, n);
+    // A detected class that maps to a material picks that heap's angle of repose.
+    let label_of = |id: u16| labels.get(usize::from(id).wrapping_sub(1)).cloned();
+    let cfg_for = |id: u16| {
+        let mut c = cfg;
+        if let Some((_, Some(m))) = label_of(id) {
+            c.repose = talus_core::Repose::Material(m);
+        }
+        c
+    };
     let measured = if mask.iter().all(|&m| m == 0) {
         Vec::new()
     } else {
-        pipeline::measure_frames_with_progress(k, &refs, &cfg, |i| progress(i, n)).map_err(|e| {
+        pipeline::measure_frames_each(k, &refs, cfg_for, |i| progress(i, n)).map_err(|e| {
             if format!("{e:#}").contains("TooFewGroundPixels") {
                 InputError(format!(
                     "{}: the ground is not visible around a heap; give --camera-height M or a telemetry.tlog with a downward rangefinder",
@@ -226,7 +227,10 @@ pub fn measure(
             }
         })?
     };
-    let heaps: Vec<HeapJson> = measured.iter().map(|m| heap_json(m, &label)).collect();
+    let heaps: Vec<HeapJson> = measured
+        .iter()
+        .map(|m| heap_json(m, &label_of(m.id).map_or_else(|| label.clone(), |(name, _)| name)))
+        .collect();
     let report = Report {
         dataset: ds.root.display().to_string(),
         frames_used: n,
@@ -242,6 +246,65 @@ pub fn measure(
         heaps,
     };
     Ok((report, measured, mask))
+}
+
+/// Runs the requested detector on the first frame: the id mask, the detector's name, and per id
+/// (1-based) its class name and material.
+type Labels = Vec<(String, Option<Material>)>;
+fn detect(ds: &Dataset, opts: &Options, cfg: &MeasureConfig) -> Result<(Vec<u16>, String, Labels)> {
+    let k = ds.intrinsics;
+    let first = &ds.frames[0];
+    let empty = vec![0u16; first.depth.len()];
+    let f =
+        FrameRef { depth: Depth::U16 { data: &first.depth, units_per_m: ds.camera.depth_scale as f32 }, mask: &empty };
+    let obs = pipeline::observation(k, &f)
+        .map_err(|e| InputError(format!("{}: frame {:06}: {e:#}", ds.root.display(), first.index)))?;
+    let frame = crate::detect::Frame { width: k.width(), height: k.height(), rgb: first.rgb.as_deref(), obs: &obs };
+    let spec = opts.detector.as_deref().unwrap_or("geometric");
+    let pixels = first.depth.len();
+    if spec == "geometric" {
+        use crate::detect::Detector;
+        let mut g = crate::detect::Geometric { noise: cfg.noise, config: SegmentConfig::default() };
+        let inst = g.detect(&frame)?;
+        let (ids, _) = crate::detect::to_id_mask(&inst, opts.min_score.unwrap_or(0.0), pixels);
+        return Ok((ids, "geometric".into(), Vec::new()));
+    }
+    let Some(model) = spec.strip_prefix("onnx:") else {
+        return Err(InputError(format!("--detector: {spec:?} is not geometric or onnx:<model.onnx>")).into());
+    };
+    onnx_detect(std::path::Path::new(model), &frame, opts, pixels)
+}
+
+#[cfg(feature = "onnx")]
+fn onnx_detect(
+    model: &std::path::Path,
+    frame: &crate::detect::Frame<'_>,
+    opts: &Options,
+    pixels: usize,
+) -> Result<(Vec<u16>, String, Labels)> {
+    use crate::detect::Detector;
+    use crate::detect::onnx::{OnnxDetector, Provider};
+    let provider = Provider::parse(opts.provider.as_deref().unwrap_or("cpu"))?;
+    let mut d = OnnxDetector::load(model, provider)?;
+    let inst = d.detect(frame)?;
+    let gate = opts.min_score.unwrap_or(d.sidecar().score_threshold);
+    let (ids, kept) = crate::detect::to_id_mask(&inst, gate, pixels);
+    let labels = kept.iter().map(|i| (i.label.clone(), d.sidecar().material(&i.label))).collect();
+    Ok((ids, d.name().to_string(), labels))
+}
+
+#[cfg(not(feature = "onnx"))]
+fn onnx_detect(
+    model: &std::path::Path,
+    _: &crate::detect::Frame<'_>,
+    _: &Options,
+    _: usize,
+) -> Result<(Vec<u16>, String, Labels)> {
+    Err(InputError(format!(
+        "--detector onnx:{}: this talus was built without ONNX support; build with `cargo build --release -p talus-companion --features onnx`",
+        model.display()
+    ))
+    .into())
 }
 
 /// The human-readable table.

@@ -40,6 +40,16 @@ pub fn measure_frames_with_progress(
     k: Intrinsics,
     frames: &[FrameRef<'_>],
     cfg: &MeasureConfig,
+    progress: impl FnMut(usize),
+) -> Result<Vec<HeapMeasurement>> {
+    measure_frames_each(k, frames, |_| *cfg, progress)
+}
+
+/// [`measure_frames_with_progress`] with a configuration per heap id (each heap's own material).
+pub fn measure_frames_each(
+    k: Intrinsics,
+    frames: &[FrameRef<'_>],
+    cfg_for: impl Fn(u16) -> MeasureConfig,
     mut progress: impl FnMut(usize),
 ) -> Result<Vec<HeapMeasurement>> {
     if frames.is_empty() {
@@ -54,6 +64,7 @@ pub fn measure_frames_with_progress(
     let ids = obs0.mask().ids::<256>();
     let mut out = Vec::new();
     for &id in &ids {
+        let cfg = &cfg_for(id);
         let (g0, plan) = talus_core::measure::plan_heap(&obs0, id, cfg).map_err(|e| anyhow!("heap {id}: {e:?}"))?;
         let mut cells = vec![Cell::default(); plan.cells()];
         let mut grid = HeapGrid::new(plan, &mut cells).map_err(|e| anyhow!("heap {id}: {e:?}"))?;
