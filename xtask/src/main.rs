@@ -3,7 +3,7 @@
 //! ci      fmt check, clippy (warnings denied), the test suite, cross build, qemu, accuracy, fuzz smoke
 //! cross   build talus-core for thumbv7em-none-eabihf (no std, no alloc) and print its code size
 //! qemu    run the known-answer vector on an emulated Cortex-M4 and compare it with the host, bit for bit
-//! bench   time the core (and the whole path) on a 1280x720 frame
+//! bench   time the core, the whole path and detection pre/post-processing on a 1280x720 frame
 //! fuzz    run the cargo-fuzz targets for a bounded time (needs nightly and cargo-fuzz)
 //! accuracy  every synthetic preset measured against its exact volumes, with the seed method beside
 
@@ -72,6 +72,20 @@ fn ci(args: &[String]) -> Result<()> {
         cargo().args(["clippy", "-p", "talus-core", "--target", THUMB, "--features", "defmt", "--", "-D", "warnings"]),
     )?;
     step("test", cargo().args(["test", "--workspace"]))?;
+    // The ONNX detector (feature `onnx`): linted with the Jetson providers, tested through ONNX Runtime.
+    step(
+        "clippy onnx",
+        cargo().args(["clippy", "--workspace", "--all-targets", "--features"]).args([
+            "talus-tests/onnx,talus-companion/cuda,talus-companion/tensorrt",
+            "--",
+            "-D",
+            "warnings",
+        ]),
+    )?;
+    if std::env::var_os("ORT_DYLIB_PATH").is_none() {
+        bail!("ORT_DYLIB_PATH is not set: the onnx tests need ONNX Runtime 1.31 (see .ci/run for how it is fetched)");
+    }
+    step("test onnx", cargo().args(["test", "--workspace", "--features", "talus-tests/onnx"]))?;
     cross()?;
     qemu()?;
     // Deterministic (seeded scenes): a regression guard on the accuracy targets, not a timing.
@@ -162,7 +176,9 @@ fn host_digest() -> Result<String> {
 
 fn bench() -> Result<()> {
     step("core bench", cargo().args(["bench", "-p", "talus-core", "--bench", "frame"]))?;
-    step("whole-path bench", cargo().args(["bench", "-p", "talus-companion", "--bench", "pipeline"]))
+    step("whole-path bench", cargo().args(["bench", "-p", "talus-companion", "--bench", "pipeline"]))?;
+    let onnx: &[&str] = if std::env::var_os("ORT_DYLIB_PATH").is_some() { &["--features", "onnx"] } else { &[] };
+    step("detection bench", cargo().args(["bench", "-p", "talus-companion", "--bench", "detect"]).args(onnx))
 }
 
 fn fuzz(seconds: u32) -> Result<()> {

@@ -93,12 +93,13 @@ pub fn decode_maskrcnn(out: &MaskRcnnOutputs<'_>, fit: &Fit, side: &Sidecar, w: 
             break;
         }
         let mut mask = vec![0u8; w * h];
-        for v in 0..h {
-            let y = ((v as f32 + 0.5) * sy + fit.pad_y - 0.5).round().clamp(0.0, mh as f32 - 1.0) as usize;
-            for u in 0..w {
-                let x = ((u as f32 + 0.5) * fit.scale + fit.pad_x - 0.5).round().clamp(0.0, mw as f32 - 1.0) as usize;
-                mask[v * w + u] = u8::from(plane[y * mw + x] > side.mask_threshold);
+        if (mw, mh) == (w, h) && fit.scale == 1.0 && fit.pad_x == 0.0 && fit.pad_y == 0.0 {
+            // Masks at image size: threshold in place.
+            for (m, &p) in mask.iter_mut().zip(plane) {
+                *m = u8::from(p > side.mask_threshold);
             }
+        } else {
+            paste(&mut mask, plane, fit, sy, side.mask_threshold, (w, h), (mw, mh));
         }
         let b = &boxes.data[(i * 4).min(boxes.data.len())..];
         let bbox = if b.len() >= 4 {
@@ -115,6 +116,25 @@ pub fn decode_maskrcnn(out: &MaskRcnnOutputs<'_>, fit: &Fit, side: &Sidecar, w: 
         out.push(Instance { mask, bbox, score: scores.data[i], label });
     }
     out
+}
+
+/// Samples an input-size probability plane back onto the image (nearest), thresholded.
+fn paste(
+    mask: &mut [u8],
+    plane: &[f32],
+    fit: &Fit,
+    sy: f32,
+    threshold: f32,
+    (w, h): (usize, usize),
+    (mw, mh): (usize, usize),
+) {
+    for v in 0..h {
+        let y = ((v as f32 + 0.5) * sy + fit.pad_y - 0.5).round().clamp(0.0, mh as f32 - 1.0) as usize;
+        for u in 0..w {
+            let x = ((u as f32 + 0.5) * fit.scale + fit.pad_x - 0.5).round().clamp(0.0, mw as f32 - 1.0) as usize;
+            mask[v * w + u] = u8::from(plane[y * mw + x] > threshold);
+        }
+    }
 }
 
 fn iou(a: &[f32; 4], b: &[f32; 4]) -> f32 {
