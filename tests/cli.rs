@@ -343,3 +343,12 @@ fn telemetry_rangefinder_is_the_declared_fallback() {
     assert!(err.abs() < 0.01, "{:.3} % {v}", 100.0 * err);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn rgb_size_differs_from_frame() {
+    bad(
+        "rgbsize",
+        |d| dataset::write_rgb_png(&d.join("frames/000000.rgb.png"), 10, 10, &[0; 300]).unwrap(),
+        "000000.rgb.png: RGB must be 8-bit RGB of the depth frame's size",
+    );
+}

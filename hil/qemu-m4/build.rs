@@ -6,4 +6,7 @@ fn main() {
     fs::copy("memory.x", out.join("memory.x")).expect("memory.x is next to Cargo.toml");
     println!("cargo:rustc-link-search={}", out.display());
     println!("cargo:rerun-if-changed=memory.x");
+    if std::env::var_os("CARGO_FEATURE_DEFMT").is_some() {
+        println!("cargo:rustc-link-arg=-Tdefmt.x");
+    }
 }

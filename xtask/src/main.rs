@@ -104,9 +104,9 @@ fn firmware_elf() -> PathBuf {
     root().join(FIRMWARE).join("target").join(THUMB).join("release").join("talus-qemu-m4")
 }
 
-fn build_firmware() -> Result<()> {
+fn build_firmware(features: &[&str]) -> Result<()> {
     // Run from the firmware's folder: its .cargo/config.toml (target, linker script) is found from there.
-    step("firmware", cargo().current_dir(FIRMWARE).args(["build", "--release"]))
+    step("firmware", cargo().current_dir(FIRMWARE).args(["build", "--release"]).args(features))
 }
 
 fn cross() -> Result<()> {
@@ -118,7 +118,7 @@ fn cross() -> Result<()> {
         "core for Cortex-M with defmt",
         cargo().args(["build", "-p", "talus-core", "--release", "--target", THUMB, "--features", "defmt"]),
     )?;
-    build_firmware()?;
+    build_firmware(&[])?;
     let bytes = std::fs::read(firmware_elf()).context("reading the firmware ELF")?;
     let sizes = elf::sizes(&bytes).context("parsing the firmware ELF")?;
     println!("firmware {} ({THUMB}, opt-level s, LTO):", firmware_elf().display());
@@ -134,7 +134,22 @@ fn cross() -> Result<()> {
 }
 
 fn qemu() -> Result<()> {
-    build_firmware()?;
+    let host_line = host_digest()?;
+    println!("host (std)          : {host_line}");
+    for (name, features) in [("cortex-m4          ", &[][..]), ("cortex-m4 with defmt", &["--features", "defmt"][..])] {
+        build_firmware(features)?;
+        let line = run_firmware()?;
+        println!("{name}: {line}");
+        if line != host_line {
+            bail!("the Cortex-M result ({}) differs from the host's", name.trim());
+        }
+    }
+    println!("qemu: bit-identical (host with std, Cortex-M4 without std, and with defmt)");
+    Ok(())
+}
+
+/// Runs the firmware on QEMU and returns its DIGEST line.
+fn run_firmware() -> Result<String> {
     let elf = firmware_elf();
     eprintln!("\n== qemu: mps2-an386 (Cortex-M4F)");
     let out = Command::new("timeout")
@@ -143,24 +158,13 @@ fn qemu() -> Result<()> {
         .arg(&elf)
         .output()
         .context("running qemu-system-arm (apt-get install qemu-system-arm)")?;
-    let target = String::from_utf8_lossy(&out.stdout).to_string();
+    // With defmt, binary log frames share stdout with the text line.
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
     if !out.status.success() {
-        bail!("firmware failed ({}): {}{}", out.status, target, String::from_utf8_lossy(&out.stderr));
+        bail!("firmware failed ({}): {}{}", out.status, text, String::from_utf8_lossy(&out.stderr));
     }
-    let target_line = target
-        .lines()
-        .find(|l| l.starts_with("DIGEST"))
-        .context("no DIGEST line from the firmware")?
-        .trim()
-        .to_string();
-    let host_line = host_digest()?;
-    println!("host      : {host_line}");
-    println!("cortex-m4 : {target_line}");
-    if host_line != target_line {
-        bail!("the Cortex-M result differs from the host's");
-    }
-    println!("qemu: bit-identical");
-    Ok(())
+    let at = text.find("DIGEST").context("no DIGEST line from the firmware")?;
+    Ok(text[at..].lines().next().unwrap_or_default().trim().to_string())
 }
 
 fn host_digest() -> Result<String> {

@@ -8,6 +8,10 @@ use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
 use talus_core::Cell;
 use talus_core::selftest::{self, ConeScene, Digest};
+// With feature `defmt`, talus-core's log calls go to this logger (binary frames on semihosting stdout,
+// which the host ignores); the DIGEST line is printed as text either way.
+#[cfg(feature = "defmt")]
+use defmt_semihosting as _;
 
 const PIXELS: usize = 96 * 72;
 
