@@ -44,18 +44,7 @@ pub fn tmp(name: &str) -> PathBuf {
 pub fn write_scene(dir: &Path, scene: &Scene, frames: u32, masks: bool) {
     std::fs::create_dir_all(dir.join("frames")).unwrap();
     let k = scene.camera;
-    dataset::write_camera(
-        dir,
-        &CameraJson {
-            width: k.width,
-            height: k.height,
-            intrinsic_matrix: [k.fx, 0.0, 0.0, 0.0, k.fy, 0.0, k.cx, k.cy, 1.0],
-            depth_scale: scene.depth_scale,
-            stereo_baseline_m: scene.noise.map(|n| n.baseline_m),
-            sigma_disparity_px: scene.noise.map(|n| n.sigma_disparity_px),
-        },
-    )
-    .unwrap();
+    dataset::write_camera(dir, &CameraJson::for_scene(scene)).unwrap();
     for f in 0..frames {
         let fr = scene.render(u64::from(f) + 7);
         let d: Vec<u16> = fr.depth_m.iter().map(|&z| (f64::from(z) * scene.depth_scale).round() as u16).collect();

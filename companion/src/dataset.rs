@@ -47,6 +47,19 @@ fn default_scale() -> f64 {
 }
 
 impl CameraJson {
+    /// The `camera.json` of a synthetic scene (its intrinsics, depth scale and stereo noise).
+    pub fn for_scene(s: &crate::scene::Scene) -> Self {
+        let k = s.camera;
+        CameraJson {
+            width: k.width,
+            height: k.height,
+            intrinsic_matrix: [k.fx, 0.0, 0.0, 0.0, k.fy, 0.0, k.cx, k.cy, 1.0],
+            depth_scale: s.depth_scale,
+            stereo_baseline_m: s.noise.map(|n| n.baseline_m),
+            sigma_disparity_px: s.noise.map(|n| n.sigma_disparity_px),
+        }
+    }
+
     pub fn intrinsics(&self) -> std::result::Result<Intrinsics, talus_core::CameraError> {
         let m = self.intrinsic_matrix;
         Intrinsics::new(self.width, self.height, m[0] as f32, m[4] as f32, m[6] as f32, m[7] as f32)

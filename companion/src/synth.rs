@@ -194,17 +194,7 @@ pub fn write(preset: &Preset, seed: u64, out: &Path) -> Result<()> {
     let frames_dir = out.join("frames");
     std::fs::create_dir_all(&frames_dir).with_context(|| format!("creating {}", frames_dir.display()))?;
     let k = s.camera;
-    dataset::write_camera(
-        out,
-        &CameraJson {
-            width: k.width,
-            height: k.height,
-            intrinsic_matrix: [k.fx, 0.0, 0.0, 0.0, k.fy, 0.0, k.cx, k.cy, 1.0],
-            depth_scale: s.depth_scale,
-            stereo_baseline_m: s.noise.map(|n| n.baseline_m),
-            sigma_disparity_px: s.noise.map(|n| n.sigma_disparity_px),
-        },
-    )?;
+    dataset::write_camera(out, &CameraJson::for_scene(s))?;
     for f in 0..preset.frames {
         let frame = s.render(seed.wrapping_mul(1000).wrapping_add(u64::from(f)));
         let depth: Vec<u16> =
