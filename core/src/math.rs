@@ -168,12 +168,6 @@ pub fn floor_i32_small(x: f32) -> i32 {
     t.wrapping_sub(i32::from((t as f32) > x))
 }
 
-/// Nearest integer, halves rounded up (floor(x + 0.5)), saturating; 0 for NaN. Branch-free.
-#[inline]
-pub fn round_half_up_i32(x: f32) -> i32 {
-    floor_i32(x + 0.5)
-}
-
 /// Smallest integer >= x, saturating at the i32 range; 0 for NaN.
 pub fn ceil_i32(x: f32) -> i32 {
     if x.is_nan() {
@@ -227,9 +221,6 @@ mod tests {
         assert_eq!(round_i64(2.5), 3);
         assert_eq!(floor_i32(1e20), i32::MAX);
         assert_eq!(floor_i32(f32::NAN), 0);
-        assert_eq!(round_half_up_i32(-2.5), -2);
-        assert_eq!(round_half_up_i32(-2.6), -3);
-        assert_eq!(round_half_up_i32(2.5), 3);
         for x in [-1e9f32, -3.5, -3.0, -0.2, 0.0, 0.7, 5.0, 1e9] {
             assert_eq!(floor_i32_small(x), floor_i32(x), "{x}");
         }
