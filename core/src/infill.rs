@@ -342,6 +342,9 @@ fn unseen(c: &Cell) -> bool {
 pub(crate) fn repose_fill(cells: &mut [Cell], nx: u32, ny: u32, area: Rect, costs: [i32; 3]) -> (u32, Rect) {
     // Sources: the heap's own cells and the gaps among them, not the toe ring of plain ground, whose
     // noise would otherwise seep a little volume into every unseen cell beside it.
+    if area.x1 == 0 {
+        return (0, Rect::EMPTY);
+    }
     let source = |c: &Cell| c.has(F_REGION) && (c.has(F_HEAP) || c.has(F_GAP));
     let step = i64::from(costs[0]);
     let (nxi, nyi) = (nx as i32, ny as i32);

@@ -195,9 +195,9 @@ impl HeapGrid<'_> {
         let (mut measured, mut footprint, mut max_um) = (0u32, 0u32, 0i64);
         let (mut inv_samples, mut wx, mut wy, mut wsum, mut area_cells) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0u32);
         let span = area.union(fill_rect);
-        for (y, rows) in (span.y0..).zip(span.rows(nx)) {
+        for (y, rows) in (span.y0..span.y1).zip(span.rows(nx)) {
             let Some(row) = cells.get(rows) else { continue };
-            for (x, c) in (span.x0..).zip(row.iter()) {
+            for (x, c) in (span.x0..span.x1).zip(row.iter()) {
                 let (cx, cy) = (x, y);
                 let in_region = c.has(F_REGION);
                 let is_filled = c.has(F_FILLED);
@@ -342,9 +342,9 @@ fn drop_out_of_view(
     if area.x1 == 0 || [(x0, y0), (x1, y0), (x1, y1), (x0, y1)].iter().all(|&(x, y)| inside(x, y)) {
         return;
     }
-    for (y, rows) in (area.y0..).zip(area.rows(plan.nx)) {
+    for (y, rows) in (area.y0..area.y1).zip(area.rows(plan.nx)) {
         let Some(row) = cells.get_mut(rows) else { continue };
-        for (x, c) in (area.x0..).zip(row.iter_mut()) {
+        for (x, c) in (area.x0..area.x1).zip(row.iter_mut()) {
             if c.samples() > 0 && !inside(x as f32 + 0.5, y as f32 + 0.5) {
                 c.clear_samples();
             }
@@ -377,4 +377,35 @@ pub fn plan_heap(obs: &Observation<'_>, id: u16, cfg: &MeasureConfig) -> Result<
     let plan =
         GridPlan::for_box(obs, id, bbox, &ground, &cfg.grid)?.with_stereo_debias(&cfg.noise, obs.camera().focal_px());
     Ok((ground, plan))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::Intrinsics;
+    use crate::frame::{DepthFrame, Mask};
+
+    /// Found by the fuzzer: a heap whose pixels all lack depth has no cell of its own; finishing
+    /// must give an empty, finite result (this panicked on an overflowing range).
+    #[test]
+    fn a_heap_of_holes_only_measures_empty() {
+        let (w, h) = (32u32, 24u32);
+        let k = Intrinsics::new(w, h, 30.0, 30.0, 16.0, 12.0).unwrap();
+        let mut z = vec![1.0f32; (w * h) as usize];
+        let mut m = vec![0u8; (w * h) as usize];
+        for v in 8..16 {
+            for u in 10..20 {
+                z[(v * w + u) as usize] = 0.0;
+                m[(v * w + u) as usize] = 1;
+            }
+        }
+        let obs =
+            Observation::new(k, DepthFrame::from_f32_m(w, h, &z).unwrap(), Mask::from_u8(w, h, &m).unwrap()).unwrap();
+        let cfg =
+            MeasureConfig { fit: FitConfig { min_points: 20, ..FitConfig::default() }, ..MeasureConfig::default() };
+        let mut cells = vec![Cell::default(); 1 << 16];
+        let r = measure_heap(&obs, 1, &cfg, &mut cells).unwrap();
+        assert!(r.volume_m3.is_finite() && r.volume_m3 >= 0.0 && r.sigma_m3.is_finite(), "{r:?}");
+        assert_eq!(r.hole_pixels, 80);
+    }
 }
