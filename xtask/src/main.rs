@@ -2,7 +2,8 @@
 //!
 //! ci      fmt check, clippy (warnings denied), the test suite, cross build, qemu, accuracy, fuzz smoke
 //! cross   build talus-core for thumbv7em-none-eabihf (no std, no alloc) and print its code size
-//! qemu    run the known-answer vector on an emulated Cortex-M4 and compare it with the host, bit for bit
+//! qemu    run the known-answer vector on an emulated Cortex-M4 (with and without defmt) and on aarch64
+//!         under qemu-user, and compare each with the host, bit for bit
 //! bench   time the core, the whole path and detection pre/post-processing on a 1280x720 frame
 //! fuzz    run the cargo-fuzz targets for a bounded time (needs nightly and cargo-fuzz)
 //! accuracy  every synthetic preset measured against its exact volumes, with the seed method beside
@@ -144,7 +145,34 @@ fn qemu() -> Result<()> {
             bail!("the Cortex-M result ({}) differs from the host's", name.trim());
         }
     }
-    println!("qemu: bit-identical (host with std, Cortex-M4 without std, and with defmt)");
+    // aarch64 (the Jetson's architecture) under qemu-user, with Debian's cross toolchain and sysroot.
+    step(
+        "core example for aarch64",
+        cargo().args([
+            "build",
+            "--release",
+            "-p",
+            "talus-core",
+            "--example",
+            "digest",
+            "--target",
+            "aarch64-unknown-linux-gnu",
+        ]),
+    )?;
+    let out = Command::new("qemu-aarch64")
+        .args(["-L", "/usr/aarch64-linux-gnu"])
+        .arg(root().join("target/aarch64-unknown-linux-gnu/release/examples/digest"))
+        .output()
+        .context("running qemu-aarch64 (apt-get install qemu-user gcc-aarch64-linux-gnu)")?;
+    if !out.status.success() {
+        bail!("aarch64 digest failed ({}): {}", out.status, String::from_utf8_lossy(&out.stderr));
+    }
+    let line = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    println!("aarch64 (qemu-user) : {line}");
+    if line != host_line {
+        bail!("the aarch64 result differs from the host's");
+    }
+    println!("qemu: bit-identical (x86-64 host with std, aarch64, Cortex-M4 without std and with defmt)");
     Ok(())
 }
 
