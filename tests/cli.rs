@@ -40,6 +40,12 @@ pub fn tmp(name: &str) -> PathBuf {
     d
 }
 
+/// The scene of golden case `case` (tests/data/measure/<case>/scene.json).
+pub fn golden_scene(case: &str) -> Scene {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/measure").join(case).join("scene.json");
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+}
+
 /// Writes a scene as a dataset (1 frame unless `frames`), with or without masks.
 pub fn write_scene(dir: &Path, scene: &Scene, frames: u32, masks: bool) {
     std::fs::create_dir_all(dir.join("frames")).unwrap();
@@ -104,11 +110,7 @@ fn golden_measure_cases() {
 
 #[test]
 fn json_schema() {
-    let scene: Scene = serde_json::from_str(
-        &std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("data/measure/0001_cone_mask/scene.json"))
-            .unwrap(),
-    )
-    .unwrap();
+    let scene: Scene = golden_scene("0001_cone_mask");
     let dir = tmp("schema");
     write_scene(&dir, &scene, 1, true);
     let out = run(&["measure", dir.to_str().unwrap(), "--json"]);
@@ -128,11 +130,7 @@ fn json_schema() {
 
 /// Runs `measure` on a dataset broken by `breakit`, expecting exit code 2 and `message` on stderr.
 fn bad(name: &str, breakit: impl Fn(&Path), message: &str) {
-    let scene: Scene = serde_json::from_str(
-        &std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("data/measure/0001_cone_mask/scene.json"))
-            .unwrap(),
-    )
-    .unwrap();
+    let scene: Scene = golden_scene("0001_cone_mask");
     let dir = tmp(name);
     write_scene(&dir, &scene, 1, true);
     breakit(&dir);
@@ -283,11 +281,7 @@ fn synth_then_measure_round_trip_and_report() {
 #[test]
 fn telemetry_rangefinder_is_the_declared_fallback() {
     use mavlink::dialects::common::*;
-    let scene: Scene = serde_json::from_str(
-        &std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("data/measure/0001_cone_mask/scene.json"))
-            .unwrap(),
-    )
-    .unwrap();
+    let scene: Scene = golden_scene("0001_cone_mask");
     let dir = tmp("tlog");
     write_scene(&dir, &scene, 1, true);
     // Mark every pixel as the heap: no ground pixels are left to fit.

@@ -75,11 +75,7 @@ fn yoloseg_layout_letterboxes_filters_and_crops() {
 
 #[test]
 fn measure_with_an_onnx_detector_end_to_end() {
-    let scene: Scene = serde_json::from_str(
-        &std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("data/measure/0001_cone_mask/scene.json"))
-            .unwrap(),
-    )
-    .unwrap();
+    let scene: Scene = crate::cli::golden_scene("0001_cone_mask");
     for (name, layout) in [("maskrcnn.onnx", "maskrcnn"), ("yoloseg.onnx", "yolo")] {
         let dir = tmp(&format!("onnx-{layout}"));
         write_scene(&dir, &scene, 1, false);
@@ -105,11 +101,7 @@ fn measure_with_an_onnx_detector_end_to_end() {
 
 #[test]
 fn errors_say_what_to_do() {
-    let scene: Scene = serde_json::from_str(
-        &std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("data/measure/0001_cone_mask/scene.json"))
-            .unwrap(),
-    )
-    .unwrap();
+    let scene: Scene = crate::cli::golden_scene("0001_cone_mask");
     let dir = tmp("onnx-errors");
     write_scene(&dir, &scene, 1, false);
     let spec = format!("onnx:{}", model("maskrcnn.onnx").display());

@@ -265,7 +265,9 @@ fn detect(ds: &Dataset, opts: &Options, cfg: &MeasureConfig) -> Result<(Vec<u16>
     if spec == "geometric" {
         use crate::detect::Detector;
         let mut g = crate::detect::Geometric { noise: cfg.noise, config: SegmentConfig::default() };
-        let inst = g.detect(&frame)?;
+        let inst = g
+            .detect(&frame)
+            .map_err(|e| InputError(format!("{}: frame {:06}: {e}", ds.root.display(), first.index)))?;
         let (ids, _) = crate::detect::to_id_mask(&inst, opts.min_score.unwrap_or(0.0), pixels);
         return Ok((ids, "geometric".into(), Vec::new()));
     }
