@@ -294,3 +294,24 @@ pub fn write_camera(root: &Path, c: &CameraJson) -> Result<()> {
     fs::write(root.join("camera.json"), serde_json::to_string_pretty(c)? + "\n")
         .with_context(|| format!("writing {}/camera.json", root.display()))
 }
+
+impl Dataset {
+    /// Writes the dataset in the folder layout `open` reads (camera.json, depth, RGB and masks).
+    pub fn write(&self, root: &Path) -> Result<()> {
+        let frames_dir = root.join("frames");
+        fs::create_dir_all(&frames_dir).with_context(|| format!("creating {}", frames_dir.display()))?;
+        write_camera(root, &self.camera)?;
+        let (w, h) = (self.camera.width, self.camera.height);
+        for f in &self.frames {
+            let stem = format!("{:06}", f.index);
+            write_gray_png(&frames_dir.join(format!("{stem}.depth.png")), w, h, &f.depth, true)?;
+            if let Some(rgb) = &f.rgb {
+                write_rgb_png(&frames_dir.join(format!("{stem}.rgb.png")), w, h, rgb)?;
+            }
+            if let Some(m) = &f.mask {
+                write_gray_png(&frames_dir.join(format!("{stem}.mask.png")), w, h, m, m.iter().any(|&v| v > 255))?;
+            }
+        }
+        Ok(())
+    }
+}

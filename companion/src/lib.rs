@@ -10,5 +10,6 @@ pub mod report;
 pub mod scene;
 pub mod seed;
 pub mod segment;
+pub mod stereo;
 pub mod synth;
 pub mod telemetry;

@@ -20,8 +20,14 @@ struct Cli {
 enum Command {
     /// Measure the heaps in an RGB-D dataset folder (camera.json + frames/NNNNNN.depth.png ...).
     Measure {
-        /// The dataset folder.
-        dataset: PathBuf,
+        /// The dataset folder (or give --source).
+        #[arg(required_unless_present = "source", conflicts_with = "source")]
+        dataset: Option<PathBuf>,
+        #[command(flatten)]
+        live: LiveArgs,
+        /// Frames to capture from --source and fuse.
+        #[arg(long, default_value_t = 5, requires = "source")]
+        frames: usize,
         /// Print exactly one JSON object on stdout instead of the table.
         #[arg(long)]
         json: bool,
@@ -57,6 +63,17 @@ enum Command {
         #[arg(long)]
         min_score: Option<f32>,
     },
+    /// Record a live (or recorded side-by-side) stereo source as a dataset folder that `talus measure`
+    /// reads: depth from SGBM in the rectified left camera, and its RGB.
+    Record {
+        /// Output folder.
+        out: PathBuf,
+        #[command(flatten)]
+        live: LiveArgs,
+        /// Frames to record (a file source may end sooner).
+        #[arg(long, default_value_t = 30)]
+        frames: usize,
+    },
     /// Write a synthetic dataset with exact volumes (truth.json) from a preset scene.
     Synth {
         /// Output folder.
@@ -68,6 +85,10 @@ enum Command {
         /// Seed for placement and noise.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Also render what a ZED Mini-like side-by-side camera sees at this resolution (hd720, vga ...):
+        /// `stereo/sbs.avi` and the rig's `stereo/SN<serial>.conf` (needs the opencv feature).
+        #[arg(long)]
+        stereo: Option<String>,
     },
     /// The built-in default: synthesize the seed paper's test bed (mason sand heaps of 4-25 L under a
     /// ZED Mini at 1 m), measure it, print measured vs truth, and write a report picture.
@@ -85,6 +106,43 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+}
+
+/// A side-by-side stereo source (feature `opencv`).
+#[derive(clap::Args)]
+struct LiveArgs {
+    /// Stereo source: `uvc:/dev/videoN` (V4L2 camera streaming both eyes side by side) or
+    /// `video:<file>` (a recorded side-by-side video).
+    #[arg(long)]
+    source: Option<String>,
+    /// Rig calibration: a ZED factory file `SN<serial>.conf` or an OpenCV stereo YAML.
+    #[arg(long, requires = "source")]
+    calib: Option<PathBuf>,
+    /// Capture resolution per eye: hd2k, hd1080, hd720 or vga.
+    #[arg(long, default_value = "hd720", requires = "source")]
+    resolution: String,
+}
+
+impl LiveArgs {
+    /// Captures `frames` frames into an in-memory dataset.
+    fn capture(&self, frames: usize) -> Result<Dataset> {
+        let Some(source) = &self.source else { anyhow::bail!(InputError("--source is required".into())) };
+        let spec = talus_companion::stereo::SourceSpec::parse(source)?;
+        let res = talus_companion::stereo::calib::Resolution::parse(&self.resolution).map_err(InputError)?;
+        let Some(calib) = &self.calib else {
+            anyhow::bail!(InputError("--source needs --calib <SN*.conf | stereo.yaml>".into()))
+        };
+        let calib = talus_companion::stereo::load_calib(calib, res)?;
+        #[cfg(feature = "opencv")]
+        {
+            talus_companion::stereo::live::capture_dataset(&spec, &calib, frames)
+        }
+        #[cfg(not(feature = "opencv"))]
+        {
+            let _ = (spec, calib, frames);
+            Err(InputError("stereo sources need talus built with --features opencv (and libopencv-dev)".into()).into())
+        }
+    }
 }
 
 fn main() -> ExitCode {
@@ -119,6 +177,8 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Measure {
             dataset,
+            live,
+            frames,
             json,
             material,
             repose_deg,
@@ -143,7 +203,10 @@ fn run(cli: Cli) -> Result<()> {
                 min_score,
             };
             opts.config()?;
-            let ds = Dataset::open(&dataset)?;
+            let ds = match &dataset {
+                Some(d) => Dataset::open(d)?,
+                None => live.capture(frames)?,
+            };
             let (r, _, mask) = measure::measure(&ds, &opts, progress_bar)?;
             if json {
                 println!("{}", serde_json::to_string(&r)?);
@@ -158,10 +221,25 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Synth { out, preset, seed } => {
+        Command::Record { out, live, frames } => {
+            let ds = live.capture(frames)?;
+            ds.write(&out)?;
+            println!("wrote {} ({} frames from {})", out.display(), ds.frames.len(), ds.root.display());
+            Ok(())
+        }
+        Command::Synth { out, preset, seed, stereo } => {
+            let res = stereo
+                .as_deref()
+                .map(talus_companion::stereo::calib::Resolution::parse)
+                .transpose()
+                .map_err(InputError)?;
             let p = synth::preset(&preset, seed)?;
             synth::write(&p, seed, &out)?;
             println!("wrote {} ({} frames, truth.json)", out.display(), p.frames);
+            if let Some(res) = res {
+                let (conf, video) = synth::write_stereo(&p, seed, &out, res, p.frames)?;
+                println!("stereo: {} and {}", video.display(), conf.display());
+            }
             Ok(())
         }
         Command::Demo { out } => demo(&out.unwrap_or_else(|| std::env::temp_dir().join("talus-demo"))),

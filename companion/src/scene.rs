@@ -270,11 +270,7 @@ impl Scene {
     pub fn render(&self, seed: u64) -> Frame {
         let k = self.camera;
         let (rows, c) = self.pose();
-        let max_h = self.heaps.iter().map(|h| h.shape.height(0.0, 0.0).max(shape_peak(&h.shape))).fold(0.0, f64::max);
-        let slope = self.heaps.iter().map(|h| h.shape.max_slope()).fold(0.0, f64::max)
-            + self.ground_slope[0].abs()
-            + self.ground_slope[1].abs();
-        let lipschitz = slope * 1.05 + 1e-6;
+        let (max_h, lipschitz) = self.trace_bounds();
         let n = (k.width * k.height) as usize;
         let mut depth_m = vec![0.0f32; n];
         let mut mask = vec![0u16; n];
@@ -343,6 +339,23 @@ impl Scene {
                 depth[i] = z as f32;
             }
         }
+    }
+
+    /// The highest any heap reaches and the surface's largest slope (with margin): what safe stepping
+    /// along a ray needs.
+    fn trace_bounds(&self) -> (f64, f64) {
+        let max_h = self.heaps.iter().map(|h| h.shape.height(0.0, 0.0).max(shape_peak(&h.shape))).fold(0.0, f64::max);
+        let slope = self.heaps.iter().map(|h| h.shape.max_slope()).fold(0.0, f64::max)
+            + self.ground_slope[0].abs()
+            + self.ground_slope[1].abs();
+        (max_h, slope * 1.05 + 1e-6)
+    }
+
+    /// Where the ray `origin + t * dir` (world metres) first meets the surface: `t`, and the id of the
+    /// heap there (0 = ground). For cameras other than the scene's own (a stereo pair's right eye).
+    pub fn cast(&self, origin: [f64; 3], dir: [f64; 3]) -> Option<(f64, u16)> {
+        let (max_h, lipschitz) = self.trace_bounds();
+        self.trace(origin, dir, max_h, lipschitz)
     }
 
     /// Z-depth where the ray c + t * dir meets the surface, and the heap id there.

@@ -217,3 +217,48 @@ pub fn write(preset: &Preset, seed: u64, out: &Path) -> Result<()> {
     std::fs::write(out.join("truth.json"), serde_json::to_string_pretty(&truth)? + "\n")?;
     Ok(())
 }
+
+/// Writes what a side-by-side stereo camera would have recorded over the preset's hover into
+/// `out/stereo/`: the rig's ZED factory file `SN<serial>.conf` and `sbs.avi` (both eyes side by side,
+/// MJPG, `frames` frames at `res`). Needs the `opencv` feature. Returns the two paths.
+pub fn write_stereo(
+    preset: &Preset,
+    seed: u64,
+    out: &Path,
+    res: crate::stereo::calib::Resolution,
+    frames: u32,
+) -> Result<(std::path::PathBuf, std::path::PathBuf)> {
+    #[cfg(feature = "opencv")]
+    {
+        let rig = crate::stereo::synthetic::SyntheticRig::default();
+        let dir = out.join("stereo");
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let conf = dir.join(format!("SN{}.conf", rig.serial));
+        std::fs::write(&conf, rig.conf_text()).with_context(|| format!("writing {}", conf.display()))?;
+        let video = dir.join("sbs.avi");
+        let calib = rig.calib(res)?;
+        let pairs: Vec<_> = (0..frames)
+            .map(|f| {
+                crate::stereo::synthetic::render_pair(
+                    &preset.scene,
+                    &calib,
+                    STEREO_TEXTURE_M,
+                    STEREO_SENSOR_NOISE_GREY,
+                    seed.wrapping_mul(1000).wrapping_add(u64::from(f)),
+                )
+            })
+            .collect();
+        crate::stereo::live::write_side_by_side(&video, &pairs, 15.0)?;
+        Ok((conf, video))
+    }
+    #[cfg(not(feature = "opencv"))]
+    {
+        let _ = (preset, seed, out, res, frames);
+        Err(InputError("--stereo writes its video through OpenCV: build talus with --features opencv".into()).into())
+    }
+}
+
+/// Finest texture on synthetic stereo scenes: a few pixels' footprint at survey heights, like sand.
+pub const STEREO_TEXTURE_M: f64 = 0.006;
+/// Sensor noise of synthetic stereo images, grey levels (1 sigma).
+pub const STEREO_SENSOR_NOISE_GREY: f64 = 2.0;
