@@ -21,6 +21,9 @@ pub fn talus() -> Command {
         if cfg!(feature = "onnx") {
             args.extend(["--features", "talus-companion/onnx"]);
         }
+        if cfg!(feature = "opencv") {
+            args.extend(["--features", "talus-companion/opencv"]);
+        }
         let out = Command::new(cargo).args(&args).output().unwrap();
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         String::from_utf8_lossy(&out.stdout)

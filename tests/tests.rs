@@ -3,6 +3,8 @@
 //! - `accuracy`: analytic shapes rendered by the scene renderer and measured end to end
 //! - `properties`: invariants (volume >= 0, monotone in the mask, holes, determinism)
 //! - `cli`: the `talus` binary: golden datasets, JSON schema, every bad input (exit 2), synth round trip
+//! - `stereo`: the ZED calibration file; with feature `opencv`, SGBM depth on rendered textured pairs,
+//!   side-by-side video through `talus measure --source` and `talus record`
 //! - `onnx` (feature `onnx`): both model layouts through ONNX Runtime, and `talus measure --detector onnx:`
 
 mod accuracy;
@@ -10,3 +12,4 @@ mod cli;
 #[cfg(feature = "onnx")]
 mod onnx;
 mod properties;
+mod stereo;

@@ -4,7 +4,8 @@
 //! cross   build talus-core for thumbv7em-none-eabihf (no std, no alloc) and print its code size
 //! qemu    run the known-answer vector on an emulated Cortex-M4 (with and without defmt) and on aarch64
 //!         under qemu-user, and compare each with the host, bit for bit
-//! bench   time the core, the whole path and detection pre/post-processing on a 1280x720 frame
+//! bench   time the core, the whole path and detection pre/post-processing on a 1280x720 frame, and
+//!         (with OpenCV installed) the stereo path at 1280x720 and 672x376
 //! fuzz    run the cargo-fuzz targets for a bounded time (needs nightly and cargo-fuzz)
 //! accuracy  every synthetic preset measured against its exact volumes, with the seed method beside
 
@@ -73,11 +74,12 @@ fn ci(args: &[String]) -> Result<()> {
         cargo().args(["clippy", "-p", "talus-core", "--target", THUMB, "--features", "defmt", "--", "-D", "warnings"]),
     )?;
     step("test", cargo().args(["test", "--workspace"]))?;
-    // The ONNX detector (feature `onnx`): linted with the Jetson providers, tested through ONNX Runtime.
+    // The native parts: the ONNX detector (linted with the Jetson providers, tested through ONNX
+    // Runtime) and the stereo camera path through the system OpenCV.
     step(
-        "clippy onnx",
+        "clippy native features",
         cargo().args(["clippy", "--workspace", "--all-targets", "--features"]).args([
-            "talus-tests/onnx,talus-companion/cuda,talus-companion/tensorrt",
+            "talus-tests/onnx,talus-tests/opencv,talus-companion/cuda,talus-companion/tensorrt",
             "--",
             "-D",
             "warnings",
@@ -86,7 +88,10 @@ fn ci(args: &[String]) -> Result<()> {
     if std::env::var_os("ORT_DYLIB_PATH").is_none() {
         bail!("ORT_DYLIB_PATH is not set: the onnx tests need ONNX Runtime 1.31 (see .ci/run for how it is fetched)");
     }
-    step("test onnx", cargo().args(["test", "--workspace", "--features", "talus-tests/onnx"]))?;
+    step(
+        "test native features (onnx, opencv)",
+        cargo().args(["test", "--workspace", "--features", "talus-tests/onnx,talus-tests/opencv"]),
+    )?;
     cross()?;
     qemu()?;
     // Deterministic (seeded scenes): a regression guard on the accuracy targets, not a timing.
@@ -210,7 +215,18 @@ fn bench() -> Result<()> {
     step("core bench", cargo().args(["bench", "-p", "talus-core", "--bench", "frame"]))?;
     step("whole-path bench", cargo().args(["bench", "-p", "talus-companion", "--bench", "pipeline"]))?;
     let onnx: &[&str] = if std::env::var_os("ORT_DYLIB_PATH").is_some() { &["--features", "onnx"] } else { &[] };
-    step("detection bench", cargo().args(["bench", "-p", "talus-companion", "--bench", "detect"]).args(onnx))
+    step("detection bench", cargo().args(["bench", "-p", "talus-companion", "--bench", "detect"]).args(onnx))?;
+    let has_opencv =
+        Command::new("pkg-config").args(["--exists", "opencv4"]).status().map(|s| s.success()).unwrap_or(false);
+    if has_opencv {
+        step(
+            "stereo bench",
+            cargo().args(["bench", "-p", "talus-companion", "--features", "opencv", "--bench", "stereo"]),
+        )
+    } else {
+        eprintln!("\n== stereo bench skipped: no OpenCV (apt-get install libopencv-dev clang libclang-dev)");
+        Ok(())
+    }
 }
 
 fn fuzz(seconds: u32) -> Result<()> {
