@@ -4,12 +4,14 @@
 
 pub mod dataset;
 pub mod detect;
+pub mod fly;
 pub mod measure;
 pub mod pipeline;
 pub mod report;
 pub mod scene;
 pub mod seed;
 pub mod segment;
+pub mod sim;
 pub mod stereo;
 pub mod synth;
 pub mod telemetry;

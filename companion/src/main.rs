@@ -97,6 +97,18 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Closed-loop SITL missions: simulated FC + camera + the companion, in simulated time.
+    Sitl {
+        /// One scenario (default: all): single, yard, takeover, link-drop, lossy, half-view, wind, fence.
+        #[arg(long)]
+        scenario: Option<String>,
+        /// ardupilot or px4 (default: both).
+        #[arg(long)]
+        autopilot: Option<String>,
+        /// Print the companion's and the FC's log as it goes.
+        #[arg(long, short)]
+        verbose: bool,
+    },
     /// Accuracy table over every preset, with the seed method as a baseline (`cargo xtask accuracy`).
     Accuracy {
         /// Seeds per preset.
@@ -243,6 +255,7 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Demo { out } => demo(&out.unwrap_or_else(|| std::env::temp_dir().join("talus-demo"))),
+        Command::Sitl { scenario, autopilot, verbose } => sitl(scenario.as_deref(), autopilot.as_deref(), verbose),
         Command::Accuracy { seeds, out } => {
             accuracy(seeds, &out.unwrap_or_else(|| std::env::temp_dir().join("talus-accuracy")))
         }
@@ -428,5 +441,86 @@ fn accuracy(seeds: u64, out: &Path) -> Result<()> {
     if !ok {
         anyhow::bail!("accuracy targets missed");
     }
+    Ok(())
+}
+
+fn sitl(only: Option<&str>, autopilot: Option<&str>, verbose: bool) -> Result<()> {
+    use talus_companion::sim::{fc::Kind, scenario};
+    let kinds = match autopilot {
+        None => vec![Kind::ArduPilot, Kind::Px4],
+        Some(a) => {
+            vec![Kind::parse(a).ok_or_else(|| InputError(format!("--autopilot {a}: expected ardupilot or px4")))?]
+        }
+    };
+    let names: Vec<&str> = match only {
+        None => scenario::SCENARIOS.to_vec(),
+        Some(n) if scenario::SCENARIOS.contains(&n) => vec![n],
+        Some(n) => {
+            return Err(
+                InputError(format!("--scenario {n}: expected one of {}", scenario::SCENARIOS.join(", "))).into()
+            );
+        }
+    };
+    println!(
+        "{:<10} {:<9} {:>4} {:>10} {:>10} {:>8} {:>8} {:>9} {:>6}  result",
+        "scenario", "autopilot", "heap", "truth m3", "measured", "error %", "sigma %", "report s", "max m"
+    );
+    let mut failed = Vec::new();
+    for name in names {
+        for &kind in &kinds {
+            let s = scenario::scenario(name, kind).context("scenario")?;
+            let t0 = std::time::Instant::now();
+            let o = scenario::run(&s, |l| {
+                if verbose {
+                    println!("    {l}");
+                }
+            })?;
+            let wall = t0.elapsed().as_secs_f64();
+            for h in &o.heaps {
+                let (m, sg, t) = h.reports.first().map_or((f64::NAN, f64::NAN, f64::NAN), |r| *r);
+                println!(
+                    "{:<10} {:<9} {:>4} {:>10.3} {:>10.3} {:>+8.2} {:>8.2} {:>9.1} {:>6.1}  {}",
+                    o.name,
+                    o.kind,
+                    h.id,
+                    h.truth_m3,
+                    m,
+                    100.0 * (m - h.truth_m3) / h.truth_m3,
+                    100.0 * sg / h.truth_m3,
+                    t,
+                    o.max_dist_m,
+                    if h.reports.len() == 1 {
+                        "reported once"
+                    } else if h.reports.is_empty() {
+                        "not reported"
+                    } else {
+                        "REPORTED TWICE"
+                    }
+                );
+            }
+            let extra = [
+                o.takeover_stop_s.map(|d| format!("setpoints stopped {:.2} s after the takeover was seen", d)),
+                o.link_drop_stop_s.map(|d| format!("setpoints stopped {:.2} s into the outage", d)),
+            ];
+            for e in extra.iter().flatten() {
+                println!("{:<20} {e}", "");
+            }
+            println!(
+                "{:<20} {} setpoints, {} frames, {:.1} s simulated after the start in {wall:.1} s wall: {}",
+                "",
+                o.setpoints,
+                o.frames,
+                o.last_report_s.unwrap_or(f64::NAN),
+                if o.passed() { "PASS".to_string() } else { format!("FAIL: {}", o.violations.join("; ")) }
+            );
+            if !o.passed() {
+                failed.push(format!("{name}/{}", kind.name()));
+            }
+        }
+    }
+    if !failed.is_empty() {
+        anyhow::bail!("SITL scenarios failed: {}", failed.join(", "));
+    }
+    println!("all scenarios passed");
     Ok(())
 }

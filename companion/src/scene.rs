@@ -226,6 +226,11 @@ impl Scene {
         self.ground_slope[0] * x + self.ground_slope[1] * y
     }
 
+    /// Height of the surface (ground plus heaps) at a world position, metres.
+    pub fn surface_height_m(&self, x: f64, y: f64) -> f64 {
+        self.surface(x, y).0
+    }
+
     /// Surface height and the id of the heap on top there (0 = ground).
     fn surface(&self, x: f64, y: f64) -> (f64, u16) {
         let mut best = (0.0, 0u16);

@@ -42,6 +42,16 @@ impl Default for SegmentConfig {
 /// Instance mask (0 = ground, 1.. = heaps ordered left to right) for one frame, or `None` when the
 /// ground cannot be found.
 pub fn segment(obs: &Observation<'_>, noise: &StereoNoise, cfg: &SegmentConfig) -> Option<Vec<u16>> {
+    segment_with_ground(obs, noise, cfg).map(|(m, _)| m)
+}
+
+/// [`segment`], also returning the whole-frame ground fit it used (the flight side takes the camera's
+/// height above ground from it).
+pub fn segment_with_ground(
+    obs: &Observation<'_>,
+    noise: &StereoNoise,
+    cfg: &SegmentConfig,
+) -> Option<(Vec<u16>, ground::GroundFit)> {
     let (w, h) = (obs.width() as usize, obs.height() as usize);
     let full = PixelRect { u0: 0, v0: 0, u1: obs.width(), v1: obs.height() };
     let g = ground::fit_window(obs, full, noise, &FitConfig::default()).ok()?;
@@ -190,7 +200,7 @@ pub fn segment(obs: &Observation<'_>, noise: &StereoNoise, cfg: &SegmentConfig) 
             out[v * fw + u] = small[(v / step) * w + u / step];
         }
     }
-    Some(out)
+    Some((out, g))
 }
 
 /// Mean of the finite values in a (2r+1)^2 box around each pixel (NaN where none), by summed-area tables.

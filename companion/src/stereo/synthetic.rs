@@ -39,7 +39,7 @@ pub struct Pose {
 
 impl Pose {
     /// World direction of a camera-frame vector.
-    fn world(&self, v: [f64; 3]) -> [f64; 3] {
+    pub fn world(&self, v: [f64; 3]) -> [f64; 3] {
         let r = self.rows;
         [
             r[0][0] * v[0] + r[1][0] * v[1] + r[2][0] * v[2],
@@ -135,7 +135,7 @@ fn albedo(x: f64, y: f64, texture_m: f64) -> f64 {
 
 /// Runs `f(u, v)` for every pixel, rows split over the cores (each row's result is independent of
 /// the split, so the image is too).
-fn per_pixel<T: Copy + Default + Send>(width: u32, height: u32, f: impl Fn(u32, u32) -> T + Sync) -> Vec<T> {
+pub fn per_pixel<T: Copy + Default + Send>(width: u32, height: u32, f: impl Fn(u32, u32) -> T + Sync) -> Vec<T> {
     let w = width as usize;
     let mut out = vec![T::default(); w * height as usize];
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(16);

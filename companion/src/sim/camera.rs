@@ -1,0 +1,59 @@
+//! The simulated depth camera: renders what a nadir stereo camera on the vehicle sees of a scene from
+//! a pose (NED position and attitude), with the stereo noise model applied in disparity.
+
+use crate::fly::geometry::{cam_to_body, mul, rot_nb};
+use crate::scene::{CameraSpec, NoiseSpec, Rng, Scene};
+use crate::stereo::synthetic::{Pose, per_pixel};
+
+/// A camera model and its noise.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimCamera {
+    pub spec: CameraSpec,
+    pub noise: Option<NoiseSpec>,
+    pub rate_hz: f64,
+}
+
+/// NED (north, east, down) -> the scene's world frame (x north, y west, z up).
+pub fn ned_to_world(v: [f64; 3]) -> [f64; 3] {
+    [v[0], -v[1], -v[2]]
+}
+
+/// World -> NED.
+pub fn world_to_ned(v: [f64; 3]) -> [f64; 3] {
+    [v[0], -v[1], -v[2]]
+}
+
+/// The camera pose in the scene for a vehicle at `pos_ned_m` with attitude (roll, pitch, yaw).
+pub fn camera_pose(pos_ned_m: [f64; 3], attitude_rad: [f64; 3]) -> Pose {
+    let r = rot_nb(attitude_rad[0], attitude_rad[1], attitude_rad[2]);
+    // Camera axis i in body axes, then in NED, then in the world.
+    let axis = |cam: [f64; 3]| ned_to_world(mul(&r, cam_to_body(cam)));
+    Pose {
+        rows: [axis([1.0, 0.0, 0.0]), axis([0.0, 1.0, 0.0]), axis([0.0, 0.0, 1.0])],
+        centre_m: ned_to_world(pos_ned_m),
+    }
+}
+
+impl SimCamera {
+    /// Renders Z-depth in metres (0 = no return) from `pose`; `seed` picks the noise.
+    pub fn render(&self, scene: &Scene, pose: &Pose, seed: u64) -> Vec<f32> {
+        let k = self.spec;
+        per_pixel(k.width, k.height, |u, v| {
+            let dir = pose.world([(f64::from(u) - k.cx) / k.fx, (f64::from(v) - k.cy) / k.fy, 1.0]);
+            let Some((t, _)) = scene.cast(pose.centre_m, dir) else { return 0.0 };
+            if t > scene.max_range_m {
+                return 0.0;
+            }
+            match self.noise {
+                Some(n) => {
+                    let mut rng =
+                        Rng::new(seed ^ (u64::from(v) << 32 | u64::from(u)).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+                    let fb = k.fx * n.baseline_m;
+                    let d = fb / t + n.sigma_disparity_px * rng.gauss();
+                    if d <= 0.0 { 0.0 } else { (fb / d) as f32 }
+                }
+                None => t as f32,
+            }
+        })
+    }
+}
