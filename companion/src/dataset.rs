@@ -262,6 +262,15 @@ impl Dataset {
     }
 }
 
+/// Reads one 16-bit single-channel depth PNG (any content, all-zero included): width, height, samples.
+pub fn read_depth_png(path: &Path) -> Result<(u32, u32, Vec<u16>)> {
+    let png = read_png(path)?;
+    if png.bits != 16 || png.channels != 1 {
+        return Err(bad(path, "depth must be a 16-bit single-channel PNG"));
+    }
+    Ok((png.width, png.height, png.data))
+}
+
 /// Writes a grayscale PNG of `bits` 8 or 16.
 pub fn write_gray_png(path: &Path, width: u32, height: u32, data: &[u16], bits16: bool) -> Result<()> {
     let f = fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;

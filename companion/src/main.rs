@@ -90,12 +90,99 @@ enum Command {
         #[arg(long)]
         stereo: Option<String>,
     },
-    /// The built-in default: synthesize the seed paper's test bed (mason sand heaps of 4-25 L under a
-    /// ZED Mini at 1 m), measure it, print measured vs truth, and write a report picture.
+    /// The built-in default: a whole survey. A simulated flight controller and camera and the companion
+    /// fly over a yard of heaps through loopback UDP; the flight prints as it goes, then each heap's
+    /// measured volume against the truth. (`--test-bed`: the seed paper's test bed instead.)
     Demo {
-        /// Folder for the synthesized datasets and pictures (default: a folder in the temp dir).
+        /// ardupilot or px4.
+        #[arg(long, default_value = "ardupilot")]
+        autopilot: String,
+        /// SITL scenario to fly (single, yard, takeover, link-drop, lossy, half-view, wind, fence).
+        #[arg(long, default_value = "yard")]
+        scenario: String,
+        /// Simulated seconds per wall-clock second (the camera renders in real time: above 1 it may
+        /// fall behind on a small machine, and the survey slows down rather than fails).
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
+        /// Where a ground station listens (QGroundControl: 127.0.0.1:14550); "none" to send nothing.
+        #[arg(long, default_value = "127.0.0.1:14550")]
+        gcs: String,
+        /// Record the flight (replay it with `cargo xtask replay DIR`).
+        #[arg(long)]
+        record: Option<PathBuf>,
+        /// Instead: synthesize the seed paper's test bed (mason sand heaps of 4-25 L under a ZED Mini at
+        /// 1 m), measure it, print measured vs truth and write report pictures.
+        #[arg(long)]
+        test_bed: bool,
+        /// Folder for the test bed's datasets and pictures (default: a folder in the temp dir).
         #[arg(long)]
         out: Option<PathBuf>,
+    },
+    /// Fly surveys: the companion on a MAVLink link to the flight controller.
+    Fly {
+        /// serial:/dev/ttyTHS1:921600 | udpin:ADDR:PORT | udpout:ADDR:PORT | tcpout:ADDR:PORT.
+        #[arg(long)]
+        link: Option<String>,
+        /// Depth source: sim:<scenario or scene.json> (renders from the FC's telemetry pose),
+        /// uvc:/dev/videoN or video:<file> (stereo, needs the opencv feature and --calib).
+        #[arg(long)]
+        source: Option<String>,
+        #[arg(long)]
+        calib: Option<PathBuf>,
+        #[arg(long, default_value = "hd720")]
+        resolution: String,
+        /// Heap detector: geometric (the weight-free segmenter).
+        #[arg(long, default_value = "geometric")]
+        detector: String,
+        /// TOML config: link, source, material, signing_key, accept_unsigned, system_id, and [params]
+        /// (parameters set from the ground station are saved back here).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Record the flight into this folder (MAVLink in and out, depth frames, reports).
+        #[arg(long)]
+        record: Option<PathBuf>,
+        /// MAVLink 2 signing key file (32 bytes, or 64 hex digits): sign outgoing, verify incoming.
+        #[arg(long)]
+        signing_key: Option<PathBuf>,
+        /// With a key: still accept unsigned frames.
+        #[arg(long)]
+        accept_unsigned: bool,
+        #[arg(long)]
+        material: Option<String>,
+        /// System id until the FC's heartbeat gives its own.
+        #[arg(long)]
+        system_id: Option<u8>,
+        /// Log as JSON lines.
+        #[arg(long)]
+        log_json: bool,
+        /// Stop after this many seconds.
+        #[arg(long)]
+        duration: Option<f64>,
+    },
+    /// Replay a `talus fly --record` folder: the recorded inputs at their ticks, the outputs compared.
+    Replay {
+        dir: PathBuf,
+        /// Write the replay's outbound MAVLink (tlog) and reports here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// The signing key of a signed flight.
+        #[arg(long)]
+        key: Option<PathBuf>,
+    },
+    /// Run the simulated flight controller as a UDP peer (for `talus fly --link udpout:...` and QGC).
+    SimFc {
+        #[arg(long, default_value = "ardupilot")]
+        autopilot: String,
+        /// The scene (a SITL scenario name).
+        #[arg(long, default_value = "yard")]
+        scenario: String,
+        /// Listen here for the companion.
+        #[arg(long, default_value = "127.0.0.1:14540")]
+        listen: String,
+        #[arg(long, default_value = "127.0.0.1:14550")]
+        gcs: String,
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
     },
     /// Closed-loop SITL missions: simulated FC + camera + the companion, in simulated time.
     Sitl {
@@ -254,7 +341,45 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Demo { out } => demo(&out.unwrap_or_else(|| std::env::temp_dir().join("talus-demo"))),
+        Command::Demo { autopilot, scenario, speed, gcs, record, test_bed, out } => {
+            if test_bed {
+                return demo(&out.unwrap_or_else(|| std::env::temp_dir().join("talus-demo")));
+            }
+            mission(&autopilot, &scenario, speed, &gcs, record)
+        }
+        Command::Fly {
+            link,
+            source,
+            calib,
+            resolution,
+            detector,
+            config,
+            record,
+            signing_key,
+            accept_unsigned,
+            material,
+            system_id,
+            log_json,
+            duration,
+        } => fly(FlyArgs {
+            link,
+            source,
+            calib,
+            resolution,
+            detector,
+            config,
+            record,
+            signing_key,
+            accept_unsigned,
+            material,
+            system_id,
+            log_json,
+            duration,
+        }),
+        Command::Replay { dir, out, key } => replay(&dir, out.as_deref(), key.as_deref()),
+        Command::SimFc { autopilot, scenario, listen, gcs, speed } => {
+            sim_fc(&autopilot, &scenario, &listen, &gcs, speed)
+        }
         Command::Sitl { scenario, autopilot, verbose } => sitl(scenario.as_deref(), autopilot.as_deref(), verbose),
         Command::Accuracy { seeds, out } => {
             accuracy(seeds, &out.unwrap_or_else(|| std::env::temp_dir().join("talus-accuracy")))
@@ -522,5 +647,271 @@ fn sitl(only: Option<&str>, autopilot: Option<&str>, verbose: bool) -> Result<()
         anyhow::bail!("SITL scenarios failed: {}", failed.join(", "));
     }
     println!("all scenarios passed");
+    Ok(())
+}
+
+fn kind_of(s: &str) -> Result<talus_companion::sim::fc::Kind> {
+    talus_companion::sim::fc::Kind::parse(s)
+        .ok_or_else(|| InputError(format!("--autopilot {s}: expected ardupilot or px4")).into())
+}
+
+fn gcs_addr(s: &str) -> Result<Option<std::net::SocketAddr>> {
+    if s == "none" {
+        return Ok(None);
+    }
+    s.parse().map(Some).map_err(|_| InputError(format!("--gcs {s}: expected ADDR:PORT or none")).into())
+}
+
+fn stop_flag() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let s = stop.clone();
+    // Ctrl-C / SIGTERM end the loop cleanly, so a recording is finished.
+    let _ = ctrlc::set_handler(move || s.store(true, std::sync::atomic::Ordering::Relaxed));
+    stop
+}
+
+fn mission(autopilot: &str, scenario: &str, speed: f64, gcs: &str, record: Option<PathBuf>) -> Result<()> {
+    use talus_companion::sim::demo;
+    let kind = kind_of(autopilot)?;
+    if !talus_companion::sim::scenario::SCENARIOS.contains(&scenario) {
+        return Err(InputError(format!(
+            "--scenario {scenario}: expected one of {}",
+            talus_companion::sim::scenario::SCENARIOS.join(", ")
+        ))
+        .into());
+    }
+    if !(speed.is_finite() && speed > 0.0 && speed <= 20.0) {
+        return Err(InputError(format!("--speed {speed}: expected 0 < speed <= 20")).into());
+    }
+    let gcs = gcs_addr(gcs)?;
+    println!(
+        "Survey demo: simulated {} flight controller + simulated 424x240 stereo camera + the Talus companion,",
+        if kind == talus_companion::sim::fc::Kind::Px4 { "PX4" } else { "ArduPilot" }
+    );
+    println!("over loopback UDP at {speed}x real time; scenario {scenario}. The flight:");
+    let r = demo::run(demo::DemoOptions {
+        kind,
+        scenario: scenario.into(),
+        speed,
+        gcs,
+        record: record.clone(),
+        quiet: false,
+    })?;
+    println!("\n{:>6} {:>10} {:>12} {:>9} {:>10}", "heap", "truth m3", "measured m3", "error %", "sigma m3");
+    let mut worst = 0.0f64;
+    let mut missing = 0;
+    for row in &r.rows {
+        match &row.report {
+            Some(rep) => {
+                let e = (rep.volume_m3 - row.truth_m3) / row.truth_m3;
+                worst = worst.max(e.abs());
+                println!(
+                    "{:>6} {:>10.3} {:>12.3} {:>+9.2} {:>10.3}",
+                    row.id,
+                    row.truth_m3,
+                    rep.volume_m3,
+                    100.0 * e,
+                    rep.sigma_m3
+                );
+            }
+            None => {
+                missing += 1;
+                println!("{:>6} {:>10.3} {:>12} {:>9} {:>10}", row.id, row.truth_m3, "-", "-", "-");
+            }
+        }
+    }
+    println!(
+        "{} heap(s) reported, worst error {:.2} % (seed paper: 4.5 % mean, 9-29 s per estimate); {:.1} s wall",
+        r.reports.len(),
+        100.0 * worst,
+        r.wall_s
+    );
+    if let Some(d) = record {
+        println!("recorded: {} (replay: cargo xtask replay {})", d.display(), d.display());
+    }
+    if missing > 0 {
+        anyhow::bail!("{missing} heap(s) not reported");
+    }
+    Ok(())
+}
+
+struct FlyArgs {
+    link: Option<String>,
+    source: Option<String>,
+    calib: Option<PathBuf>,
+    resolution: String,
+    detector: String,
+    config: Option<PathBuf>,
+    record: Option<PathBuf>,
+    signing_key: Option<PathBuf>,
+    accept_unsigned: bool,
+    material: Option<String>,
+    system_id: Option<u8>,
+    log_json: bool,
+    duration: Option<f64>,
+}
+
+fn fly(a: FlyArgs) -> Result<()> {
+    use talus_companion::fly::{codec::Signing, link::LinkSpec, params::Params, run};
+    let (table, params) = match &a.config {
+        Some(p) => run::load_config(p)?,
+        None => (toml::Table::new(), Params::default()),
+    };
+    let cfg_str = |k: &str| table.get(k).and_then(|v| v.as_str()).map(str::to_string);
+    let link = a
+        .link
+        .or_else(|| cfg_str("link"))
+        .ok_or_else(|| InputError("--link is required (or link = ... in --config)".into()))?;
+    let link = LinkSpec::parse(&link).map_err(InputError)?;
+    let source = a
+        .source
+        .or_else(|| cfg_str("source"))
+        .ok_or_else(|| InputError("--source is required (or source = ... in --config)".into()))?;
+    if a.detector != "geometric" {
+        return Err(InputError(format!(
+            "--detector {}: in flight only the geometric segmenter runs so far (ONNX models need RGB frames, which the flight sources do not deliver yet)",
+            a.detector
+        ))
+        .into());
+    }
+    let material = a.material.or_else(|| cfg_str("material"));
+    if let Some(m) = &material
+        && talus_core::Material::from_name(m).is_none()
+    {
+        return Err(InputError(format!("--material {m}: unknown material")).into());
+    }
+    let key_path = a.signing_key.or_else(|| cfg_str("signing_key").map(PathBuf::from));
+    let accept_unsigned = a.accept_unsigned || table.get("accept_unsigned").and_then(|v| v.as_bool()).unwrap_or(false);
+    let signing = match key_path {
+        Some(p) => {
+            let bytes = std::fs::read(&p)
+                .map_err(|e| InputError(format!("{}: cannot read the signing key: {e}", p.display())))?;
+            let key = Signing::key_from_file_bytes(&bytes).map_err(|e| InputError(format!("{}: {e}", p.display())))?;
+            Some(Signing { key, link_id: 0, accept_unsigned })
+        }
+        None => None,
+    };
+    let system_id =
+        a.system_id.or_else(|| table.get("system_id").and_then(|v| v.as_integer()).map(|v| v as u8)).unwrap_or(1);
+    let src = if let Some(name) = source.strip_prefix("sim:") {
+        let scene = if name.ends_with(".json") {
+            let text = std::fs::read_to_string(name).map_err(|e| InputError(format!("{name}: cannot read: {e}")))?;
+            serde_json::from_str(&text).map_err(|e| InputError(format!("{name}: not a scene: {e}")))?
+        } else {
+            talus_companion::sim::scenario::scenario(name, talus_companion::sim::fc::Kind::ArduPilot)
+                .ok_or_else(|| InputError(format!("--source sim:{name}: no such scenario (or give a scene.json)")))?
+                .scene
+        };
+        run::Source::Sim {
+            scene: Box::new(scene),
+            camera: talus_companion::sim::scenario::sitl_camera(),
+            pose: run::PoseSource::Telemetry,
+        }
+    } else {
+        stereo_source(&source, a.calib.as_deref(), &a.resolution)?
+    };
+    let clock = run::Clock { start: std::time::Instant::now(), t0_us: unix_now_us(), speed: 1.0 };
+    let summary = run::fly(run::FlyOptions {
+        link,
+        source: src,
+        config_path: a.config,
+        record: a.record,
+        signing,
+        material,
+        params,
+        system_id,
+        log_json: a.log_json,
+        clock,
+        duration_s: a.duration,
+        stop: stop_flag(),
+        quiet: false,
+        stop_after_reports: None,
+    })?;
+    println!("{} heap(s) reported", summary.reports.len());
+    for r in &summary.reports {
+        println!("heap {}: {:.3} m3 +- {:.3} {}", r.heap, r.volume_m3, r.sigma_m3, r.material);
+    }
+    Ok(())
+}
+
+fn unix_now_us() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_micros() as u64)
+}
+
+#[cfg(feature = "opencv")]
+fn stereo_source(source: &str, calib: Option<&Path>, resolution: &str) -> Result<talus_companion::fly::run::Source> {
+    let spec = talus_companion::stereo::SourceSpec::parse(source)?;
+    let res = talus_companion::stereo::calib::Resolution::parse(resolution).map_err(InputError)?;
+    let calib = calib.ok_or_else(|| InputError("a stereo --source needs --calib".into()))?;
+    let calib = talus_companion::stereo::load_calib(calib, res)?;
+    Ok(talus_companion::fly::run::Source::Stereo { spec, calib })
+}
+
+#[cfg(not(feature = "opencv"))]
+fn stereo_source(source: &str, _calib: Option<&Path>, _resolution: &str) -> Result<talus_companion::fly::run::Source> {
+    talus_companion::stereo::SourceSpec::parse(source)?;
+    Err(InputError("stereo sources need talus built with --features opencv (and libopencv-dev)".into()).into())
+}
+
+fn replay(dir: &Path, out: Option<&Path>, key: Option<&Path>) -> Result<()> {
+    use talus_companion::fly::{codec::Signing, record};
+    let key = match key {
+        Some(p) => {
+            let b = std::fs::read(p).map_err(|e| InputError(format!("{}: {e}", p.display())))?;
+            Some(Signing::key_from_file_bytes(&b).map_err(|e| InputError(format!("{}: {e}", p.display())))?)
+        }
+        None => None,
+    };
+    let r = record::replay(dir, key)?;
+    if let Some(o) = out {
+        std::fs::create_dir_all(o).with_context(|| format!("creating {}", o.display()))?;
+        std::fs::write(o.join("outbound.tlog"), &r.outbound_tlog)?;
+        record::write_reports(&o.join("reports.json"), &r.reports)?;
+    }
+    let rec_out = record::recorded_outbound(dir)?;
+    // Reports compare as the bytes of their JSON file (parsing floats back may move the last bit).
+    let rec_reports = std::fs::read_to_string(dir.join("reports.json")).context("reports.json")?;
+    let same_bytes = rec_out == r.outbound_tlog;
+    let same_reports = rec_reports == record::reports_json(&r.reports)?;
+    for rep in &r.reports {
+        println!("heap {}: {:.3} m3 +- {:.3} {}", rep.heap, rep.volume_m3, rep.sigma_m3, rep.material);
+    }
+    println!(
+        "replayed {}: {} outbound bytes ({}), {} report(s) ({})",
+        dir.display(),
+        r.outbound_tlog.len(),
+        if same_bytes { "identical to the recording" } else { "DIFFERENT from the recording" },
+        r.reports.len(),
+        if same_reports { "identical" } else { "DIFFERENT" }
+    );
+    if !(same_bytes && same_reports) {
+        anyhow::bail!("the replay does not reproduce the recording");
+    }
+    Ok(())
+}
+
+fn sim_fc(autopilot: &str, scenario: &str, listen: &str, gcs: &str, speed: f64) -> Result<()> {
+    use talus_companion::sim::{scenario as sc, server};
+    let kind = kind_of(autopilot)?;
+    let s = sc::scenario(scenario, kind).ok_or_else(|| InputError(format!("--scenario {scenario}: unknown")))?;
+    let listen = listen.parse().map_err(|_| InputError(format!("--listen {listen}: expected ADDR:PORT")))?;
+    let clock = talus_companion::fly::run::Clock { start: std::time::Instant::now(), t0_us: unix_now_us(), speed };
+    println!("simulated {} FC on udp {listen}; ground station {gcs}; Ctrl-C to stop", kind.name());
+    let log = server::serve(server::ServerOptions {
+        kind,
+        companion: listen,
+        gcs: gcs_addr(gcs)?,
+        scene: s.scene,
+        start_ned_m: s.start_ned_m,
+        takeoff_alt_m: 6.3,
+        wind: s.wind,
+        clock,
+        stop: stop_flag(),
+        truth: std::sync::Arc::new(std::sync::Mutex::new(talus_companion::sim::fc::Truth::default())),
+        bound: None,
+    })?;
+    for l in log {
+        println!("{l}");
+    }
     Ok(())
 }

@@ -8,6 +8,9 @@
 //!         (with OpenCV installed) the stereo path at 1280x720 and 672x376
 //! fuzz    run the cargo-fuzz targets for a bounded time (needs nightly and cargo-fuzz)
 //! accuracy  every synthetic preset measured against its exact volumes, with the seed method beside
+//! sitl    the closed-loop SITL scenarios (simulated FC + camera + companion), both autopilots
+//! replay  a `talus fly --record` folder replayed twice: both runs and the recording must agree byte
+//!         for byte
 
 mod elf;
 
@@ -38,10 +41,15 @@ fn run() -> Result<()> {
             "accuracy",
             cargo().args(["run", "--release", "--quiet", "-p", "talus-companion", "--", "accuracy"]).args(&args[1..]),
         ),
+        Some("sitl") => step(
+            "sitl",
+            cargo().args(["run", "--release", "--quiet", "-p", "talus-companion", "--", "sitl"]).args(&args[1..]),
+        ),
+        Some("replay") => replay(args.get(1).context("usage: cargo xtask replay <DIR> [--key FILE]")?, &args[2..]),
         Some("fuzz") => fuzz(args.get(1).map(|s| s.parse()).transpose().context("fuzz seconds")?.unwrap_or(30)),
         _ => {
             eprintln!(
-                "usage: cargo xtask <ci [--quick] | cross | qemu | bench | accuracy [--seeds N] | fuzz [SECONDS]>"
+                "usage: cargo xtask <ci [--quick] | cross | qemu | bench | accuracy [--seeds N] | sitl [--scenario NAME] [--autopilot ardupilot|px4] | replay DIR | fuzz [SECONDS]>"
             );
             std::process::exit(2);
         }
@@ -227,6 +235,32 @@ fn bench() -> Result<()> {
         eprintln!("\n== stereo bench skipped: no OpenCV (apt-get install libopencv-dev clang libclang-dev)");
         Ok(())
     }
+}
+
+/// Replays a recording twice into separate folders; both must match each other and the recording.
+fn replay(dir: &str, extra: &[String]) -> Result<()> {
+    let tmp = std::env::temp_dir().join(format!("talus-replay-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let runs = [tmp.join("1"), tmp.join("2")];
+    for r in &runs {
+        step(
+            "replay",
+            cargo()
+                .args(["run", "--release", "--quiet", "-p", "talus-companion", "--", "replay", dir, "--out"])
+                .arg(r)
+                .args(extra),
+        )?;
+    }
+    for f in ["outbound.tlog", "reports.json"] {
+        let a = std::fs::read(runs[0].join(f)).with_context(|| format!("reading {f}"))?;
+        let b = std::fs::read(runs[1].join(f)).with_context(|| format!("reading {f}"))?;
+        if a != b {
+            bail!("{f} differs between two replays");
+        }
+        println!("{f}: {} bytes, identical in both replays and to the recording", a.len());
+    }
+    let _ = std::fs::remove_dir_all(&tmp);
+    Ok(())
 }
 
 fn fuzz(seconds: u32) -> Result<()> {

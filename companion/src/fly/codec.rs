@@ -15,6 +15,8 @@ pub struct Frame {
     pub sequence: u8,
     pub signed: bool,
     pub msg: MavMessage,
+    /// The frame's bytes as received (recordings keep them).
+    pub raw: Vec<u8>,
 }
 
 /// What the decoder saw besides good frames.
@@ -190,7 +192,15 @@ impl Decoder {
             }
         }
         match MavMessage::parse(version, msgid, &f[payload_at..crc_at]) {
-            Ok(msg) => Ok(Some(Frame { version, system_id: sys, component_id: comp, sequence: seq, signed, msg })),
+            Ok(msg) => Ok(Some(Frame {
+                version,
+                system_id: sys,
+                component_id: comp,
+                sequence: seq,
+                signed,
+                msg,
+                raw: f.to_vec(),
+            })),
             Err(_) => {
                 self.stats.undecodable += 1;
                 Ok(None)

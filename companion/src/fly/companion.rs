@@ -79,6 +79,10 @@ pub struct Companion {
     params_changed: bool,
     sig_seen: (u64, u64),
     sig_logged_us: Option<u64>,
+    /// When set, every accepted inbound frame is kept (time, bytes) for a recording.
+    pub keep_inbound: bool,
+    inbound: Vec<(u64, Vec<u8>)>,
+    refused_logged_us: Option<u64>,
 }
 
 impl Companion {
@@ -103,12 +107,20 @@ impl Companion {
             params_changed: false,
             sig_seen: (0, 0),
             sig_logged_us: None,
+            keep_inbound: false,
+            inbound: Vec::new(),
+            refused_logged_us: None,
         }
     }
 
     /// Events since the last call.
     pub fn take_events(&mut self) -> Vec<Event> {
         std::mem::take(&mut self.events)
+    }
+
+    /// Inbound frames kept since the last call (see `keep_inbound`).
+    pub fn take_inbound(&mut self) -> Vec<(u64, Vec<u8>)> {
+        std::mem::take(&mut self.inbound)
     }
 
     /// True once after a parameter changed through MAVLink (the runner persists them).
@@ -148,6 +160,9 @@ impl Companion {
         let frames = self.decoder.push(bytes);
         for f in frames {
             self.on_frame_msg(now_us, &f, &mut out);
+            if self.keep_inbound {
+                self.inbound.push((now_us, f.raw));
+            }
         }
         self.watch_signing(now_us);
         out
@@ -308,25 +323,28 @@ impl Companion {
     }
 
     /// A depth frame (metres, 0 = no data) captured at `now_us`.
-    pub fn on_depth(&mut self, now_us: u64, depth_m: &[f32]) -> Vec<Vec<u8>> {
+    /// A depth frame captured at `captured_us`, handed over at `now_us`: it is placed with the pose
+    /// the vehicle had when it was captured, and its age counts toward perception freshness.
+    pub fn on_depth(&mut self, now_us: u64, captured_us: u64, depth_m: &[f32]) -> Vec<Vec<u8>> {
         self.start_us.get_or_insert(now_us);
         let mut out = Vec::new();
-        let Some(att) = self.vehicle.attitude.filter(|a| a.fresh(now_us, 500_000)) else {
-            // Without attitude a heap cannot be placed relative to the vehicle.
-            return out;
-        };
-        let pos = self.vehicle.position.filter(|p| p.fresh(now_us, 500_000)).map(|p| p.value);
+        // Without attitude a heap cannot be placed relative to the vehicle.
+        let Some((att, pos)) = self.vehicle.pose_at(captured_us.min(now_us)) else { return out };
         let seg = perception::flight_segment_config();
+        let at = captured_us.min(now_us);
         let (p, mask) =
-            match perception::perceive(self.cfg.camera, depth_m, &self.cfg.measure.noise, &seg, now_us, att.value, pos)
-            {
+            match perception::perceive(self.cfg.camera, depth_m, &self.cfg.measure.noise, &seg, at, att, pos) {
                 Ok(x) => x,
                 Err(e) => {
-                    self.log(now_us, format!("frame refused: {e:#}"));
+                    // Once per 5 s: on the ground every frame is too close to have depth.
+                    if self.refused_logged_us.is_none_or(|t| now_us.saturating_sub(t) > 5_000_000) {
+                        self.refused_logged_us = Some(now_us);
+                        self.log(now_us, format!("frame refused: {e:#}"));
+                    }
                     return out;
                 }
             };
-        self.last_frame_us = Some(now_us);
+        self.last_frame_us = Some(at);
         let i = self.inputs(now_us);
         let o = self.guidance.on_perception(&i, &p);
         let collect = o.collect;
@@ -367,10 +385,9 @@ impl Companion {
         let frames: Vec<FrameRef<'_>> =
             self.collected.iter().map(|(d, m)| FrameRef { depth: Depth::F32(d), mask: m }).collect();
         let n = frames.len();
-        let result =
-            pipeline::measure_frames(self.cfg.camera, &frames, &cfg)
-                .ok()
-                .and_then(|ms| ms.into_iter().find(|m| m.id == 1));
+        let result = pipeline::measure_frames(self.cfg.camera, &frames, &cfg)
+            .ok()
+            .and_then(|ms| ms.into_iter().find(|m| m.id == 1));
         self.collected.clear();
         match result {
             Some(m) if m.volume_m3.is_finite() => {

@@ -103,6 +103,19 @@ pub enum Block {
     NoPosition,
 }
 
+impl Block {
+    pub fn describe(self) -> &'static str {
+        match self {
+            Block::SurveyOff => "survey off",
+            Block::LinkDown => "link to the FC down",
+            Block::NotArmed => "not armed",
+            Block::NotSteeringMode => "not in GUIDED/OFFBOARD",
+            Block::PerceptionStale => "no fresh camera frame",
+            Block::NoPosition => "no local position from the FC",
+        }
+    }
+}
+
 /// Where the survey is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Phase {
@@ -129,13 +142,14 @@ impl Phase {
 }
 
 /// A measured heap, as the report needs it.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Report {
     pub heap: u32,
     pub volume_m3: f64,
     pub sigma_m3: f64,
     pub material: String,
-    pub ned_m: [f64; 2],
+    /// Where the heap is in the local frame (None when the FC gave no position).
+    pub ned_m: Option<[f64; 2]>,
     pub at_us: u64,
 }
 
@@ -171,8 +185,9 @@ pub struct Guidance {
     target: Option<Target>,
     /// Heaps measured or given up: local position and footprint.
     done: Vec<([f64; 2], f64)>,
-    /// Heaps seen (local position, footprint, wholly in view when last placed), not yet done.
-    known: Vec<([f64; 2], f64, bool)>,
+    /// Heaps seen (local position, footprint, wholly in view when last placed, heap number), not yet
+    /// done. A heap keeps its number from its first sighting to its report.
+    known: Vec<([f64; 2], f64, bool, u32)>,
     /// Transit goal and when the transit began.
     transit: Option<([f64; 2], u64)>,
     next_heap: u32,
@@ -186,6 +201,7 @@ pub struct Guidance {
     link_was_down: bool,
     was_enabled: bool,
     announced_idle: bool,
+    last_block: Option<Block>,
 }
 
 impl Guidance {
@@ -206,6 +222,7 @@ impl Guidance {
             link_was_down: false,
             was_enabled: false,
             announced_idle: false,
+            last_block: None,
         }
     }
 
@@ -279,7 +296,7 @@ impl Guidance {
                     let since = self.transit.map_or(now, |t| t.1);
                     if arrived && now.saturating_sub(since) as f64 * 1e-6 > self.cfg.lost_giveup_s {
                         if let Some((g, _)) = self.transit.take() {
-                            self.known.retain(|k| norm([k.0[0] - g[0], k.0[1] - g[1]]) > 0.5);
+                            self.known.retain(|k| norm([k.0[0] - g[0], k.0[1] - g[1]]) > 1.0);
                         }
                         out.texts.push("talus: no heap where one was seen; dropped it".into());
                         self.phase = Phase::Wait;
@@ -338,7 +355,8 @@ impl Guidance {
                     if unseen_s > self.cfg.lost_giveup_s {
                         out.texts.push(format!("talus: heap {} lost for {unseen_s:.0} s; giving up on it", t.heap));
                         if let Some(ned) = t.ned_m {
-                            self.done.push((ned, t.footprint_m2));
+                            let fp = t.footprint_m2;
+                            self.mark_done(ned, fp);
                         }
                         self.target = None;
                         self.phase = Phase::Wait;
@@ -368,17 +386,11 @@ impl Guidance {
     ) -> (Output, Option<Report>) {
         let mut out = Output::default();
         let Some(t) = self.target.take() else { return (out, None) };
-        let r = Report {
-            heap: t.heap,
-            volume_m3,
-            sigma_m3,
-            material: material.to_string(),
-            ned_m: t.ned_m.unwrap_or([f64::NAN; 2]),
-            at_us: now_us,
-        };
+        let r =
+            Report { heap: t.heap, volume_m3, sigma_m3, material: material.to_string(), ned_m: t.ned_m, at_us: now_us };
         out.texts.push(format!("heap {}: {:.2} m3 +-{:.2} {}", t.heap, volume_m3, sigma_m3, material));
         if let Some(ned) = t.ned_m {
-            self.done.push((ned, t.footprint_m2));
+            self.mark_done(ned, t.footprint_m2);
         }
         self.collected = 0;
         self.phase = Phase::Wait;
@@ -445,7 +457,18 @@ impl Guidance {
         }
         let sp = self.command(i, &mut out);
         let moving = sp.is_some_and(|s| !s.is_zero());
-        let allowed = if moving { self.permit(i).is_ok() } else { self.permit_hold(i).is_ok() };
+        let gate = if moving { self.permit(i) } else { self.permit_hold(i) };
+        let allowed = gate.is_ok();
+        // Say why setpoints stopped (once per change of reason), so a quiet vehicle is explained.
+        let blocked = if sp.is_some() { gate.err() } else { None };
+        if blocked != self.last_block {
+            if let Some(b) = blocked {
+                out.texts.push(format!("talus: setpoints held: {}", b.describe()));
+            } else if self.last_block.is_some() {
+                out.texts.push("talus: setpoints resumed".into());
+            }
+            self.last_block = blocked;
+        }
         if let Some(s) = sp
             && allowed
         {
@@ -499,7 +522,8 @@ impl Guidance {
                     self.cfg.max_dist_m
                 ));
                 if let Some(tn) = target_ned {
-                    self.done.push((tn, t.footprint_m2));
+                    let fp = t.footprint_m2;
+                    self.mark_done(tn, fp);
                 }
                 self.target = None;
                 self.phase = Phase::Wait;
@@ -564,13 +588,23 @@ impl Guidance {
                 continue;
             }
             let r = match_radius(h.footprint_m2);
-            match self.known.iter_mut().find(|k| norm([k.0[0] - n[0], k.0[1] - n[1]]) < r.max(match_radius(k.1))) {
+            // A half-seen heap's centroid can sit far off: match generously while either sighting was
+            // partial.
+            let partial = |k: &([f64; 2], f64, bool, u32)| if h.in_view && k.2 { 1.0 } else { 2.0 };
+            match self
+                .known
+                .iter_mut()
+                .find(|k| norm([k.0[0] - n[0], k.0[1] - n[1]]) < partial(k) * r.max(match_radius(k.1)))
+            {
                 Some(k) => {
                     if h.in_view || !k.2 {
-                        *k = (n, h.footprint_m2, h.in_view);
+                        *k = (n, h.footprint_m2, h.in_view, k.3);
                     }
                 }
-                None => self.known.push((n, h.footprint_m2, h.in_view)),
+                None => {
+                    self.known.push((n, h.footprint_m2, h.in_view, self.next_heap));
+                    self.next_heap += 1;
+                }
             }
         }
     }
@@ -587,6 +621,13 @@ impl Guidance {
             .min_by(|a, b| norm([a[0] - here[0], a[1] - here[1]]).total_cmp(&norm([b[0] - here[0], b[1] - here[1]])))
     }
 
+    /// A heap measured (or given up): never picked again, and the map forgets it.
+    fn mark_done(&mut self, ned: [f64; 2], footprint_m2: f64) {
+        self.done.push((ned, footprint_m2));
+        let r = 1.5 * match_radius(footprint_m2);
+        self.known.retain(|k| norm([k.0[0] - ned[0], k.0[1] - ned[1]]) > r.max(match_radius(k.1)));
+    }
+
     fn is_done(&self, ned: Option<[f64; 2]>, footprint_m2: f64) -> bool {
         let Some(n) = ned else { return false };
         self.done.iter().any(|(d, fp)| norm([d[0] - n[0], d[1] - n[1]]) < match_radius(fp.max(footprint_m2)))
@@ -599,9 +640,18 @@ impl Guidance {
             .iter()
             .filter(|h| !self.is_done(h.ned_m, h.footprint_m2))
             .min_by(|a, b| norm(a.offset_m).total_cmp(&norm(b.offset_m)))?;
-        let heap = self.next_heap;
-        self.next_heap += 1;
         let _ = i;
+        let known = best.ned_m.and_then(|n| {
+            self.known
+                .iter()
+                .filter(|k| norm([k.0[0] - n[0], k.0[1] - n[1]]) < 2.0 * match_radius(k.1.max(best.footprint_m2)))
+                .min_by(|a, b| norm([a.0[0] - n[0], a.0[1] - n[1]]).total_cmp(&norm([b.0[0] - n[0], b.0[1] - n[1]])))
+                .map(|k| k.3)
+        });
+        let heap = known.unwrap_or_else(|| {
+            self.next_heap += 1;
+            self.next_heap - 1
+        });
         Some(Target {
             heap,
             offset_m: best.offset_m,

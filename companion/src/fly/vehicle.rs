@@ -109,6 +109,8 @@ pub struct Vehicle {
     /// Downward rangefinder, metres.
     pub range_m: Option<Stamped<f32>>,
     boot_ms: Option<u32>,
+    /// Recent attitude (with the position known then): a frame is placed with the pose of its capture.
+    history: std::collections::VecDeque<(u64, [f32; 3], Option<LocalPosition>)>,
 }
 
 impl Vehicle {
@@ -158,6 +160,11 @@ impl Vehicle {
                 self.boot_ms = Some(a.time_boot_ms);
                 if [a.roll, a.pitch, a.yaw].iter().all(|v| v.is_finite()) {
                     self.attitude = Some(Stamped { value: [a.roll, a.pitch, a.yaw], at_us: now_us });
+                    let pos = self.position.filter(|p| p.fresh(now_us, 500_000)).map(|p| p.value);
+                    self.history.push_back((now_us, [a.roll, a.pitch, a.yaw], pos));
+                    while self.history.front().is_some_and(|h| now_us.saturating_sub(h.0) > 2_000_000) {
+                        self.history.pop_front();
+                    }
                 }
             }
             MavMessage::LOCAL_POSITION_NED(p) => {
@@ -180,6 +187,11 @@ impl Vehicle {
             _ => {}
         }
         ev
+    }
+
+    /// Attitude and position at `t_us` (the last attitude sample not after it, at most 200 ms older).
+    pub fn pose_at(&self, t_us: u64) -> Option<([f32; 3], Option<LocalPosition>)> {
+        self.history.iter().rev().find(|h| h.0 <= t_us).filter(|h| t_us - h.0 <= 200_000).map(|h| (h.1, h.2))
     }
 
     /// The mode in which the FC follows a companion's setpoints (GUIDED / OFFBOARD).

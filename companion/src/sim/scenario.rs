@@ -341,7 +341,7 @@ pub fn run(s: &Scenario, mut on_log: impl FnMut(&str)) -> anyhow::Result<Outcome
             let pose = camera_pose(fc.truth.pos_ned_m, fc.truth.attitude_rad);
             let depth = cam.render(&scene, &pose, s.seed ^ now);
             out.frames += 1;
-            for r in comp.on_depth(now, &depth) {
+            for r in comp.on_depth(now, now, &depth) {
                 deliver_up(&mut up, &mut gcs_decoder, &mut out, now, r);
             }
         }
@@ -362,10 +362,11 @@ pub fn run(s: &Scenario, mut on_log: impl FnMut(&str)) -> anyhow::Result<Outcome
                 Event::Report(r) => {
                     let t = (r.at_us.saturating_sub(survey_start_us.unwrap_or(EPOCH_US))) as f64 * 1e-6;
                     out.last_report_s = Some(t);
+                    let at = r.ned_m.unwrap_or([f64::NAN; 2]);
                     let nearest = truth
                         .iter()
                         .enumerate()
-                        .map(|(i, (_, _, c))| (i, (c[0] - r.ned_m[0]).hypot(c[1] - r.ned_m[1])))
+                        .map(|(i, (_, _, c))| (i, (c[0] - at[0]).hypot(c[1] - at[1])))
                         .min_by(|a, b| a.1.total_cmp(&b.1));
                     match nearest {
                         Some((i, d)) if d < 1.5 => out.heaps[i].reports.push((r.volume_m3, r.sigma_m3, t)),
