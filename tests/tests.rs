@@ -5,11 +5,17 @@
 //! - `cli`: the `talus` binary: golden datasets, JSON schema, every bad input (exit 2), synth round trip
 //! - `stereo`: the ZED calibration file; with feature `opencv`, SGBM depth on rendered textured pairs,
 //!   side-by-side video through `talus measure --source` and `talus record`
+//! - `flight`: guidance safety rules under a mock clock, MAVLink framing and signing, parameters,
+//!   commands, rate requests and FC reboots, transports (UDP, TCP, a serial pty pair)
+//! - `sitl`: every closed-loop scenario for ArduPilot and PX4, the whole demo survey with pymavlink as
+//!   the ground station, the recording replayed byte for byte
 //! - `onnx` (feature `onnx`): both model layouts through ONNX Runtime, and `talus measure --detector onnx:`
 
 mod accuracy;
 mod cli;
+mod flight;
 #[cfg(feature = "onnx")]
 mod onnx;
 mod properties;
+mod sitl;
 mod stereo;

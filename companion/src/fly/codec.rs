@@ -118,6 +118,13 @@ impl Decoder {
             self.stats.garbage_bytes += start as u64;
             p += start;
             let rest = &self.buf[p..];
+            // MAVLink 2 defines one incompatibility flag (signed); anything else is not a frame start,
+            // and waiting for the length it claims would stall the stream.
+            if rest[0] == V2_STX && rest.len() >= 3 && rest[2] & !IFLAG_SIGNED != 0 {
+                p += 1;
+                self.stats.garbage_bytes += 1;
+                continue;
+            }
             let Some(len) = frame_len(rest) else { break };
             if rest.len() < len {
                 break;

@@ -83,6 +83,10 @@ pub struct Companion {
     pub keep_inbound: bool,
     inbound: Vec<(u64, Vec<u8>)>,
     refused_logged_us: Option<u64>,
+    rates_asked_us: Option<u64>,
+    link_up: bool,
+    link_was_lost: bool,
+    link_back_us: Option<u64>,
 }
 
 impl Companion {
@@ -110,6 +114,10 @@ impl Companion {
             keep_inbound: false,
             inbound: Vec::new(),
             refused_logged_us: None,
+            rates_asked_us: None,
+            link_up: false,
+            link_was_lost: false,
+            link_back_us: None,
         }
     }
 
@@ -294,16 +302,20 @@ impl Companion {
             let [roll, pitch, _] = att.map_or([0.0; 3], |a| a.value);
             f64::from(r.value) * f64::from(roll).cos() * f64::from(pitch).cos()
         });
+        // After a link outage the mode and arming we last heard may be stale (an FC failsafe during
+        // the outage): only a heartbeat from after the link came back counts.
+        let confirmed = self.vehicle.heartbeat.is_some_and(|h| self.link_back_us.is_none_or(|b| h.at_us >= b));
         Inputs {
             now_us,
             autopilot: self.vehicle.autopilot,
-            armed: self.vehicle.armed,
-            steering_mode: self.vehicle.in_steering_mode(),
+            armed: self.vehicle.armed && confirmed,
+            steering_mode: self.vehicle.in_steering_mode() && confirmed,
             link_alive: self.vehicle.alive(now_us, link_us),
             survey_enabled: self.params.survey_enabled(),
             position: self.vehicle.position.filter(|p| p.fresh(now_us, 500_000)).map(|p| p.value),
             yaw_rad: att.map_or(0.0, |a| f64::from(a.value[2])),
             range_height_m,
+            state_confirmed: confirmed,
         }
     }
 
@@ -441,7 +453,34 @@ impl Companion {
             });
             self.send(now_us, &hb, &mut out);
         }
+        // An FC that rebooted (or dropped our requests) keeps its heartbeat but stops streaming:
+        // ask again.
+        let streaming = self.vehicle.attitude.is_some_and(|a| a.fresh(now_us, 2_000_000));
+        let hb = self.vehicle.heartbeat.is_some_and(|h| h.fresh(now_us, 1_500_000));
+        if hb
+            && !streaming
+            && self.rate_queue.is_empty()
+            && self.rates_asked_us.is_none_or(|t| now_us.saturating_sub(t) > 3_000_000)
+        {
+            self.log(now_us, "FC is not streaming attitude (rebooted?): requesting message rates again");
+            self.queue_rates();
+        }
+        if !self.rate_queue.is_empty() && self.rate_queue[0].tries == 0 {
+            self.rates_asked_us = Some(now_us);
+        }
         self.poll_rates(now_us, &mut out);
+        let alive = self.vehicle.alive(now_us, (self.guidance.cfg.link_max_age_s * 1e6) as u64);
+        if alive && !self.link_up {
+            self.link_back_us = self.vehicle.last_rx_us;
+            if self.link_was_lost {
+                self.log(now_us, "link to the FC back: waiting for its heartbeat before steering");
+            }
+        }
+        if !alive && self.link_up {
+            self.link_was_lost = true;
+            self.log(now_us, "link to the FC lost: setpoints stopped");
+        }
+        self.link_up = alive;
         let period_us = (1e6 / f64::from(self.params.get("TAL_SP_HZ"))) as u64;
         if self.last_sp_us.is_none_or(|t| now_us.saturating_sub(t) >= period_us) {
             self.last_sp_us = Some(now_us);

@@ -77,6 +77,8 @@ pub struct Inputs {
     pub yaw_rad: f64,
     /// Rangefinder height above ground (tilt-corrected), when fresh.
     pub range_height_m: Option<f64>,
+    /// The mode and arming above come from a heartbeat heard since the link last came back.
+    pub state_confirmed: bool,
 }
 
 /// A velocity setpoint in the heading frame (forward, right, down), m/s; yaw rate always 0.
@@ -101,6 +103,8 @@ pub enum Block {
     NotSteeringMode,
     PerceptionStale,
     NoPosition,
+    /// The link is back but no heartbeat since: mode and arming are unknown.
+    AwaitingHeartbeat,
 }
 
 impl Block {
@@ -112,6 +116,7 @@ impl Block {
             Block::NotSteeringMode => "not in GUIDED/OFFBOARD",
             Block::PerceptionStale => "no fresh camera frame",
             Block::NoPosition => "no local position from the FC",
+            Block::AwaitingHeartbeat => "waiting for the FC's heartbeat after the link came back",
         }
     }
 }
@@ -202,6 +207,8 @@ pub struct Guidance {
     was_enabled: bool,
     announced_idle: bool,
     last_block: Option<Block>,
+    block_since: Option<(Block, u64)>,
+    announced_measuring: Option<u32>,
 }
 
 impl Guidance {
@@ -223,6 +230,8 @@ impl Guidance {
             was_enabled: false,
             announced_idle: false,
             last_block: None,
+            block_since: None,
+            announced_measuring: None,
         }
     }
 
@@ -245,6 +254,9 @@ impl Guidance {
         }
         if !i.link_alive {
             return Err(Block::LinkDown);
+        }
+        if !i.state_confirmed {
+            return Err(Block::AwaitingHeartbeat);
         }
         if !i.armed {
             return Err(Block::NotArmed);
@@ -332,7 +344,11 @@ impl Guidance {
                             self.collected = 1;
                             out.collect = Some(seen.mask_id);
                             let heap = self.target.as_ref().map_or(0, |t| t.heap);
-                            out.texts.push(format!("talus: measuring heap {heap} ({} frames)", self.cfg.frames));
+                            // Once per heap: a hover that breaks and restarts is no news.
+                            if self.announced_measuring != Some(heap) {
+                                self.announced_measuring = Some(heap);
+                                out.texts.push(format!("talus: measuring heap {heap} ({} frames)", self.cfg.frames));
+                            }
                         }
                         (Phase::Measure, true) if self.collected < self.cfg.frames => {
                             self.collected += 1;
@@ -437,7 +453,7 @@ impl Guidance {
             self.link_was_down = true;
         }
         // Takeover: the mode left GUIDED/OFFBOARD under us while the link was up.
-        if self.steering && i.link_alive && !i.steering_mode && i.survey_enabled {
+        if self.steering && i.link_alive && i.state_confirmed && !i.steering_mode && i.survey_enabled {
             self.steering = false;
             if self.link_was_down {
                 out.texts.push("talus: mode changed during link loss; survey paused".into());
@@ -459,15 +475,27 @@ impl Guidance {
         let moving = sp.is_some_and(|s| !s.is_zero());
         let gate = if moving { self.permit(i) } else { self.permit_hold(i) };
         let allowed = gate.is_ok();
-        // Say why setpoints stopped (once per change of reason), so a quiet vehicle is explained.
+        // Say why setpoints stopped, so a quiet vehicle is explained: once a reason has lasted a
+        // second (a frame that comes late now and then is not worth a message on the ground station).
         let blocked = if sp.is_some() { gate.err() } else { None };
-        if blocked != self.last_block {
-            if let Some(b) = blocked {
-                out.texts.push(format!("talus: setpoints held: {}", b.describe()));
-            } else if self.last_block.is_some() {
-                out.texts.push("talus: setpoints resumed".into());
+        match blocked {
+            Some(b) => {
+                let since = match self.block_since {
+                    Some((prev, t)) if prev == b => t,
+                    _ => i.now_us,
+                };
+                self.block_since = Some((b, since));
+                if i.now_us.saturating_sub(since) >= 1_000_000 && self.last_block != Some(b) {
+                    out.texts.push(format!("talus: setpoints held: {}", b.describe()));
+                    self.last_block = Some(b);
+                }
             }
-            self.last_block = blocked;
+            None => {
+                self.block_since = None;
+                if self.last_block.take().is_some() {
+                    out.texts.push("talus: setpoints resumed".into());
+                }
+            }
         }
         if let Some(s) = sp
             && allowed
@@ -481,7 +509,7 @@ impl Guidance {
             // The move is not allowed (no position, say) but holding is.
             out.setpoint = Some(Setpoint::HOLD);
         }
-        if !i.steering_mode && i.link_alive {
+        if !i.steering_mode && i.link_alive && i.state_confirmed {
             self.steering = false;
         }
         out
@@ -666,7 +694,6 @@ impl Guidance {
     /// heading-frame offset), within a radius that grows with its size.
     fn find_target<'a>(&self, p: &'a super::perception::Perception) -> Option<&'a super::perception::SeenHeap> {
         let t = self.target.as_ref()?;
-        let r = match_radius(t.footprint_m2);
         p.heaps
             .iter()
             .map(|h| {
@@ -674,9 +701,12 @@ impl Guidance {
                     (Some(a), Some(b)) => norm([a[0] - b[0], a[1] - b[1]]),
                     _ => norm([t.offset_m[0] - h.offset_m[0], t.offset_m[1] - h.offset_m[1]]),
                 };
-                (d, h)
+                // The centroid of a heap cut by the image border moves as more of it comes into view.
+                let partial = if t.in_view && h.in_view { 1.0 } else { 2.0 };
+                (d, h, partial * match_radius(t.footprint_m2.max(h.footprint_m2)))
             })
-            .filter(|(d, _)| *d < r)
+            .filter(|(d, _, r)| d < r)
+            .map(|(d, h, _)| (d, h))
             .min_by(|a, b| a.0.total_cmp(&b.0))
             .map(|(_, h)| h)
     }

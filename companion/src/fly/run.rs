@@ -147,11 +147,12 @@ type FrameMsg = (u64, Vec<f32>);
 /// A frame request: the tick, and the pose from telemetry (if any).
 type FrameReq = (u64, Option<([f64; 3], [f64; 3])>);
 
-fn start_camera(source: Source) -> Result<(CameraJson, mpsc::Sender<FrameReq>, mpsc::Receiver<FrameMsg>)> {
+fn start_camera(source: Source, clock: Clock) -> Result<(CameraJson, mpsc::Sender<FrameReq>, mpsc::Receiver<FrameMsg>)> {
     let (req_tx, req_rx) = mpsc::channel::<FrameReq>();
     let (tx, rx) = mpsc::channel::<FrameMsg>();
     match source {
         Source::Sim { scene, camera, pose } => {
+            let _ = clock;
             let k = camera.spec;
             let cam_json = CameraJson {
                 width: k.width,
@@ -189,10 +190,12 @@ fn start_camera(source: Source) -> Result<(CameraJson, mpsc::Sender<FrameReq>, m
             let cam_json = depth.camera_json(crate::stereo::live::SGBM_SIGMA_DISPARITY_PX);
             let mut cap = crate::stereo::live::Capture::open(&spec, (calib.width, calib.height))?;
             std::thread::spawn(move || {
-                while let Ok((tick, _)) = req_rx.recv() {
+                while req_rx.recv().is_ok() {
                     let Ok(Some(m)) = cap.read() else { break };
+                    // Stamped when grabbed: matching and SGBM take tens of milliseconds.
+                    let captured = clock.now_us();
                     let Ok((d, _)) = depth.process(&m) else { continue };
-                    if tx.send((tick, record::dequantize(&d))).is_err() {
+                    if tx.send((captured, record::dequantize(&d))).is_err() {
                         break;
                     }
                 }
@@ -210,7 +213,7 @@ pub fn fly(opts: FlyOptions) -> Result<FlySummary> {
         #[cfg(feature = "opencv")]
         Source::Stereo { .. } => 10.0,
     };
-    let (cam_json, req_tx, frame_rx) = start_camera(opts.source)?;
+    let (cam_json, req_tx, frame_rx) = start_camera(opts.source, opts.clock)?;
     let k = cam_json.intrinsics().map_err(|e| anyhow::anyhow!("camera: {e:?}"))?;
     let noise = StereoNoise {
         sigma_disparity_px: cam_json.sigma_disparity_px.unwrap_or(0.2) as f32,
@@ -324,6 +327,8 @@ pub fn fly(opts: FlyOptions) -> Result<FlySummary> {
         {
             save_params(p, &comp.params)?;
         }
+        // This tick is complete (its outputs recorded): the replay must run up to it.
+        last_t = t;
         if let Some((n, linger_s)) = opts.stop_after_reports
             && reports.len() >= n
         {
@@ -332,7 +337,6 @@ pub fn fly(opts: FlyOptions) -> Result<FlySummary> {
                 break;
             }
         }
-        last_t = t;
         t += TICK_US;
     }
     if let Some(r) = rec {

@@ -85,6 +85,9 @@ pub fn scenario(name: &str, kind: Kind) -> Option<Scenario> {
         max_time_s: 90.0,
         seed: 7,
     };
+    // The outage begins 1.5 s into the survey (centring) and lasts 3 s.
+    let start_s = super::server::operator_times(kind).3;
+    let outage = (EPOCH_US + ((start_s + 1.5) * 1e6) as u64, EPOCH_US + ((start_s + 4.5) * 1e6) as u64);
     let s = match name {
         "single" => base("single", "one heap, 3.6 m from the start", vec![cone(1, 2.0, 3.0, 1.8)]),
         "yard" => base(
@@ -111,8 +114,8 @@ pub fn scenario(name: &str, kind: Kind) -> Option<Scenario> {
             ..base("takeover", "pilot takes over during centring, hands back 4 s later", vec![cone(1, 2.5, 3.5, 1.8)])
         },
         "link-drop" => Scenario {
-            to_fc: LinkModel { outages_us: vec![(13_000_000, 16_000_000)], ..LinkModel::PERFECT },
-            to_companion: LinkModel { outages_us: vec![(13_000_000, 16_000_000)], ..LinkModel::PERFECT },
+            to_fc: LinkModel { outages_us: vec![outage], ..LinkModel::PERFECT },
+            to_companion: LinkModel { outages_us: vec![outage], ..LinkModel::PERFECT },
             ..base("link-drop", "a 3 s link outage during centring", vec![cone(1, 3.0, 3.5, 1.8)])
         },
         "lossy" => Scenario {
@@ -230,12 +233,12 @@ pub fn run(s: &Scenario, mut on_log: impl FnMut(&str)) -> anyhow::Result<Outcome
     let frame_period_us = (1e6 / cam.rate_hz) as u64;
     let mut next_frame_us = EPOCH_US + frame_period_us;
     let mut gcs_decoder = crate::fly::codec::Decoder::new(None);
+    let at = |sec: f64| EPOCH_US + (sec * 1e6) as u64;
     // The operator's script and what the operator believes.
     let target_alt = f64::from(comp.params.get("TAL_HEIGHT_M"));
-    let (t_arm, t_takeoff, t_mode, t_start) = match s.kind {
-        Kind::ArduPilot => (1.0, 1.5, 8.0, 8.5),
-        Kind::Px4 => (1.0, 1.5, 9.0, 8.0),
-    };
+    let (t_arm, t_takeoff, t_mode, t_start) = super::server::operator_times(s.kind);
+    // Frames before the survey can start only cost time (the vehicle is still climbing).
+    let first_frame_us = at(t_start.min(t_mode) - 1.0);
     let mut enabled_truth = false;
     let mut survey_start_us = None;
     let mut start_pos = None;
@@ -259,7 +262,6 @@ pub fn run(s: &Scenario, mut on_log: impl FnMut(&str)) -> anyhow::Result<Outcome
     out.heaps = truth.iter().map(|&(id, v, _)| HeapResult { id, truth_m3: v, reports: Vec::new() }).collect();
     let limit_us = EPOCH_US + (s.max_time_s * 1e6) as u64;
     let mut now = EPOCH_US;
-    let at = |sec: f64| EPOCH_US + (sec * 1e6) as u64;
     while now < limit_us {
         now += STEP_US;
         // Operator.
@@ -336,8 +338,8 @@ pub fn run(s: &Scenario, mut on_log: impl FnMut(&str)) -> anyhow::Result<Outcome
                 takeover_seen_us = Some(now);
             }
         }
-        if now >= next_frame_us {
-            next_frame_us += frame_period_us;
+        if now >= next_frame_us && now >= first_frame_us {
+            next_frame_us = now + frame_period_us;
             let pose = camera_pose(fc.truth.pos_ned_m, fc.truth.attitude_rad);
             let depth = cam.render(&scene, &pose, s.seed ^ now);
             out.frames += 1;
@@ -388,7 +390,7 @@ pub fn run(s: &Scenario, mut on_log: impl FnMut(&str)) -> anyhow::Result<Outcome
             done_at = Some(now);
         }
         // Let the run settle a few seconds after the last report (a second report would show).
-        if done_at.is_some_and(|d| now > d + 3_000_000) {
+        if done_at.is_some_and(|d| now > d + 2_000_000) {
             break;
         }
     }

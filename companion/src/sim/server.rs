@@ -15,8 +15,8 @@ use std::sync::{Arc, Mutex};
 /// PX4 needs the companion's setpoints streaming before OFFBOARD, so the survey starts first there.
 pub fn operator_times(kind: Kind) -> (f64, f64, f64, f64) {
     match kind {
-        Kind::ArduPilot => (1.0, 1.5, 8.0, 8.5),
-        Kind::Px4 => (1.0, 1.5, 9.0, 8.0),
+        Kind::ArduPilot => (0.5, 0.6, 5.5, 6.0),
+        Kind::Px4 => (0.5, 0.6, 6.5, 5.5),
     }
 }
 

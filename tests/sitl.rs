@@ -1,0 +1,184 @@
+//! Closed loop: every SITL scenario for both autopilots (in simulated time), a whole `talus demo`
+//! survey over loopback UDP with pymavlink as an independent ground station, and the recording of that
+//! flight replayed twice to the same bytes.
+
+use crate::cli::{run, tmp};
+use talus_companion::sim::fc::Kind;
+use talus_companion::sim::scenario;
+
+fn fly(name: &str) {
+    for kind in [Kind::ArduPilot, Kind::Px4] {
+        let s = scenario::scenario(name, kind).unwrap();
+        let o = scenario::run(&s, |_| {}).unwrap();
+        let rows: Vec<String> = o
+            .heaps
+            .iter()
+            .map(|h| {
+                let v = h.reports.first().map_or(f64::NAN, |r| r.0);
+                format!("heap {}: {:+.2} %", h.id, 100.0 * (v - h.truth_m3) / h.truth_m3)
+            })
+            .collect();
+        eprintln!("{name}/{}: {}; last report {:?} s", kind.name(), rows.join(", "), o.last_report_s);
+        assert!(o.passed(), "{name}/{}: {:?}\n{}", kind.name(), o.violations, o.log.join("\n"));
+        // The companion never commands what only the pilot may (arm, take off, change mode).
+        assert!(o.log.iter().all(|l| !l.contains("MAV_CMD_COMPONENT_ARM")));
+        if name == "takeover" {
+            assert!(o.takeover_stop_s.is_some_and(|d| d <= 0.1 + 1e-9), "{:?}", o.takeover_stop_s);
+        }
+        if name == "link-drop" {
+            // The companion notices the outage within its link timeout (0.5 s) and one setpoint period.
+            assert!(o.link_drop_stop_s.is_some_and(|d| d <= 0.6 + 1e-9), "{:?}", o.link_drop_stop_s);
+        }
+        if name == "fence" {
+            assert!(o.max_dist_m <= 7.5, "{}", o.max_dist_m);
+        }
+    }
+}
+
+#[test]
+fn sitl_single() {
+    fly("single");
+}
+#[test]
+fn sitl_yard() {
+    fly("yard");
+}
+#[test]
+fn sitl_takeover() {
+    fly("takeover");
+}
+#[test]
+fn sitl_link_drop() {
+    fly("link-drop");
+}
+#[test]
+fn sitl_lossy() {
+    fly("lossy");
+}
+#[test]
+fn sitl_half_view() {
+    fly("half-view");
+}
+#[test]
+fn sitl_wind() {
+    fly("wind");
+}
+#[test]
+fn sitl_fence() {
+    fly("fence");
+}
+
+/// What the companion sends in a SITL flight never includes arming, take-off or mode commands.
+#[test]
+#[allow(deprecated)] // SET_MODE is superseded, and must still never be sent
+fn the_companion_never_arms_takes_off_or_changes_mode() {
+    use mavlink::dialects::common::{MavCmd, MavMessage};
+    use talus_companion::fly::codec::Decoder;
+    use talus_companion::sim::fc::{SimFc, SimFcConfig};
+    let s = scenario::scenario("single", Kind::Px4).unwrap();
+    let cam = scenario::sitl_camera();
+    let mut c = scenario::sitl_companion(&cam, talus_companion::fly::params::Params::default()).unwrap();
+    let mut fc = SimFc::new(SimFcConfig::new(Kind::Px4), Box::new(|_, _| 0.0));
+    fc.place(0, [0.0, 0.0, -6.0]);
+    fc.arm(0);
+    let mut d = Decoder::new(None);
+    let mut sent = Vec::new();
+    let mut t = 0u64;
+    let bytes = fc.gcs_command(0, MavCmd::MAV_CMD_USER_1, 1, 191);
+    c.on_bytes(0, &bytes);
+    while t < 8_000_000 {
+        t += 10_000;
+        fc.step(t);
+        for p in fc.poll(t) {
+            for r in c.on_bytes(t, &p) {
+                sent.extend(d.push(&r));
+                fc.on_bytes(t, &r);
+            }
+        }
+        if t.is_multiple_of(200_000) {
+            let pose = talus_companion::sim::camera::camera_pose(fc.truth.pos_ned_m, fc.truth.attitude_rad);
+            for r in c.on_depth(t, t, &cam.render(&s.scene, &pose, t)) {
+                sent.extend(d.push(&r));
+            }
+        }
+        for r in c.poll(t) {
+            sent.extend(d.push(&r));
+            fc.on_bytes(t, &r);
+        }
+    }
+    assert!(sent.iter().any(|f| matches!(f.msg, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_))), "it did steer");
+    for f in &sent {
+        match &f.msg {
+            MavMessage::COMMAND_LONG(c) => assert_eq!(c.command, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, "{c:?}"),
+            MavMessage::COMMAND_INT(c) => panic!("{c:?}"),
+            MavMessage::SET_MODE(m) => panic!("{m:?}"),
+            MavMessage::HEARTBEAT(h) => assert!(h.base_mode.is_empty()),
+            _ => {}
+        }
+    }
+}
+
+/// A whole survey through the binary: the simulated FC and the companion over loopback UDP, pymavlink
+/// on the ground-station port, the flight recorded and replayed.
+#[test]
+fn demo_survey_with_pymavlink_and_a_byte_identical_replay() {
+    let dir = tmp("demo");
+    let rec = dir.join("flight");
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let port = sock.local_addr().unwrap().port();
+    drop(sock);
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/data/interop/gcs.py");
+    let gcs = std::process::Command::new("python3")
+        .args([script, &port.to_string(), "60"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("python3");
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let out = run(&[
+        "demo",
+        "--scenario",
+        "single",
+        "--gcs",
+        &format!("127.0.0.1:{port}"),
+        "--record",
+        rec.to_str().unwrap(),
+    ]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(text.contains("1 heap(s) reported"), "{text}");
+    let g = gcs.wait_with_output().unwrap();
+    assert!(g.status.success(), "pymavlink: {}", String::from_utf8_lossy(&g.stderr));
+    let seen: serde_json::Value = serde_json::from_slice(&g.stdout).unwrap();
+    eprintln!("pymavlink saw: {seen}");
+    // Our heartbeat as pymavlink decodes it: onboard controller, no autopilot, never armed.
+    assert_eq!(seen["heartbeat"]["type"], 18);
+    assert_eq!(seen["heartbeat"]["autopilot"], 8);
+    assert_eq!(seen["heartbeat"]["base_mode"], 0);
+    assert_eq!(seen["heartbeat"]["system"], 1);
+    assert_eq!(seen["fc_heartbeat"], true);
+    assert_eq!(seen["params"].as_object().unwrap().len(), 11);
+    assert!((seen["params"]["TAL_MAX_SPD"].as_f64().unwrap() - 1.2).abs() < 1e-6, "the PARAM_SET took");
+    assert!(seen["acks"].as_array().unwrap().iter().any(|a| a[0] == 31010 && a[1] == 0), "USER_1 acknowledged");
+    let texts: Vec<&str> = seen["texts"].as_array().unwrap().iter().filter_map(|t| t.as_str()).collect();
+    let heap = texts.iter().find(|t| t.starts_with("heap 1: ")).expect("the heap's STATUSTEXT");
+    assert!(heap.ends_with("gravel") && heap.contains(" m3 +-"), "{heap}");
+    let named = seen["named"].as_array().unwrap();
+    for n in ["HEAP_ID", "HEAP_VOL", "HEAP_SIG"] {
+        assert!(named.iter().any(|v| v[0] == n), "{n} in {named:?}");
+    }
+    // The recording replays to the same bytes, twice.
+    let (a, b) = (dir.join("replay-a"), dir.join("replay-b"));
+    for o in [&a, &b] {
+        let r = run(&["replay", rec.to_str().unwrap(), "--out", o.to_str().unwrap()]);
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stdout));
+        assert!(String::from_utf8_lossy(&r.stdout).contains("identical to the recording"));
+    }
+    for f in ["outbound.tlog", "reports.json"] {
+        assert_eq!(std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap(), "{f}");
+    }
+    assert_eq!(std::fs::read(a.join("reports.json")).unwrap(), std::fs::read(rec.join("reports.json")).unwrap());
+    // A recording is also a dataset.
+    assert!(rec.join("camera.json").is_file() && rec.join("frames/000000.depth.png").is_file());
+    let _ = std::fs::remove_dir_all(&dir);
+}
