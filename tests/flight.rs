@@ -676,6 +676,7 @@ fn tcp_reconnects_after_the_peer_goes_away() {
 
 /// A pty pair from socat (CI installs it): the serial path end to end, and a device that disappears
 /// and comes back.
+#[cfg(feature = "interop")]
 #[test]
 fn serial_over_a_pty_pair_survives_the_device_going_away() {
     let dir = std::env::temp_dir().join(format!("talus-pty-{}", std::process::id()));

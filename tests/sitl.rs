@@ -1,6 +1,7 @@
 //! Closed loop: every SITL scenario for both autopilots (in simulated time), a whole `talus demo`
-//! survey over loopback UDP with pymavlink as an independent ground station, and the recording of that
-//! flight replayed twice to the same bytes.
+//! survey over loopback UDP recorded and replayed twice to the same bytes, `talus fly` against
+//! `talus sim-fc` as separate processes, and (feature `interop`) pymavlink as an independent ground
+//! station.
 
 use crate::cli::{run, tmp};
 use talus_companion::sim::fc::Kind;
@@ -118,12 +119,35 @@ fn the_companion_never_arms_takes_off_or_changes_mode() {
     }
 }
 
-/// A whole survey through the binary: the simulated FC and the companion over loopback UDP, pymavlink
-/// on the ground-station port, the flight recorded and replayed.
+/// A whole survey through the binary, recorded, and the recording replayed twice to the same bytes.
 #[test]
-fn demo_survey_with_pymavlink_and_a_byte_identical_replay() {
+fn demo_survey_and_a_byte_identical_replay() {
     let dir = tmp("demo");
     let rec = dir.join("flight");
+    let out = run(&["demo", "--scenario", "single", "--gcs", "none", "--record", rec.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(text.contains("1 heap(s) reported"), "{text}");
+    let (a, b) = (dir.join("replay-a"), dir.join("replay-b"));
+    for o in [&a, &b] {
+        let r = run(&["replay", rec.to_str().unwrap(), "--out", o.to_str().unwrap()]);
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stdout));
+        assert!(String::from_utf8_lossy(&r.stdout).contains("identical to the recording"));
+    }
+    for f in ["outbound.tlog", "reports.json"] {
+        assert_eq!(std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap(), "{f}");
+    }
+    assert_eq!(std::fs::read(a.join("reports.json")).unwrap(), std::fs::read(rec.join("reports.json")).unwrap());
+    // A recording is also a dataset.
+    assert!(rec.join("camera.json").is_file() && rec.join("frames/000000.depth.png").is_file());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// pymavlink as an independent ground station on the demo's GCS port: it decodes our HEARTBEAT,
+/// STATUSTEXT, NAMED_VALUE_FLOAT and parameter replies, sets a parameter and sends MAV_CMD_USER_1.
+#[cfg(feature = "interop")]
+#[test]
+fn pymavlink_ground_station_sees_the_survey() {
     let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     let port = sock.local_addr().unwrap().port();
     drop(sock);
@@ -135,18 +159,9 @@ fn demo_survey_with_pymavlink_and_a_byte_identical_replay() {
         .spawn()
         .expect("python3");
     std::thread::sleep(std::time::Duration::from_millis(1500));
-    let out = run(&[
-        "demo",
-        "--scenario",
-        "single",
-        "--gcs",
-        &format!("127.0.0.1:{port}"),
-        "--record",
-        rec.to_str().unwrap(),
-    ]);
+    let out = run(&["demo", "--scenario", "single", "--gcs", &format!("127.0.0.1:{port}")]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
-    assert!(text.contains("1 heap(s) reported"), "{text}");
     let g = gcs.wait_with_output().unwrap();
     assert!(g.status.success(), "pymavlink: {}", String::from_utf8_lossy(&g.stderr));
     let seen: serde_json::Value = serde_json::from_slice(&g.stdout).unwrap();
@@ -167,18 +182,81 @@ fn demo_survey_with_pymavlink_and_a_byte_identical_replay() {
     for n in ["HEAP_ID", "HEAP_VOL", "HEAP_SIG"] {
         assert!(named.iter().any(|v| v[0] == n), "{n} in {named:?}");
     }
-    // The recording replays to the same bytes, twice.
-    let (a, b) = (dir.join("replay-a"), dir.join("replay-b"));
-    for o in [&a, &b] {
-        let r = run(&["replay", rec.to_str().unwrap(), "--out", o.to_str().unwrap()]);
-        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stdout));
-        assert!(String::from_utf8_lossy(&r.stdout).contains("identical to the recording"));
+}
+
+/// `talus fly` as a user runs it: a config file, the simulated FC as a separate process on UDP, the
+/// simulated camera rendering from the FC's telemetry, JSON logs, a recording that replays.
+#[test]
+fn talus_fly_against_talus_sim_fc_in_separate_processes() {
+    let dir = tmp("fly");
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let port = sock.local_addr().unwrap().port();
+    drop(sock);
+    let mut fc = crate::cli::talus()
+        .args(["sim-fc", "--listen", &format!("127.0.0.1:{port}"), "--gcs", "none", "--scenario", "single"])
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let config = dir.join("talus.toml");
+    std::fs::write(
+        &config,
+        format!("link = \"udpout:127.0.0.1:{port}\"\nsource = \"sim:single\"\nmaterial = \"gravel\"\n[params]\nTAL_FRAMES = 4\n"),
+    )
+    .unwrap();
+    let rec = dir.join("flight");
+    let out = run(&["fly", "--config", config.to_str().unwrap(), "--duration", "25", "--record", rec.to_str().unwrap(), "--log-json"]);
+    let _ = fc.kill();
+    let _ = fc.wait();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    assert!(stdout.contains("1 heap(s) reported"), "{stdout}\n{stderr}");
+    assert!(stderr.lines().all(|l| serde_json::from_str::<serde_json::Value>(l).is_ok()), "JSON log lines: {stderr}");
+    assert!(stderr.contains("measuring heap 1 (4 frames)"), "the config's parameter applies: {stderr}");
+    let r = run(&["replay", rec.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stdout));
+    // Bad flight arguments: exit 2, one line.
+    for (args, msg) in [
+        (vec!["fly", "--link", "udp:1.2.3.4:5", "--source", "sim:single"], "expected serial, udpin, udpout or tcpout"),
+        (vec!["fly", "--link", "udpin:127.0.0.1:0", "--source", "sim:nowhere"], "no such scenario"),
+        (vec!["fly", "--link", "udpin:127.0.0.1:0", "--source", "sim:single", "--signing-key", "/nonexistent"], "signing key"),
+        (vec!["fly", "--source", "sim:single"], "--link is required"),
+    ] {
+        let o = run(&args);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {e}");
+        assert!(e.contains(msg), "{args:?}: {e}");
     }
-    for f in ["outbound.tlog", "reports.json"] {
-        assert_eq!(std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap(), "{f}");
-    }
-    assert_eq!(std::fs::read(a.join("reports.json")).unwrap(), std::fs::read(rec.join("reports.json")).unwrap());
-    // A recording is also a dataset.
-    assert!(rec.join("camera.json").is_file() && rec.join("frames/000000.depth.png").is_file());
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Signed links: a companion with a key logs when the FC's frames stop matching it.
+#[test]
+fn a_signing_key_mismatch_is_logged() {
+    use talus_companion::fly::codec::{Encoder, Signing};
+    use talus_companion::fly::companion::Event;
+    let cam = scenario::sitl_camera();
+    let mut c = scenario::sitl_companion(&cam, talus_companion::fly::params::Params::default()).unwrap();
+    c.cfg.signing = Some(Signing { key: [1; 32], link_id: 0, accept_unsigned: false });
+    let mut c = talus_companion::fly::companion::Companion::new(c.cfg.clone(), c.params.clone());
+    let hb = mavlink::dialects::common::MavMessage::HEARTBEAT(mavlink::dialects::common::HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: mavlink::dialects::common::MavType::MAV_TYPE_QUADROTOR,
+        autopilot: mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_PX4,
+        base_mode: mavlink::dialects::common::MavModeFlag::empty(),
+        system_status: mavlink::dialects::common::MavState::MAV_STATE_STANDBY,
+        mavlink_version: 3,
+    });
+    let mut right = Encoder::new(1, 1, Some(Signing { key: [1; 32], link_id: 0, accept_unsigned: false }));
+    let mut wrong = Encoder::new(1, 1, Some(Signing { key: [2; 32], link_id: 0, accept_unsigned: false }));
+    c.on_bytes(1_000_000, &right.encode(&hb, scenario::EPOCH_US));
+    assert_eq!(c.vehicle.system_id, Some(1), "a correctly signed FC is heard");
+    for k in 0..5u64 {
+        c.on_bytes(2_000_000 + k * 100_000, &wrong.encode(&hb, scenario::EPOCH_US + k));
+    }
+    let logs: Vec<String> = c.take_events().into_iter().filter_map(|e| if let Event::Log(l) = e { Some(l) } else { None }).collect();
+    assert!(logs.iter().any(|l| l.contains("key mismatch")), "{logs:?}");
+    // Our own frames are signed.
+    let out = c.poll(3_000_000);
+    assert!(out.iter().all(|f| f[2] & 1 == 1));
 }

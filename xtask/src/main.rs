@@ -87,7 +87,7 @@ fn ci(args: &[String]) -> Result<()> {
     step(
         "clippy native features",
         cargo().args(["clippy", "--workspace", "--all-targets", "--features"]).args([
-            "talus-tests/onnx,talus-tests/opencv,talus-companion/cuda,talus-companion/tensorrt",
+            "talus-tests/onnx,talus-tests/opencv,talus-tests/interop,talus-companion/cuda,talus-companion/tensorrt",
             "--",
             "-D",
             "warnings",
@@ -97,8 +97,8 @@ fn ci(args: &[String]) -> Result<()> {
         bail!("ORT_DYLIB_PATH is not set: the onnx tests need ONNX Runtime 1.31 (see .ci/run for how it is fetched)");
     }
     step(
-        "test native features (onnx, opencv)",
-        cargo().args(["test", "--workspace", "--features", "talus-tests/onnx,talus-tests/opencv"]),
+        "test native features and outside peers (onnx, opencv, pymavlink, socat)",
+        cargo().args(["test", "--workspace", "--features", "talus-tests/onnx,talus-tests/opencv,talus-tests/interop"]),
     )?;
     cross()?;
     qemu()?;
