@@ -204,7 +204,16 @@ fn talus_fly_against_talus_sim_fc_in_separate_processes() {
     )
     .unwrap();
     let rec = dir.join("flight");
-    let out = run(&["fly", "--config", config.to_str().unwrap(), "--duration", "25", "--record", rec.to_str().unwrap(), "--log-json"]);
+    let out = run(&[
+        "fly",
+        "--config",
+        config.to_str().unwrap(),
+        "--duration",
+        "25",
+        "--record",
+        rec.to_str().unwrap(),
+        "--log-json",
+    ]);
     let _ = fc.kill();
     let _ = fc.wait();
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -219,7 +228,10 @@ fn talus_fly_against_talus_sim_fc_in_separate_processes() {
     for (args, msg) in [
         (vec!["fly", "--link", "udp:1.2.3.4:5", "--source", "sim:single"], "expected serial, udpin, udpout or tcpout"),
         (vec!["fly", "--link", "udpin:127.0.0.1:0", "--source", "sim:nowhere"], "no such scenario"),
-        (vec!["fly", "--link", "udpin:127.0.0.1:0", "--source", "sim:single", "--signing-key", "/nonexistent"], "signing key"),
+        (
+            vec!["fly", "--link", "udpin:127.0.0.1:0", "--source", "sim:single", "--signing-key", "/nonexistent"],
+            "signing key",
+        ),
         (vec!["fly", "--source", "sim:single"], "--link is required"),
     ] {
         let o = run(&args);
@@ -254,7 +266,8 @@ fn a_signing_key_mismatch_is_logged() {
     for k in 0..5u64 {
         c.on_bytes(2_000_000 + k * 100_000, &wrong.encode(&hb, scenario::EPOCH_US + k));
     }
-    let logs: Vec<String> = c.take_events().into_iter().filter_map(|e| if let Event::Log(l) = e { Some(l) } else { None }).collect();
+    let logs: Vec<String> =
+        c.take_events().into_iter().filter_map(|e| if let Event::Log(l) = e { Some(l) } else { None }).collect();
     assert!(logs.iter().any(|l| l.contains("key mismatch")), "{logs:?}");
     // Our own frames are signed.
     let out = c.poll(3_000_000);

@@ -9,11 +9,13 @@
 //!   commands, rate requests and FC reboots, transports (UDP, TCP, a serial pty pair)
 //! - `sitl`: every closed-loop scenario for ArduPilot and PX4, the whole demo survey with pymavlink as
 //!   the ground station, the recording replayed byte for byte
+//! - `hil`: the bench-rig files, and (feature `interop`) `talus hil` against the simulated FC over a pty
 //! - `onnx` (feature `onnx`): both model layouts through ONNX Runtime, and `talus measure --detector onnx:`
 
 mod accuracy;
 mod cli;
 mod flight;
+mod hil;
 #[cfg(feature = "onnx")]
 mod onnx;
 mod properties;

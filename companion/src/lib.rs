@@ -5,6 +5,7 @@
 pub mod dataset;
 pub mod detect;
 pub mod fly;
+pub mod hil;
 pub mod measure;
 pub mod pipeline;
 pub mod report;

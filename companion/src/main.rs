@@ -134,7 +134,8 @@ enum Command {
         /// Heap detector: geometric (the weight-free segmenter).
         #[arg(long, default_value = "geometric")]
         detector: String,
-        /// TOML config: link, source, material, signing_key, accept_unsigned, system_id, and [params]
+        /// TOML config: link, source, calib, resolution, material, signing_key, accept_unsigned,
+        /// system_id, and [params]
         /// (parameters set from the ground station are saved back here).
         #[arg(long)]
         config: Option<PathBuf>,
@@ -169,6 +170,18 @@ enum Command {
         #[arg(long)]
         key: Option<PathBuf>,
     },
+    /// Check a bench rig (hil/rigs/<name>.toml): link, heartbeat, FC parameters, message rates,
+    /// signing, a guidance dry run, then the SITL scenarios the rig does not skip.
+    Hil {
+        #[arg(long)]
+        rig: PathBuf,
+        /// Actually send the dry run's setpoints (props off!).
+        #[arg(long)]
+        send_setpoints: bool,
+        /// Only the bench checks, no scenarios.
+        #[arg(long)]
+        bench_only: bool,
+    },
     /// Run the simulated flight controller as a UDP peer (for `talus fly --link udpout:...` and QGC).
     SimFc {
         #[arg(long, default_value = "ardupilot")]
@@ -176,7 +189,7 @@ enum Command {
         /// The scene (a SITL scenario name).
         #[arg(long, default_value = "yard")]
         scenario: String,
-        /// Listen here for the companion.
+        /// Listen here for the companion: ADDR:PORT (UDP) or serial:DEV:BAUD (a UART or pty).
         #[arg(long, default_value = "127.0.0.1:14540")]
         listen: String,
         #[arg(long, default_value = "127.0.0.1:14550")]
@@ -376,6 +389,7 @@ fn run(cli: Cli) -> Result<()> {
             log_json,
             duration,
         }),
+        Command::Hil { rig, send_setpoints, bench_only } => hil(&rig, send_setpoints, bench_only),
         Command::Replay { dir, out, key } => replay(&dir, out.as_deref(), key.as_deref()),
         Command::SimFc { autopilot, scenario, listen, gcs, speed } => {
             sim_fc(&autopilot, &scenario, &listen, &gcs, speed)
@@ -808,7 +822,9 @@ fn fly(a: FlyArgs) -> Result<()> {
             pose: run::PoseSource::Telemetry,
         }
     } else {
-        stereo_source(&source, a.calib.as_deref(), &a.resolution)?
+        let calib = a.calib.or_else(|| cfg_str("calib").map(PathBuf::from));
+        let resolution = cfg_str("resolution").filter(|_| a.resolution == "hd720").unwrap_or(a.resolution);
+        stereo_source(&source, calib.as_deref(), &resolution)?
     };
     let clock = run::Clock { start: std::time::Instant::now(), t0_us: unix_now_us(), speed: 1.0 };
     let summary = run::fly(run::FlyOptions {
@@ -894,9 +910,18 @@ fn sim_fc(autopilot: &str, scenario: &str, listen: &str, gcs: &str, speed: f64) 
     use talus_companion::sim::{scenario as sc, server};
     let kind = kind_of(autopilot)?;
     let s = sc::scenario(scenario, kind).ok_or_else(|| InputError(format!("--scenario {scenario}: unknown")))?;
-    let listen = listen.parse().map_err(|_| InputError(format!("--listen {listen}: expected ADDR:PORT")))?;
+    // ADDR:PORT (UDP), or a serial device / pty: serial:/dev/ttyUSB0:921600.
+    let listen = if listen.starts_with("serial:") {
+        talus_companion::fly::link::LinkSpec::parse(listen).map_err(InputError)?
+    } else {
+        talus_companion::fly::link::LinkSpec::UdpIn(
+            listen
+                .parse()
+                .map_err(|_| InputError(format!("--listen {listen}: expected ADDR:PORT or serial:DEV:BAUD")))?,
+        )
+    };
     let clock = talus_companion::fly::run::Clock { start: std::time::Instant::now(), t0_us: unix_now_us(), speed };
-    println!("simulated {} FC on udp {listen}; ground station {gcs}; Ctrl-C to stop", kind.name());
+    println!("simulated {} FC on {listen}; ground station {gcs}; Ctrl-C to stop", kind.name());
     let log = server::serve(server::ServerOptions {
         kind,
         companion: listen,
@@ -913,5 +938,37 @@ fn sim_fc(autopilot: &str, scenario: &str, listen: &str, gcs: &str, speed: f64) 
     for l in log {
         println!("{l}");
     }
+    Ok(())
+}
+
+fn hil(path: &Path, send_setpoints: bool, bench_only: bool) -> Result<()> {
+    use talus_companion::hil::{self, Rig};
+    let rig = Rig::load(path)?;
+    println!("rig {} on {} ({})", rig.name, rig.link, rig.autopilot.name());
+    let checks = hil::bench(&rig, send_setpoints, |l| println!("    {l}"))?;
+    let mut failed = Vec::new();
+    for c in &checks {
+        println!("  {:<24} {:<4} {}", c.name, if c.ok { "ok" } else { "FAIL" }, c.detail);
+        if !c.ok {
+            failed.push(c.name.clone());
+        }
+    }
+    if !bench_only && failed.is_empty() {
+        for name in talus_companion::sim::scenario::SCENARIOS {
+            if let Some(s) = rig.skip.iter().find(|s| s.scenario == name) {
+                println!("  scenario {name:<12} skip {}", s.reason);
+                continue;
+            }
+            let (ok, detail) = hil::fly_scenario(&rig, name)?;
+            println!("  scenario {name:<12} {:<4} {detail}", if ok { "ok" } else { "FAIL" });
+            if !ok {
+                failed.push(format!("scenario {name}"));
+            }
+        }
+    }
+    if !failed.is_empty() {
+        anyhow::bail!("rig {}: {} failed", rig.name, failed.join(", "));
+    }
+    println!("rig {}: all checks passed", rig.name);
     Ok(())
 }

@@ -1,13 +1,15 @@
 //! `cargo xtask`: project automation in Rust instead of scattered shell scripts.
 //!
 //! ci      fmt check, clippy (warnings denied), the test suite, cross build, qemu, accuracy, fuzz smoke
-//! cross   build talus-core for thumbv7em-none-eabihf (no std, no alloc) and print its code size
+//! cross   build talus-core for thumbv7em-none-eabihf (no std, no alloc) and print its code size;
+//!         `cross --target aarch64-unknown-linux-gnu`: the companion for a Jetson, run under qemu-user
 //! qemu    run the known-answer vector on an emulated Cortex-M4 (with and without defmt) and on aarch64
 //!         under qemu-user, and compare each with the host, bit for bit
 //! bench   time the core, the whole path and detection pre/post-processing on a 1280x720 frame, and
 //!         (with OpenCV installed) the stereo path at 1280x720 and 672x376
 //! fuzz    run the cargo-fuzz targets for a bounded time (needs nightly and cargo-fuzz)
 //! accuracy  every synthetic preset measured against its exact volumes, with the seed method beside
+//! hil     `--rig hil/rigs/<name>.toml`: bench checks and the scenarios a rig can fly (see hil/README.md)
 //! sitl    the closed-loop SITL scenarios (simulated FC + camera + companion), both autopilots
 //! replay  a `talus fly --record` folder replayed twice: both runs and the recording must agree byte
 //!         for byte
@@ -34,7 +36,11 @@ fn run() -> Result<()> {
     std::env::set_current_dir(&root)?;
     match args.first().map(String::as_str) {
         Some("ci") => ci(&args[1..]),
-        Some("cross") => cross(),
+        Some("cross") => match args.get(1).map(String::as_str) {
+            None => cross(),
+            Some("--target") => cross_companion(args.get(2).context("--target needs a triple")?),
+            Some(other) => bail!("cross: unknown argument {other} (cross [--target aarch64-unknown-linux-gnu])"),
+        },
         Some("qemu") => qemu(),
         Some("bench") => bench(),
         Some("accuracy") => step(
@@ -45,11 +51,15 @@ fn run() -> Result<()> {
             "sitl",
             cargo().args(["run", "--release", "--quiet", "-p", "talus-companion", "--", "sitl"]).args(&args[1..]),
         ),
+        Some("hil") => step(
+            "hil",
+            cargo().args(["run", "--release", "--quiet", "-p", "talus-companion", "--", "hil"]).args(&args[1..]),
+        ),
         Some("replay") => replay(args.get(1).context("usage: cargo xtask replay <DIR> [--key FILE]")?, &args[2..]),
         Some("fuzz") => fuzz(args.get(1).map(|s| s.parse()).transpose().context("fuzz seconds")?.unwrap_or(30)),
         _ => {
             eprintln!(
-                "usage: cargo xtask <ci [--quick] | cross | qemu | bench | accuracy [--seeds N] | sitl [--scenario NAME] [--autopilot ardupilot|px4] | replay DIR | fuzz [SECONDS]>"
+                "usage: cargo xtask <ci [--quick] | cross | qemu | bench | accuracy [--seeds N] | sitl [--scenario NAME] [--autopilot ardupilot|px4] | replay DIR | hil --rig FILE | fuzz [SECONDS]>"
             );
             std::process::exit(2);
         }
@@ -101,6 +111,7 @@ fn ci(args: &[String]) -> Result<()> {
         cargo().args(["test", "--workspace", "--features", "talus-tests/onnx,talus-tests/opencv,talus-tests/interop"]),
     )?;
     cross()?;
+    cross_companion("aarch64-unknown-linux-gnu")?;
     qemu()?;
     // Deterministic (seeded scenes): a regression guard on the accuracy targets, not a timing.
     step(
@@ -144,6 +155,33 @@ fn cross() -> Result<()> {
         "  of .text, talus-core functions: {} B (the rest is cortex-m-rt, semihosting and core::fmt)",
         sizes.core_text
     );
+    Ok(())
+}
+
+/// The companion (`talus`) for a Linux board, e.g. the Jetson's aarch64 with Debian's cross linker
+/// (`.cargo/config.toml`), and a smoke run of it under qemu-user when that is installed.
+fn cross_companion(target: &str) -> Result<()> {
+    step(
+        &format!("companion for {target}"),
+        cargo().args(["build", "--release", "-p", "talus-companion", "--bin", "talus", "--target", target]),
+    )?;
+    let bin = root().join("target").join(target).join("release").join("talus");
+    let size = std::fs::metadata(&bin).with_context(|| format!("{}", bin.display()))?.len();
+    println!("{} ({size} bytes)", bin.display());
+    if target == "aarch64-unknown-linux-gnu" {
+        // The binary must run, not just link: a short closed-loop mission under qemu-user.
+        let out = Command::new("qemu-aarch64")
+            .args(["-L", "/usr/aarch64-linux-gnu"])
+            .arg(&bin)
+            .args(["sitl", "--scenario", "single", "--autopilot", "px4"])
+            .output()
+            .context("running qemu-aarch64 (apt-get install qemu-user)")?;
+        let text = String::from_utf8_lossy(&out.stdout);
+        print!("{text}");
+        if !out.status.success() {
+            bail!("the aarch64 companion failed under qemu ({}): {}", out.status, String::from_utf8_lossy(&out.stderr));
+        }
+    }
     Ok(())
 }
 

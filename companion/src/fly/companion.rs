@@ -81,12 +81,15 @@ pub struct Companion {
     sig_logged_us: Option<u64>,
     /// When set, every accepted inbound frame is kept (time, bytes) for a recording.
     pub keep_inbound: bool,
+    /// Bench dry run: setpoints are computed, gated and logged, never sent.
+    pub dry_run: bool,
     inbound: Vec<(u64, Vec<u8>)>,
     refused_logged_us: Option<u64>,
     rates_asked_us: Option<u64>,
     link_up: bool,
     link_was_lost: bool,
     link_back_us: Option<u64>,
+    dry_logged_us: Option<u64>,
 }
 
 impl Companion {
@@ -112,12 +115,14 @@ impl Companion {
             sig_seen: (0, 0),
             sig_logged_us: None,
             keep_inbound: false,
+            dry_run: false,
             inbound: Vec::new(),
             refused_logged_us: None,
             rates_asked_us: None,
             link_up: false,
             link_was_lost: false,
             link_back_us: None,
+            dry_logged_us: None,
         }
     }
 
@@ -559,7 +564,14 @@ impl Companion {
             target_component: self.vehicle.component_id,
             coordinate_frame: frame,
         });
-        self.send(now_us, &msg, out);
+        if self.dry_run {
+            if self.dry_logged_us.is_none_or(|t| now_us.saturating_sub(t) >= 1_000_000) {
+                self.dry_logged_us = Some(now_us);
+                self.log(now_us, format!("dry run: would send {frame:?} v = ({vx:.2}, {vy:.2}, {d:.2}) m/s"));
+            }
+        } else {
+            self.send(now_us, &msg, out);
+        }
         self.events.push(Event::Setpoint {
             at_us: now_us,
             sp,

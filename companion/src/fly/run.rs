@@ -147,7 +147,10 @@ type FrameMsg = (u64, Vec<f32>);
 /// A frame request: the tick, and the pose from telemetry (if any).
 type FrameReq = (u64, Option<([f64; 3], [f64; 3])>);
 
-fn start_camera(source: Source, clock: Clock) -> Result<(CameraJson, mpsc::Sender<FrameReq>, mpsc::Receiver<FrameMsg>)> {
+fn start_camera(
+    source: Source,
+    clock: Clock,
+) -> Result<(CameraJson, mpsc::Sender<FrameReq>, mpsc::Receiver<FrameMsg>)> {
     let (req_tx, req_rx) = mpsc::channel::<FrameReq>();
     let (tx, rx) = mpsc::channel::<FrameMsg>();
     match source {

@@ -50,7 +50,7 @@ pub fn run(o: DemoOptions) -> Result<DemoResult> {
     let params = Params::default();
     let so = ServerOptions {
         kind: o.kind,
-        companion: "127.0.0.1:0".parse()?,
+        companion: crate::fly::link::LinkSpec::UdpIn("127.0.0.1:0".parse()?),
         gcs: o.gcs,
         scene: s.scene.clone(),
         start_ned_m: s.start_ned_m,

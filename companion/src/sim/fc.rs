@@ -299,10 +299,38 @@ impl SimFc {
                 MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) if sp.target_system == self.cfg.system_id => {
                     self.on_setpoint(now_us, &sp);
                 }
+                MavMessage::PARAM_REQUEST_READ(r) if r.target_system == self.cfg.system_id => {
+                    let name: String = r.param_id.iter().take_while(|&&b| b != 0).map(|&b| b as char).collect();
+                    let table = self.params();
+                    if let Some(i) = table.iter().position(|(n, _)| *n == name) {
+                        let msg = MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+                            param_value: table[i].1,
+                            param_count: table.len() as u16,
+                            param_index: i as u16,
+                            param_id: name.as_str().into(),
+                            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+                        });
+                        out.push(self.encoder.encode(&msg, now_us));
+                    }
+                }
                 _ => {}
             }
         }
         out
+    }
+
+    /// The FC parameters a companion setup depends on, as this simulation sets them.
+    pub fn params(&self) -> Vec<(&'static str, f32)> {
+        match self.cfg.kind {
+            Kind::ArduPilot => vec![
+                ("GUID_TIMEOUT", self.cfg.guid_timeout_s as f32),
+                ("SERIAL2_PROTOCOL", 2.0),
+                ("SERIAL2_BAUD", 921.0),
+            ],
+            Kind::Px4 => {
+                vec![("COM_OF_LOSS_T", self.cfg.of_loss_s as f32), ("COM_OBL_RC_ACT", 5.0), ("MAV_1_MODE", 2.0)]
+            }
+        }
     }
 
     #[allow(deprecated)]

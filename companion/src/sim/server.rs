@@ -5,9 +5,10 @@
 use super::fc::{Kind, SimFc, SimFcConfig, Truth, Wind};
 use crate::fly::run::{Clock, TICK_US};
 use crate::scene::Scene;
-use anyhow::{Context, Result};
+use anyhow::Result;
 use mavlink::dialects::common::MavCmd;
 use std::net::{SocketAddr, UdpSocket};
+
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
@@ -22,8 +23,9 @@ pub fn operator_times(kind: Kind) -> (f64, f64, f64, f64) {
 
 pub struct ServerOptions {
     pub kind: Kind,
-    /// The companion's side: we listen here (the companion uses udpout to it).
-    pub companion: SocketAddr,
+    /// The companion's side: `udpin:` (we answer whoever spoke last) or `serial:` (a UART, or one end
+    /// of a pty pair in tests).
+    pub companion: crate::fly::link::LinkSpec,
     pub gcs: Option<SocketAddr>,
     pub scene: Scene,
     pub start_ned_m: [f64; 2],
@@ -38,10 +40,12 @@ pub struct ServerOptions {
 
 /// Runs until `stop`; returns the FC's log.
 pub fn serve(o: ServerOptions) -> Result<Vec<String>> {
-    let sock = UdpSocket::bind(o.companion).with_context(|| format!("binding {}", o.companion))?;
-    sock.set_nonblocking(true)?;
-    if let Some(tx) = &o.bound {
-        let _ = tx.send(sock.local_addr()?);
+    let mut link = crate::fly::link::Link::open(o.companion.clone());
+    if !link.is_open() {
+        anyhow::bail!("{}: {}", o.companion, link.take_log().join("; "));
+    }
+    if let (Some(tx), Some(a)) = (&o.bound, link.local_addr()) {
+        let _ = tx.send(a);
     }
     let gcs = match o.gcs {
         Some(_) => {
@@ -61,7 +65,6 @@ pub fn serve(o: ServerOptions) -> Result<Vec<String>> {
     let mut fc = SimFc::new(cfg, surface);
     let t0 = o.clock.now_us().div_ceil(TICK_US) * TICK_US;
     fc.place(t0, [o.start_ned_m[0], o.start_ned_m[1], 0.0]);
-    let mut peer: Option<SocketAddr> = None;
     let (t_arm, t_takeoff, t_mode, t_start) = operator_times(o.kind);
     let at = |s: f64| t0 + (s * 1e6) as u64;
     let mut t = t0;
@@ -88,10 +91,10 @@ pub fn serve(o: ServerOptions) -> Result<Vec<String>> {
             retry_mode = t + 2_000_000;
             fc.set_mode(t, o.kind.steering_mode());
         }
-        while let Ok((n, from)) = sock.recv_from(&mut buf) {
-            peer = Some(from);
-            to_gcs.push(buf[..n].to_vec());
-            to_comp.extend(fc.on_bytes(t, &buf[..n]));
+        let bytes = link.recv();
+        if !bytes.is_empty() {
+            to_gcs.push(bytes.clone());
+            to_comp.extend(fc.on_bytes(t, &bytes));
         }
         if let Some(g) = &gcs {
             while let Ok((n, _)) = g.recv_from(&mut buf) {
@@ -105,10 +108,8 @@ pub fn serve(o: ServerOptions) -> Result<Vec<String>> {
             to_gcs.push(p.clone());
             to_comp.push(p);
         }
-        if let Some(p) = peer {
-            for b in &to_comp {
-                let _ = sock.send_to(b, p);
-            }
+        for b in &to_comp {
+            link.send(b);
         }
         if let (Some(g), Some(addr)) = (&gcs, o.gcs) {
             for b in &to_gcs {
