@@ -138,8 +138,10 @@ fn demo_survey_and_a_byte_identical_replay() {
         assert_eq!(std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap(), "{f}");
     }
     assert_eq!(std::fs::read(a.join("reports.json")).unwrap(), std::fs::read(rec.join("reports.json")).unwrap());
-    // A recording is also a dataset.
-    assert!(rec.join("camera.json").is_file() && rec.join("frames/000000.depth.png").is_file());
+    // A recording is also a dataset: depth and RGB per frame, readable by `talus measure`.
+    assert!(rec.join("frames/000000.depth.png").is_file() && rec.join("frames/000000.rgb.png").is_file());
+    let m = run(&["measure", rec.to_str().unwrap(), "--json"]);
+    assert!(m.status.success(), "{}", String::from_utf8_lossy(&m.stderr));
     let _ = std::fs::remove_dir_all(&dir);
 }
 

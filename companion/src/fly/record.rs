@@ -3,6 +3,7 @@
 //! ```text
 //! DIR/camera.json            the camera (a dataset: `talus measure DIR` reads it too)
 //! DIR/frames/NNNNNN.depth.png  every depth frame the companion used, 16-bit millimetres
+//! DIR/frames/NNNNNN.rgb.png    the camera's left image of the same moment
 //! DIR/frames.jsonl           one {"index", "t_us", "captured_us"} per line: when each frame was
 //!                            handed to the companion, and when it was captured
 //! DIR/telemetry.tlog         every MAVLink frame in and out (QGC / MAVProxy tlog layout)
@@ -101,10 +102,14 @@ impl Recorder {
         Ok(())
     }
 
-    pub fn frame(&mut self, t_us: u64, captured_us: u64, depth_mm: &[u16]) -> Result<()> {
+    pub fn frame(&mut self, t_us: u64, captured_us: u64, depth_mm: &[u16], rgb: Option<&[u8]>) -> Result<()> {
         let index = self.frames;
         let p = self.dir.join(format!("frames/{index:06}.depth.png"));
         dataset::write_gray_png(&p, self.camera.width, self.camera.height, depth_mm, true)?;
+        if let Some(rgb) = rgb {
+            let p = self.dir.join(format!("frames/{index:06}.rgb.png"));
+            dataset::write_rgb_png(&p, self.camera.width, self.camera.height, rgb)?;
+        }
         // The stamp goes after the image: a stamp never names a frame that is not on disk.
         writeln!(self.stamps, "{}", serde_json::to_string(&FrameStamp { index, t_us, captured_us })?)?;
         self.frames += 1;

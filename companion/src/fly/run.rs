@@ -140,8 +140,8 @@ pub fn save_params(path: &Path, params: &Params) -> Result<()> {
     std::fs::rename(&tmp, path).with_context(|| format!("replacing {}", path.display()))
 }
 
-/// A frame and the time it was captured (our clock).
-type FrameMsg = (u64, Vec<f32>);
+/// A frame: the time it was captured (our clock), depth in metres, the left image as RGB.
+type FrameMsg = (u64, Vec<f32>, Option<Vec<u8>>);
 
 /// Starts the camera thread: each request (a pose, or none) yields one depth frame.
 /// A frame request: the tick, and the pose from telemetry (if any).
@@ -179,8 +179,8 @@ fn start_camera(
                     };
                     let Some((pos, att)) = p else { continue };
                     n += 1;
-                    let depth = camera.render(&scene, &camera_pose(pos, att), 0x5EED ^ n);
-                    if tx.send((tick, depth)).is_err() {
+                    let (depth, rgb) = camera.render_rgbd(&scene, &camera_pose(pos, att), 0x5EED ^ n);
+                    if tx.send((tick, depth, Some(rgb))).is_err() {
                         break;
                     }
                 }
@@ -197,8 +197,8 @@ fn start_camera(
                     let Ok(Some(m)) = cap.read() else { break };
                     // Stamped when grabbed: matching and SGBM take tens of milliseconds.
                     let captured = clock.now_us();
-                    let Ok((d, _)) = depth.process(&m) else { continue };
-                    if tx.send((captured, record::dequantize(&d))).is_err() {
+                    let Ok((d, rgb)) = depth.process(&m) else { continue };
+                    if tx.send((captured, record::dequantize(&d), Some(rgb))).is_err() {
                         break;
                     }
                 }
@@ -276,11 +276,16 @@ pub fn fly(opts: FlyOptions) -> Result<FlySummary> {
         if !bytes.is_empty() {
             outs.extend(comp.on_bytes(t, &bytes));
         }
-        while let Ok((captured, depth)) = frame_rx.try_recv() {
+        while let Ok((captured, depth, rgb)) = frame_rx.try_recv() {
             // The companion sees exactly what a recording keeps.
             let q = record::quantize(&depth);
+            // A frame without any depth (on the ground, lens covered) tells the companion nothing and
+            // changes none of its outputs; leaving it out keeps the recording a readable dataset.
+            if q.iter().all(|&v| v == 0) {
+                continue;
+            }
             if let Some(r) = rec.as_mut() {
-                r.frame(t, captured, &q)?;
+                r.frame(t, captured, &q, rgb.as_deref())?;
             }
             outs.extend(comp.on_depth(t, captured, &record::dequantize(&q)));
         }

@@ -35,24 +35,43 @@ pub fn camera_pose(pos_ned_m: [f64; 3], attitude_rad: [f64; 3]) -> Pose {
 }
 
 impl SimCamera {
+    /// Renders the left image as RGB with depth: heaps in their material's colour, ground in soil
+    /// tones, both with the surface texture the stereo renderer uses.
+    pub fn render_rgbd(&self, scene: &Scene, pose: &Pose, seed: u64) -> (Vec<f32>, Vec<u8>) {
+        let k = self.spec;
+        let px = per_pixel(k.width, k.height, |u, v| {
+            let dir = pose.world([(f64::from(u) - k.cx) / k.fx, (f64::from(v) - k.cy) / k.fy, 1.0]);
+            let Some((t, id)) = scene.cast(pose.centre_m, dir) else { return (0.0f32, [135u8, 170, 215]) };
+            let (x, y) = (pose.centre_m[0] + t * dir[0], pose.centre_m[1] + t * dir[1]);
+            let a = crate::stereo::synthetic::albedo(x, y, 0.02) / 255.0;
+            let tint = if id == 0 { [0.62, 0.55, 0.40] } else { [0.72, 0.70, 0.66] };
+            let rgb = tint.map(|c| (255.0 * c * (0.55 + 0.6 * a)).clamp(0.0, 255.0) as u8);
+            (if t > scene.max_range_m { 0.0 } else { self.noisy(t, u, v, seed) }, rgb)
+        });
+        (px.iter().map(|p| p.0).collect(), px.iter().flat_map(|p| p.1).collect())
+    }
+
+    /// The depth a stereo camera reports for true depth `t` at pixel (u, v): noise in disparity.
+    fn noisy(&self, t: f64, u: u32, v: u32, seed: u64) -> f32 {
+        match self.noise {
+            Some(n) => {
+                let mut rng = Rng::new(seed ^ (u64::from(v) << 32 | u64::from(u)).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+                let fb = self.spec.fx * n.baseline_m;
+                let d = fb / t + n.sigma_disparity_px * rng.gauss();
+                if d <= 0.0 { 0.0 } else { (fb / d) as f32 }
+            }
+            None => t as f32,
+        }
+    }
+
     /// Renders Z-depth in metres (0 = no return) from `pose`; `seed` picks the noise.
     pub fn render(&self, scene: &Scene, pose: &Pose, seed: u64) -> Vec<f32> {
         let k = self.spec;
         per_pixel(k.width, k.height, |u, v| {
             let dir = pose.world([(f64::from(u) - k.cx) / k.fx, (f64::from(v) - k.cy) / k.fy, 1.0]);
-            let Some((t, _)) = scene.cast(pose.centre_m, dir) else { return 0.0 };
-            if t > scene.max_range_m {
-                return 0.0;
-            }
-            match self.noise {
-                Some(n) => {
-                    let mut rng =
-                        Rng::new(seed ^ (u64::from(v) << 32 | u64::from(u)).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-                    let fb = k.fx * n.baseline_m;
-                    let d = fb / t + n.sigma_disparity_px * rng.gauss();
-                    if d <= 0.0 { 0.0 } else { (fb / d) as f32 }
-                }
-                None => t as f32,
+            match scene.cast(pose.centre_m, dir) {
+                Some((t, _)) if t <= scene.max_range_m => self.noisy(t, u, v, seed),
+                _ => 0.0,
             }
         })
     }

@@ -126,7 +126,7 @@ fn value_noise(x: f64, y: f64, cell_m: f64, octave: u64, seed: u64) -> f64 {
 }
 
 /// Surface brightness at a world position (0..255): three octaves, finest `texture_m`.
-fn albedo(x: f64, y: f64, texture_m: f64) -> f64 {
+pub fn albedo(x: f64, y: f64, texture_m: f64) -> f64 {
     let n = 0.5 * value_noise(x, y, texture_m, 0, 7)
         + 0.3 * value_noise(x, y, 2.7 * texture_m, 1, 7)
         + 0.2 * value_noise(x, y, 7.3 * texture_m, 2, 7);
