@@ -63,16 +63,22 @@ fn hil_runner_against_the_simulated_fc_over_a_pty_pair() {
     while !(fc_end.exists() && our_end.exists()) && t.elapsed() < Duration::from_secs(5) {
         std::thread::sleep(Duration::from_millis(20));
     }
+    let rigs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../hil/rigs");
     let mut fc = talus()
-        .args(["sim-fc", "--autopilot", "px4", "--scenario", "single", "--gcs", "none", "--listen"])
+        .args(["sim-fc", "--autopilot", "px4", "--scenario", "single", "--gcs", "none", "--signing-key"])
+        .arg(rigs.join("ci-signing.key"))
+        .arg("--listen")
         .arg(format!("serial:{}:921600", fc_end.display()))
         .stdout(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    let shipped =
-        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../hil/rigs/ci-pty.toml")).unwrap();
+    let shipped = std::fs::read_to_string(rigs.join("ci-pty.toml")).unwrap();
     let rig = dir.join("rig.toml");
-    std::fs::write(&rig, shipped.replace("/tmp/talus-hil/companion", &our_end.display().to_string())).unwrap();
+    let key = rigs.join("ci-signing.key").canonicalize().unwrap();
+    let text = shipped
+        .replace("/tmp/talus-hil/companion", &our_end.display().to_string())
+        .replace("\"ci-signing.key\"", &format!("{:?}", key.display().to_string()));
+    std::fs::write(&rig, text).unwrap();
     let out = talus().args(["hil", "--rig"]).arg(&rig).output().unwrap();
     let _ = fc.kill();
     let _ = socat.kill();
@@ -83,6 +89,7 @@ fn hil_runner_against_the_simulated_fc_over_a_pty_pair() {
     assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
     for want in [
         "heartbeat                ok",
+        "signing                  ok",
         "rate ATTITUDE            ok",
         "param COM_OF_LOSS_T      ok",
         "guidance dry run         ok",

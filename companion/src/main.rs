@@ -196,6 +196,9 @@ enum Command {
         gcs: String,
         #[arg(long, default_value_t = 1.0)]
         speed: f64,
+        /// Sign what the FC sends and require signatures on what it receives (the companion's key).
+        #[arg(long)]
+        signing_key: Option<PathBuf>,
     },
     /// Closed-loop SITL missions: simulated FC + camera + the companion, in simulated time.
     Sitl {
@@ -391,8 +394,8 @@ fn run(cli: Cli) -> Result<()> {
         }),
         Command::Hil { rig, send_setpoints, bench_only } => hil(&rig, send_setpoints, bench_only),
         Command::Replay { dir, out, key } => replay(&dir, out.as_deref(), key.as_deref()),
-        Command::SimFc { autopilot, scenario, listen, gcs, speed } => {
-            sim_fc(&autopilot, &scenario, &listen, &gcs, speed)
+        Command::SimFc { autopilot, scenario, listen, gcs, speed, signing_key } => {
+            sim_fc(&autopilot, &scenario, &listen, &gcs, speed, signing_key.as_deref())
         }
         Command::Sitl { scenario, autopilot, verbose } => sitl(scenario.as_deref(), autopilot.as_deref(), verbose),
         Command::Accuracy { seeds, out } => {
@@ -906,7 +909,16 @@ fn replay(dir: &Path, out: Option<&Path>, key: Option<&Path>) -> Result<()> {
     Ok(())
 }
 
-fn sim_fc(autopilot: &str, scenario: &str, listen: &str, gcs: &str, speed: f64) -> Result<()> {
+fn sim_fc(autopilot: &str, scenario: &str, listen: &str, gcs: &str, speed: f64, key: Option<&Path>) -> Result<()> {
+    let signing = match key {
+        Some(p) => {
+            let b = std::fs::read(p).map_err(|e| InputError(format!("{}: {e}", p.display())))?;
+            let key = talus_companion::fly::codec::Signing::key_from_file_bytes(&b)
+                .map_err(|e| InputError(format!("{}: {e}", p.display())))?;
+            Some(talus_companion::fly::codec::Signing { key, link_id: 1, accept_unsigned: false })
+        }
+        None => None,
+    };
     use talus_companion::sim::{scenario as sc, server};
     let kind = kind_of(autopilot)?;
     let s = sc::scenario(scenario, kind).ok_or_else(|| InputError(format!("--scenario {scenario}: unknown")))?;
@@ -934,6 +946,7 @@ fn sim_fc(autopilot: &str, scenario: &str, listen: &str, gcs: &str, speed: f64) 
         stop: stop_flag(),
         truth: std::sync::Arc::new(std::sync::Mutex::new(talus_companion::sim::fc::Truth::default())),
         bound: None,
+        signing,
     })?;
     for l in log {
         println!("{l}");

@@ -60,6 +60,7 @@ pub fn run(o: DemoOptions) -> Result<DemoResult> {
         stop: stop.clone(),
         truth: truth.clone(),
         bound: Some(tx),
+        signing: None,
     };
     let server = std::thread::spawn(move || server::serve(so));
     let addr = rx.recv_timeout(std::time::Duration::from_secs(5)).context("the simulated FC did not start")?;

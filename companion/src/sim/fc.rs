@@ -60,7 +60,7 @@ pub struct Wind {
     pub gust_ms: f64,
 }
 
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct SimFcConfig {
     pub kind: Kind,
     pub system_id: u8,
@@ -74,6 +74,8 @@ pub struct SimFcConfig {
     pub drift_m_per_sqrt_s: f64,
     pub yaw_rad: f64,
     pub seed: u64,
+    /// MAVLink 2 signing of everything the FC sends, and required of what it receives.
+    pub signing: Option<crate::fly::codec::Signing>,
 }
 
 impl SimFcConfig {
@@ -90,6 +92,7 @@ impl SimFcConfig {
             drift_m_per_sqrt_s: 0.01,
             yaw_rad: 0.35,
             seed: 1,
+            signing: None,
         }
     }
 }
@@ -147,16 +150,17 @@ pub struct SimFc {
 
 impl SimFc {
     pub fn new(cfg: SimFcConfig, surface: Box<dyn Fn(f64, f64) -> f64 + Send>) -> Self {
+        let (kind, yaw, seed) = (cfg.kind, cfg.yaw_rad, cfg.seed);
         Self {
-            decoder: Decoder::new(None),
-            encoder: Encoder::new(cfg.system_id, 1, None),
-            gcs: Encoder::new(255, 190, None),
+            decoder: Decoder::new(cfg.signing.clone()),
+            encoder: Encoder::new(cfg.system_id, 1, cfg.signing.clone()),
+            gcs: Encoder::new(255, 190, cfg.signing.clone()),
             cfg,
             boot_us: 0,
             last_step_us: 0,
             armed: false,
-            custom_mode: cfg.kind.manual_mode(),
-            truth: Truth { attitude_rad: [0.0, 0.0, cfg.yaw_rad], ..Truth::default() },
+            custom_mode: kind.manual_mode(),
+            truth: Truth { attitude_rad: [0.0, 0.0, yaw], ..Truth::default() },
             drift_m: [0.0; 2],
             gust_ms: [0.0; 2],
             cmd: None,
@@ -167,7 +171,7 @@ impl SimFc {
             last_hb_us: 0,
             stats: SetpointStats::default(),
             log: Vec::new(),
-            rng: Rng::new(cfg.seed ^ 0x5EED_F00D),
+            rng: Rng::new(seed ^ 0x5EED_F00D),
             hb_now: false,
             surface,
             accel_ned: [0.0; 2],

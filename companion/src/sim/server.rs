@@ -36,6 +36,7 @@ pub struct ServerOptions {
     pub truth: Arc<Mutex<Truth>>,
     /// The port actually bound is sent here once listening.
     pub bound: Option<std::sync::mpsc::Sender<SocketAddr>>,
+    pub signing: Option<crate::fly::codec::Signing>,
 }
 
 /// Runs until `stop`; returns the FC's log.
@@ -62,6 +63,7 @@ pub fn serve(o: ServerOptions) -> Result<Vec<String>> {
     });
     let mut cfg = SimFcConfig::new(o.kind);
     cfg.wind = o.wind;
+    cfg.signing = o.signing.clone();
     let mut fc = SimFc::new(cfg, surface);
     let t0 = o.clock.now_us().div_ceil(TICK_US) * TICK_US;
     fc.place(t0, [o.start_ned_m[0], o.start_ned_m[1], 0.0]);
