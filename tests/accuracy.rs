@@ -52,6 +52,7 @@ pub fn shapes() -> Vec<(&'static str, Shape)> {
 }
 
 fn check(tilt: f64, slope: [f64; 2], noise: bool, frames: u64, limit: f64) {
+    let _one = crate::cli::exclusive();
     let mut worst = 0.0f64;
     let mut report = String::new();
     for (name, shape) in shapes() {

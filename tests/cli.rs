@@ -36,6 +36,14 @@ pub fn talus() -> Command {
     Command::new(bin)
 }
 
+/// One CPU-heavy or real-time test at a time. The real-time ones (a simulated FC and the companion
+/// on wall-clock ticks) starve when the in-process SITL renders on every core beside them, and a
+/// starved companion rightly stops its setpoints: the test would then measure the machine.
+pub fn exclusive() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 pub fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("talus-test-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);

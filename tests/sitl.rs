@@ -8,6 +8,7 @@ use talus_companion::sim::fc::Kind;
 use talus_companion::sim::scenario;
 
 fn fly(name: &str) {
+    let _one = crate::cli::exclusive();
     for kind in [Kind::ArduPilot, Kind::Px4] {
         let s = scenario::scenario(name, kind).unwrap();
         let o = scenario::run(&s, |_| {}).unwrap();
@@ -122,6 +123,7 @@ fn the_companion_never_arms_takes_off_or_changes_mode() {
 /// A whole survey through the binary, recorded, and the recording replayed twice to the same bytes.
 #[test]
 fn demo_survey_and_a_byte_identical_replay() {
+    let _one = crate::cli::exclusive();
     let dir = tmp("demo");
     let rec = dir.join("flight");
     let out = run(&["demo", "--scenario", "single", "--gcs", "none", "--record", rec.to_str().unwrap()]);
@@ -150,6 +152,7 @@ fn demo_survey_and_a_byte_identical_replay() {
 #[cfg(feature = "interop")]
 #[test]
 fn pymavlink_ground_station_sees_the_survey() {
+    let _one = crate::cli::exclusive();
     let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     let port = sock.local_addr().unwrap().port();
     drop(sock);
@@ -190,6 +193,7 @@ fn pymavlink_ground_station_sees_the_survey() {
 /// simulated camera rendering from the FC's telemetry, JSON logs, a recording that replays.
 #[test]
 fn talus_fly_against_talus_sim_fc_in_separate_processes() {
+    let _one = crate::cli::exclusive();
     let dir = tmp("fly");
     let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     let port = sock.local_addr().unwrap().port();

@@ -112,6 +112,7 @@ mod sgbm {
 
     #[test]
     fn sgbm_depth_within_the_noise_model() {
+        let _one = crate::cli::exclusive();
         let (valid, med, sigma, gross) = disparity_errors(SgbmParams::default());
         eprintln!("refined: valid {valid:.3}, median {med:+.4} px, robust sigma {sigma:.4} px, >1 px {gross:.5}");
         assert!(valid > 0.85, "valid share {valid}");
@@ -139,6 +140,7 @@ mod sgbm {
 
     #[test]
     fn side_by_side_video_to_volume_through_measure_and_record() {
+        let _one = crate::cli::exclusive();
         let dir = tmp("stereo-video");
         let d = dir.to_str().unwrap();
         let out = run(&["synth", d, "--preset", "test-bed-10l", "--stereo", "vga"]);
@@ -180,6 +182,7 @@ mod sgbm {
     /// The same rig as an OpenCV stereo YAML (stereo_calib's keys, T in millimetres) measures the same.
     #[test]
     fn opencv_yaml_calibration_matches_the_zed_file() {
+        let _one = crate::cli::exclusive();
         let dir = tmp("stereo-yaml");
         let d = dir.to_str().unwrap();
         assert!(run(&["synth", d, "--preset", "test-bed-5l", "--stereo", "vga"]).status.success());

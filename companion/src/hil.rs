@@ -342,5 +342,10 @@ pub fn fly_scenario(rig: &Rig, name: &str) -> Result<(bool, String)> {
             }
         }
     }
+    if !ok {
+        // What the companion last said is the quickest way to see why.
+        let tail = summary.log.len().saturating_sub(10);
+        detail.push(format!("\n      last log lines:\n        {}", summary.log[tail..].join("\n        ")));
+    }
     Ok((ok, detail.join(", ")))
 }
