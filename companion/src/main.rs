@@ -119,47 +119,7 @@ enum Command {
         out: Option<PathBuf>,
     },
     /// Fly surveys: the companion on a MAVLink link to the flight controller.
-    Fly {
-        /// serial:/dev/ttyTHS1:921600 | udpin:ADDR:PORT | udpout:ADDR:PORT | tcpout:ADDR:PORT.
-        #[arg(long)]
-        link: Option<String>,
-        /// Depth source: sim:<scenario or scene.json> (renders from the FC's telemetry pose),
-        /// uvc:/dev/videoN or video:<file> (stereo, needs the opencv feature and --calib).
-        #[arg(long)]
-        source: Option<String>,
-        #[arg(long)]
-        calib: Option<PathBuf>,
-        #[arg(long, default_value = "hd720")]
-        resolution: String,
-        /// Heap detector: geometric (the weight-free segmenter).
-        #[arg(long, default_value = "geometric")]
-        detector: String,
-        /// TOML config: link, source, calib, resolution, material, signing_key, accept_unsigned,
-        /// system_id, and [params]
-        /// (parameters set from the ground station are saved back here).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Record the flight into this folder (MAVLink in and out, depth frames, reports).
-        #[arg(long)]
-        record: Option<PathBuf>,
-        /// MAVLink 2 signing key file (32 bytes, or 64 hex digits): sign outgoing, verify incoming.
-        #[arg(long)]
-        signing_key: Option<PathBuf>,
-        /// With a key: still accept unsigned frames.
-        #[arg(long)]
-        accept_unsigned: bool,
-        #[arg(long)]
-        material: Option<String>,
-        /// System id until the FC's heartbeat gives its own.
-        #[arg(long)]
-        system_id: Option<u8>,
-        /// Log as JSON lines.
-        #[arg(long)]
-        log_json: bool,
-        /// Stop after this many seconds.
-        #[arg(long)]
-        duration: Option<f64>,
-    },
+    Fly(FlyArgs),
     /// Replay a `talus fly --record` folder: the recorded inputs at their ticks, the outputs compared.
     Replay {
         dir: PathBuf,
@@ -363,35 +323,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             mission(&autopilot, &scenario, speed, &gcs, record)
         }
-        Command::Fly {
-            link,
-            source,
-            calib,
-            resolution,
-            detector,
-            config,
-            record,
-            signing_key,
-            accept_unsigned,
-            material,
-            system_id,
-            log_json,
-            duration,
-        } => fly(FlyArgs {
-            link,
-            source,
-            calib,
-            resolution,
-            detector,
-            config,
-            record,
-            signing_key,
-            accept_unsigned,
-            material,
-            system_id,
-            log_json,
-            duration,
-        }),
+        Command::Fly(a) => fly(a),
         Command::Hil { rig, send_setpoints, bench_only } => hil(&rig, send_setpoints, bench_only),
         Command::Replay { dir, out, key } => replay(&dir, out.as_deref(), key.as_deref()),
         Command::SimFc { autopilot, scenario, listen, gcs, speed, signing_key } => {
@@ -752,19 +684,50 @@ fn mission(autopilot: &str, scenario: &str, speed: f64, gcs: &str, record: Optio
     Ok(())
 }
 
+/// `talus fly` arguments.
+#[derive(clap::Args)]
 struct FlyArgs {
+    /// serial:/dev/ttyTHS1:921600 | udpin:ADDR:PORT | udpout:ADDR:PORT | tcpout:ADDR:PORT.
+    #[arg(long)]
     link: Option<String>,
+    /// Depth source: sim:<scenario or scene.json> (renders from the FC's telemetry pose),
+    /// uvc:/dev/videoN or video:<file> (stereo, needs the opencv feature and --calib).
+    #[arg(long)]
     source: Option<String>,
+    /// Stereo rig calibration: a ZED SN<serial>.conf or an OpenCV stereo YAML.
+    #[arg(long)]
     calib: Option<PathBuf>,
+    /// Stereo capture resolution per eye: hd2k, hd1080, hd720 or vga.
+    #[arg(long, default_value = "hd720")]
     resolution: String,
+    /// Heap detector: geometric (the weight-free segmenter).
+    #[arg(long, default_value = "geometric")]
     detector: String,
+    /// TOML config: link, source, calib, resolution, material, signing_key, accept_unsigned,
+    /// system_id, and [params]
+    /// (parameters set from the ground station are saved back here).
+    #[arg(long)]
     config: Option<PathBuf>,
+    /// Record the flight into this folder (MAVLink in and out, depth frames, reports).
+    #[arg(long)]
     record: Option<PathBuf>,
+    /// MAVLink 2 signing key file (32 bytes, or 64 hex digits): sign outgoing, verify incoming.
+    #[arg(long)]
     signing_key: Option<PathBuf>,
+    /// With a key: still accept unsigned frames.
+    #[arg(long)]
     accept_unsigned: bool,
+    /// Material, for the infill's angle of repose and the reports (sand, gravel, ...).
+    #[arg(long)]
     material: Option<String>,
+    /// System id until the FC's heartbeat gives its own.
+    #[arg(long)]
     system_id: Option<u8>,
+    /// Log as JSON lines.
+    #[arg(long)]
     log_json: bool,
+    /// Stop after this many seconds.
+    #[arg(long)]
     duration: Option<f64>,
 }
 

@@ -304,3 +304,20 @@ pub fn statustext(severity: mavlink::dialects::common::MavSeverity, text: &str, 
     }
     out
 }
+
+/// COMMAND_ACK for `command`, addressed back to its sender.
+pub fn command_ack(
+    command: mavlink::dialects::common::MavCmd,
+    result: mavlink::dialects::common::MavResult,
+    to_system: u8,
+    to_component: u8,
+) -> MavMessage {
+    MavMessage::COMMAND_ACK(mavlink::dialects::common::COMMAND_ACK_DATA {
+        command,
+        result,
+        progress: 0,
+        result_param2: 0,
+        target_system: to_system,
+        target_component: to_component,
+    })
+}

@@ -11,9 +11,8 @@ use super::perception::{self, Perception};
 use super::vehicle::{Autopilot, Vehicle, VehicleEvent};
 use crate::pipeline::{self, Depth, FrameRef};
 use mavlink::dialects::common::{
-    COMMAND_ACK_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA, MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag,
-    MavResult, MavSeverity, MavState, MavType, NAMED_VALUE_FLOAT_DATA, PositionTargetTypemask,
-    SET_POSITION_TARGET_LOCAL_NED_DATA,
+    COMMAND_LONG_DATA, HEARTBEAT_DATA, MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavResult, MavSeverity,
+    MavState, MavType, NAMED_VALUE_FLOAT_DATA, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use talus_core::{Intrinsics, MeasureConfig, Repose};
 
@@ -277,14 +276,7 @@ impl Companion {
                 MavResult::MAV_RESULT_UNSUPPORTED
             }
         };
-        let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-            command: c.command,
-            result,
-            progress: 0,
-            result_param2: 0,
-            target_system: f.system_id,
-            target_component: f.component_id,
-        });
+        let ack = codec::command_ack(c.command, result, f.system_id, f.component_id);
         self.send(now_us, &ack, out);
         if result == MavResult::MAV_RESULT_ACCEPTED
             && let Some(m) = self.params.value_of("TAL_SURVEY_EN")

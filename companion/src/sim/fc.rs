@@ -290,14 +290,7 @@ impl SimFc {
                     } else {
                         MavResult::MAV_RESULT_UNSUPPORTED
                     };
-                    let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-                        command: c.command,
-                        result,
-                        progress: 0,
-                        result_param2: 0,
-                        target_system: f.system_id,
-                        target_component: f.component_id,
-                    });
+                    let ack = crate::fly::codec::command_ack(c.command, result, f.system_id, f.component_id);
                     out.push(self.encoder.encode(&ack, now_us));
                 }
                 MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) if sp.target_system == self.cfg.system_id => {
