@@ -497,21 +497,7 @@ fn params_persist_to_the_config_file_and_survey_enable_never_does() {
 #[test]
 fn user_1_starts_user_2_stops_others_unsupported() {
     let mut c = companion();
-    let cmd = |command, comp| {
-        MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            param1: 0.0,
-            param2: 0.0,
-            param3: 0.0,
-            param4: 0.0,
-            param5: 0.0,
-            param6: 0.0,
-            param7: 0.0,
-            command,
-            target_system: 1,
-            target_component: comp,
-            confirmation: 0,
-        })
-    };
+    let cmd = |command, comp| talus_companion::fly::codec::command_long(command, [0.0; 2], 1, comp, 0);
     let ack_of = |msgs: &[MavMessage]| {
         msgs.iter().find_map(|m| {
             if let MavMessage::COMMAND_ACK(a) = m { Some((a.command, a.result, a.target_system)) } else { None }

@@ -321,3 +321,26 @@ pub fn command_ack(
         target_component: to_component,
     })
 }
+
+/// COMMAND_LONG with the first two parameters (the rest 0), as every command here needs at most two.
+pub fn command_long(
+    command: mavlink::dialects::common::MavCmd,
+    params: [f32; 2],
+    target_system: u8,
+    target_component: u8,
+    confirmation: u8,
+) -> MavMessage {
+    MavMessage::COMMAND_LONG(mavlink::dialects::common::COMMAND_LONG_DATA {
+        param1: params[0],
+        param2: params[1],
+        param3: 0.0,
+        param4: 0.0,
+        param5: 0.0,
+        param6: 0.0,
+        param7: 0.0,
+        command,
+        target_system,
+        target_component,
+        confirmation,
+    })
+}

@@ -507,19 +507,13 @@ impl Companion {
         }
         r.tries += 1;
         r.sent_us = Some(now_us);
-        let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            param1: r.msg_id as f32,
-            param2: r.interval_us as f32,
-            param3: 0.0,
-            param4: 0.0,
-            param5: 0.0,
-            param6: 0.0,
-            param7: 0.0,
-            command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            target_system: sys,
-            target_component: comp,
-            confirmation: (r.tries - 1) as u8,
-        });
+        let msg = codec::command_long(
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            [r.msg_id as f32, r.interval_us as f32],
+            sys,
+            comp,
+            (r.tries - 1) as u8,
+        );
         self.send(now_us, &msg, out);
     }
 

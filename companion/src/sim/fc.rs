@@ -250,20 +250,7 @@ impl SimFc {
     /// A ground station's COMMAND_LONG to the companion, routed through this FC (as a real FC forwards
     /// between its links): the bytes to deliver to the companion.
     pub fn gcs_command(&mut self, now_us: u64, command: MavCmd, target_system: u8, target_component: u8) -> Vec<u8> {
-        let _ = now_us;
-        let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            param1: 0.0,
-            param2: 0.0,
-            param3: 0.0,
-            param4: 0.0,
-            param5: 0.0,
-            param6: 0.0,
-            param7: 0.0,
-            command,
-            target_system,
-            target_component,
-            confirmation: 0,
-        });
+        let msg = crate::fly::codec::command_long(command, [0.0; 2], target_system, target_component, 0);
         self.gcs.encode(&msg, now_us)
     }
 
