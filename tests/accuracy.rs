@@ -2,7 +2,7 @@
 //! sloped ground, without and with ZED Mini stereo noise at 1280x720 from about 1 m.
 
 use talus_companion::pipeline::{self, Depth, FrameRef};
-use talus_companion::scene::{CameraSpec, Heap, NoiseSpec, Scene, Shape};
+use talus_companion::scene::{CameraSpec, Heap, Kind, NoiseSpec, Scene, Shape};
 use talus_core::MeasureConfig;
 
 pub fn scene(shape: Shape, tilt_deg: f64, slope: [f64; 2], noise: bool) -> Scene {
@@ -12,7 +12,7 @@ pub fn scene(shape: Shape, tilt_deg: f64, slope: [f64; 2], noise: bool) -> Scene
         tilt_x_deg: tilt_deg,
         tilt_y_deg: 0.4 * tilt_deg,
         ground_slope: slope,
-        heaps: vec![Heap { id: 1, centre_m: [0.02, -0.03], shape, material: "sand".into() }],
+        heaps: vec![Heap { id: 1, centre_m: [0.02, -0.03], shape, material: "sand".into(), kind: Kind::Heap }],
         noise: noise.then_some(NoiseSpec { sigma_disparity_px: 0.2, baseline_m: 0.063 }),
         holes: vec![],
         depth_scale: 1000.0,

@@ -96,9 +96,15 @@ impl From<&talus_core::GroundFit> for GroundJson {
 #[derive(Debug, Clone, Serialize)]
 pub struct HeapJson {
     pub id: u16,
+    /// `heap` or `pit`.
+    pub kind: &'static str,
     pub label: String,
+    /// The object's volume: above the ground for a heap, below it for a pit.
     pub volume_m3: f64,
     pub volume_l: f64,
+    /// Survey split of the integrated cells: above the ground (fill) and below it (cut).
+    pub fill_m3: f64,
+    pub cut_m3: f64,
     pub sigma_m3: f64,
     pub footprint_m2: f64,
     pub max_height_m: f32,
@@ -142,9 +148,12 @@ pub struct TelemetryJson {
 fn heap_json(m: &HeapMeasurement, label: &str) -> HeapJson {
     HeapJson {
         id: m.id,
-        label: label.to_string(),
+        kind: m.kind.name(),
+        label: if m.kind == talus_core::ObjectKind::Pit { "pit".to_string() } else { label.to_string() },
         volume_m3: m.volume_m3,
         volume_l: m.volume_m3 * 1e3,
+        fill_m3: m.fill_m3,
+        cut_m3: m.cut_m3,
         sigma_m3: m.sigma_m3,
         footprint_m2: m.footprint_m2,
         max_height_m: m.max_height_m,
@@ -313,13 +322,14 @@ fn onnx_detect(
 pub fn table(r: &Report) -> String {
     let mut s = format!("{}: {} frame(s), heaps from {}\n", r.dataset, r.frames_used, r.segmentation);
     s += &format!(
-        "{:>4} {:>12} {:>10} {:>10} {:>12} {:>10} {:>9} {:>14}\n",
-        "id", "volume m3", "volume L", "+-sigma L", "footprint m2", "max h m", "infill %", "ground"
+        "{:>4} {:>5} {:>12} {:>10} {:>10} {:>12} {:>10} {:>9} {:>14}\n",
+        "id", "kind", "volume m3", "volume L", "+-sigma L", "footprint m2", "max h m", "infill %", "ground"
     );
     for h in &r.heaps {
         s += &format!(
-            "{:>4} {:>12.6} {:>10.3} {:>10.3} {:>12.4} {:>10.3} {:>9.2} {:>14}\n",
+            "{:>4} {:>5} {:>12.6} {:>10.3} {:>10.3} {:>12.4} {:>10.3} {:>9.2} {:>14}\n",
             h.id,
+            h.kind,
             h.volume_m3,
             h.volume_l,
             h.sigma_m3 * 1e3,
@@ -331,6 +341,12 @@ pub fn table(r: &Report) -> String {
     }
     if r.heaps.is_empty() {
         s += "no heaps found\n";
+    } else {
+        let (fill, cut) = r.heaps.iter().fold((0.0, 0.0), |(f, c), h| (f + h.fill_m3, c + h.cut_m3));
+        s += &format!(
+            "fill {fill:.6} m3, cut {cut:.6} m3, net {:+.6} m3 (above the ground minus below it)\n",
+            fill - cut
+        );
     }
     s
 }

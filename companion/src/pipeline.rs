@@ -1,7 +1,9 @@
 //! Frames in, per-heap measurements out: the one place the app drives talus-core.
 
 use anyhow::{Context, Result, anyhow, bail};
-use talus_core::{Cell, DepthFrame, HeapGrid, HeapMeasurement, Intrinsics, Mask, MeasureConfig, Observation, ground};
+use talus_core::{
+    Cell, DepthFrame, HeapGrid, HeapMeasurement, Intrinsics, Mask, MeasureConfig, ObjectKind, Observation, ground,
+};
 
 /// Depth samples of one frame as they came from the source.
 pub enum Depth<'a> {
@@ -29,7 +31,7 @@ pub fn observation<'a>(k: Intrinsics, f: &'a FrameRef<'a>) -> Result<Observation
     Observation::new(k, depth, mask).map_err(|e| anyhow!("frame: {e:?}"))
 }
 
-/// Measures every heap id of the first frame, fusing all frames (a hover: same scene, new noise).
+/// Measures every heap (or pit) id of the first frame, fusing all frames (a hover: same scene, new noise).
 /// Frames where a heap is missing, or its ground cannot be found, are skipped for that heap.
 pub fn measure_frames(k: Intrinsics, frames: &[FrameRef<'_>], cfg: &MeasureConfig) -> Result<Vec<HeapMeasurement>> {
     measure_frames_with_progress(k, frames, cfg, |_| {})
@@ -64,21 +66,37 @@ pub fn measure_frames_each(
     let ids = obs0.mask().ids::<256>();
     let mut out = Vec::new();
     for &id in &ids {
-        let cfg = &cfg_for(id);
-        let (g0, plan) = talus_core::measure::plan_heap(&obs0, id, cfg).map_err(|e| anyhow!("heap {id}: {e:?}"))?;
-        let mut cells = vec![Cell::default(); plan.cells()];
-        let mut grid = HeapGrid::new(plan, &mut cells).map_err(|e| anyhow!("heap {id}: {e:?}"))?;
-        grid.accumulate(&obs0, &g0, [0.0, 0.0]);
-        for obs in &observations[1..] {
-            let Ok(g) = ground::fit_for_heap(obs, id, &cfg.ground, &cfg.noise, &cfg.fit) else { continue };
-            grid.accumulate(obs, &g, [0.0, 0.0]);
-        }
-        out.push(grid.finish(cfg));
+        let cfg = cfg_for(id);
+        let m = measure_one(&observations, id, &cfg)?;
+        // Any detector's mask may hold a pit: one that integrates clearly below its ground is measured
+        // again as a pit, so its unseen floor gets a pit's infill (see talus-core's `infill`).
+        let m = if cfg.grid.kind == ObjectKind::Heap && m.volume_m3 < -3.0 * m.sigma_m3 {
+            let mut pit = cfg;
+            pit.grid.kind = ObjectKind::Pit;
+            measure_one(&observations, id, &pit)?
+        } else {
+            m
+        };
+        out.push(m);
     }
     if out.is_empty() {
         bail!("no heap in the mask");
     }
     Ok(out)
+}
+
+/// One object over every frame that shows it (the first frame plans the grid).
+fn measure_one(observations: &[Observation<'_>], id: u16, cfg: &MeasureConfig) -> Result<HeapMeasurement> {
+    let obs0 = &observations[0];
+    let (g0, plan) = talus_core::measure::plan_heap(obs0, id, cfg).map_err(|e| anyhow!("heap {id}: {e:?}"))?;
+    let mut cells = vec![Cell::default(); plan.cells()];
+    let mut grid = HeapGrid::new(plan, &mut cells).map_err(|e| anyhow!("heap {id}: {e:?}"))?;
+    grid.accumulate(obs0, &g0, [0.0, 0.0]);
+    for obs in &observations[1..] {
+        let Ok(g) = ground::fit_for_heap(obs, id, &cfg.ground, &cfg.noise, &cfg.fit) else { continue };
+        grid.accumulate(obs, &g, [0.0, 0.0]);
+    }
+    Ok(grid.finish(cfg))
 }
 
 /// talus-core intrinsics from a scene camera.

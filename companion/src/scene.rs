@@ -158,6 +158,22 @@ pub struct Heap {
     pub shape: Shape,
     /// Material name (see talus-core's table).
     pub material: String,
+    /// A heap stands on the ground; a pit is the same shape dug into it (its height is the depth).
+    #[serde(default, skip_serializing_if = "is_heap")]
+    pub kind: Kind,
+}
+
+/// Heap or pit, in a scene.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Kind {
+    #[default]
+    Heap,
+    Pit,
+}
+
+fn is_heap(k: &Kind) -> bool {
+    *k == Kind::Heap
 }
 
 /// Pinhole camera: size and intrinsics in pixels.
@@ -237,7 +253,7 @@ impl Scene {
         let mut sum = 0.0;
         for h in &self.heaps {
             let s = h.shape.height(x - h.centre_m[0], y - h.centre_m[1]);
-            sum += s;
+            sum += if h.kind == Kind::Pit { -s } else { s };
             if s > best.0 {
                 best = (s, h.id);
             }
@@ -400,7 +416,7 @@ impl Scene {
         Some((t, self.surface(p[0], p[1]).1))
     }
 
-    /// Exact volume of each heap by id.
+    /// Exact volume of each heap (and pit) by id.
     pub fn truth(&self) -> Vec<(u16, f64)> {
         self.heaps.iter().map(|h| (h.id, h.shape.volume_m3())).collect()
     }

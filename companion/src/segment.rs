@@ -1,4 +1,5 @@
-//! Weight-free geometric segmenter: heaps are connected regions rising above the fitted ground.
+//! Weight-free geometric segmenter: heaps are connected regions rising above the fitted ground, pits
+//! connected regions sinking below it (the same flood, on negated heights).
 //!
 //! Heights are smoothed before deciding "heap or ground" (a box filter over valid pixels), so noise is
 //! never a heap. Touching heaps are split by flooding from the top: each pixel joins the tallest
@@ -39,8 +40,8 @@ impl Default for SegmentConfig {
     }
 }
 
-/// Instance mask (0 = ground, 1.. = heaps ordered left to right) for one frame, or `None` when the
-/// ground cannot be found.
+/// Instance mask (0 = ground, 1.. = heaps and pits ordered left to right) for one frame, or `None`
+/// when the ground cannot be found.
 pub fn segment(obs: &Observation<'_>, noise: &StereoNoise, cfg: &SegmentConfig) -> Option<Vec<u16>> {
     segment_with_ground(obs, noise, cfg).map(|(m, _)| m)
 }
@@ -72,6 +73,64 @@ pub fn segment_with_ground(
         }
     }
     let smooth = box_mean(&height, w, h, (cfg.smooth_px as usize).div_ceil(step));
+    // Heaps, then pits (the same flood on negated heights); ids by centroid column over both.
+    let (heap_label, heaps) = flood(&smooth, w, step, cfg);
+    let sunk: Vec<f32> = smooth.iter().map(|&x| -x).collect();
+    let (pit_label, pits) = flood(&sunk, w, step, cfg);
+    let mut keep: Vec<(f64, bool, u32)> =
+        heaps.iter().map(|&(c, r)| (c, false, r)).chain(pits.iter().map(|&(c, r)| (c, true, r))).collect();
+    keep.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let ids: std::collections::HashMap<(bool, u32), u16> =
+        keep.iter().enumerate().map(|(i, &(_, pit, r))| ((pit, r), (i + 1) as u16)).collect();
+    let mut small: Vec<u16> = heap_label
+        .iter()
+        .zip(&pit_label)
+        .map(|(&hl, &pl)| ids.get(&(false, hl)).or_else(|| ids.get(&(true, pl))).copied().unwrap_or(0))
+        .collect();
+    let grow_px = (cfg.dilate_m * k.focal_px() / g.plane.distance_m() / step as f32).ceil() as usize;
+    // City-block distance to the nearest heap, carrying its label: one forward and one backward pass.
+    let mut dist: Vec<u32> = small.iter().map(|&l| if l != 0 { 0 } else { u32::MAX / 2 }).collect();
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            for j in [(u > 0).then(|| i - 1), (v > 0).then(|| i - w)].into_iter().flatten() {
+                if dist[j] + 1 < dist[i] {
+                    dist[i] = dist[j] + 1;
+                    small[i] = small[j];
+                }
+            }
+        }
+    }
+    for v in (0..h).rev() {
+        for u in (0..w).rev() {
+            let i = v * w + u;
+            for j in [(u + 1 < w).then(|| i + 1), (v + 1 < h).then(|| i + w)].into_iter().flatten() {
+                if dist[j] + 1 < dist[i] {
+                    dist[i] = dist[j] + 1;
+                    small[i] = small[j];
+                }
+            }
+        }
+    }
+    for (l, d) in small.iter_mut().zip(&dist) {
+        if *d as usize > grow_px {
+            *l = 0;
+        }
+    }
+    // Back to full resolution: each pixel takes its block's label.
+    let mut out = vec![0u16; fw * fh];
+    for v in 0..fh {
+        for u in 0..fw {
+            out[v * fw + u] = small[(v / step) * w + u / step];
+        }
+    }
+    Some((out, g))
+}
+
+/// Watershed from the top of `smooth` (heights over the ground, NaN where unknown): per pixel the root
+/// label of its region (0 = none), and the regions kept (big and tall enough) with their centroid column.
+fn flood(smooth: &[f32], w: usize, step: usize, cfg: &SegmentConfig) -> (Vec<u32>, Vec<(f64, u32)>) {
+    let h = smooth.len() / w.max(1);
     // Flood from the top: pixels in decreasing height, by a counting sort on 0.1 mm steps (ties in
     // index order, so the result is deterministic).
     const Q: f32 = 1.0e4;
@@ -154,53 +213,12 @@ pub fn segment_with_ground(
             e.1 += (i % w) as f64;
         }
     }
-    let mut keep: Vec<(f64, u32)> = stats
+    let keep: Vec<(f64, u32)> = stats
         .iter()
         .filter(|(r, (count, _))| *count * step * step >= cfg.min_pixels && peak[**r as usize] >= cfg.min_peak_m)
         .map(|(r, (count, su))| (su / *count as f64, *r))
         .collect();
-    keep.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let ids: std::collections::HashMap<u32, u16> =
-        keep.iter().enumerate().map(|(i, &(_, r))| (r, (i + 1) as u16)).collect();
-    let mut small: Vec<u16> = label.iter().map(|l| ids.get(l).copied().unwrap_or(0)).collect();
-    let grow_px = (cfg.dilate_m * k.focal_px() / g.plane.distance_m() / step as f32).ceil() as usize;
-    // City-block distance to the nearest heap, carrying its label: one forward and one backward pass.
-    let mut dist: Vec<u32> = small.iter().map(|&l| if l != 0 { 0 } else { u32::MAX / 2 }).collect();
-    for v in 0..h {
-        for u in 0..w {
-            let i = v * w + u;
-            for j in [(u > 0).then(|| i - 1), (v > 0).then(|| i - w)].into_iter().flatten() {
-                if dist[j] + 1 < dist[i] {
-                    dist[i] = dist[j] + 1;
-                    small[i] = small[j];
-                }
-            }
-        }
-    }
-    for v in (0..h).rev() {
-        for u in (0..w).rev() {
-            let i = v * w + u;
-            for j in [(u + 1 < w).then(|| i + 1), (v + 1 < h).then(|| i + w)].into_iter().flatten() {
-                if dist[j] + 1 < dist[i] {
-                    dist[i] = dist[j] + 1;
-                    small[i] = small[j];
-                }
-            }
-        }
-    }
-    for (l, d) in small.iter_mut().zip(&dist) {
-        if *d as usize > grow_px {
-            *l = 0;
-        }
-    }
-    // Back to full resolution: each pixel takes its block's label.
-    let mut out = vec![0u16; fw * fh];
-    for v in 0..fh {
-        for u in 0..fw {
-            out[v * fw + u] = small[(v / step) * w + u / step];
-        }
-    }
-    Some((out, g))
+    (label, keep)
 }
 
 /// Mean of the finite values in a (2r+1)^2 box around each pixel (NaN where none), by summed-area tables.

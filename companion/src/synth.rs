@@ -1,7 +1,7 @@
 //! Scene presets and writing a synthesized scene as a dataset folder with `truth.json`.
 
 use crate::dataset::{self, CameraJson, InputError};
-use crate::scene::{CameraSpec, Heap, HoleSpec, NoiseSpec, Scene, Shape};
+use crate::scene::{CameraSpec, Heap, HoleSpec, Kind, NoiseSpec, Scene, Shape};
 use anyhow::{Context, Result};
 use serde::Serialize;
 use std::path::Path;
@@ -18,7 +18,7 @@ pub struct Preset {
 }
 
 /// Names `talus synth --preset` accepts.
-pub const PRESETS: [&str; 12] = [
+pub const PRESETS: [&str; 13] = [
     "test-bed-4l",
     "test-bed-5l",
     "test-bed-10l",
@@ -31,6 +31,7 @@ pub const PRESETS: [&str; 12] = [
     "two-heaps",
     "windrow-vga",
     "yard",
+    "pits",
 ];
 
 fn repose_cone(litres: f64, deg: f64) -> Shape {
@@ -55,7 +56,7 @@ fn zed_720p_scene(heaps: Vec<Heap>) -> Scene {
 }
 
 fn heap(id: u16, centre_m: [f64; 2], shape: Shape) -> Heap {
-    Heap { id, centre_m, shape, material: Material::MasonSand.name().into() }
+    Heap { id, centre_m, shape, material: Material::MasonSand.name().into(), kind: Kind::Heap }
 }
 
 /// Builds a preset by name; `seed` varies placement slightly (and the noise, at render time).
@@ -123,10 +124,29 @@ pub fn preset(name: &str, seed: u64) -> Result<Preset> {
                 centre_m: [jitter(0.2), jitter(0.2)],
                 shape: repose_cone(20_000.0, f64::from(Material::Gravel.repose_deg())),
                 material: Material::Gravel.name().into(),
+                kind: Kind::Heap,
             }]);
             s.camera_height_m = 8.0;
             s.noise = Some(NoiseSpec { sigma_disparity_px: 0.2, baseline_m: 0.12 });
             s.max_range_m = 20.0;
+            p(s, 3, 0)
+        }
+        "pits" => {
+            // A dug pit with a flat floor whose middle holds water (no depth there), a cone-shaped
+            // washout, and a heap beside them.
+            let t = mason.to_radians().tan();
+            let floor = Shape::Frustum { radius_m: 0.26, top_radius_m: 0.13, height_m: 0.13 * t * 0.9 };
+            let washout = Shape::Cone { radius_m: 0.16, height_m: 0.16 * t * 0.8 };
+            let mut pit = heap(1, [-0.42 + jitter(0.02), 0.05 + jitter(0.02)], floor);
+            pit.kind = Kind::Pit;
+            let mut cone = heap(2, [0.05 + jitter(0.02), -0.2 + jitter(0.02)], washout);
+            cone.kind = Kind::Pit;
+            let mut s = zed_720p_scene(vec![pit, cone, heap(3, [0.45, 0.12 + jitter(0.02)], repose_cone(8.0, mason))]);
+            let k = s.camera;
+            // The water: the floor's middle, as the camera sees it (depth 1 m + the pit's depth).
+            let [x, y] = s.heaps[0].centre_m;
+            let z = s.camera_height_m + 0.13 * t * 0.9;
+            s.holes = vec![HoleSpec { u: k.cx + k.fx * x / z, v: k.cy - k.fy * y / z, radius_px: k.fx * 0.08 / z }];
             p(s, 3, 0)
         }
         _ => return Err(InputError(format!("unknown preset {name:?}; presets: {}", PRESETS.join(", "))).into()),
@@ -136,6 +156,7 @@ pub fn preset(name: &str, seed: u64) -> Result<Preset> {
 #[derive(Serialize)]
 struct TruthHeap<'a> {
     id: u16,
+    kind: crate::scene::Kind,
     volume_m3: f64,
     material: &'a str,
     #[serde(flatten)]
@@ -211,7 +232,13 @@ pub fn write(preset: &Preset, seed: u64, out: &Path) -> Result<()> {
         heaps: s
             .heaps
             .iter()
-            .map(|h| TruthHeap { id: h.id, volume_m3: h.shape.volume_m3(), material: &h.material, shape: &h.shape })
+            .map(|h| TruthHeap {
+                id: h.id,
+                kind: h.kind,
+                volume_m3: h.shape.volume_m3(),
+                material: &h.material,
+                shape: &h.shape,
+            })
             .collect(),
     };
     std::fs::write(out.join("truth.json"), serde_json::to_string_pretty(&truth)? + "\n")?;

@@ -27,6 +27,29 @@ pub enum Aggregate {
     Max,
 }
 
+/// What a measured object is: material standing above the base plane, or a hole dug or washed out below it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum ObjectKind {
+    /// A heap: volume above the base plane (fill).
+    #[default]
+    Heap,
+    /// A pit: volume below the base plane (cut). Heights are measured downwards, so every step of the
+    /// measurement (region, gaps, infill, totals) treats the pit as a heap of depth; see `infill` for
+    /// what its unseen floor is filled with.
+    Pit,
+}
+
+impl ObjectKind {
+    /// `heap` or `pit`, for reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            ObjectKind::Heap => "heap",
+            ObjectKind::Pit => "pit",
+        }
+    }
+}
+
 /// Grid geometry and heap-region settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -45,6 +68,8 @@ pub struct GridConfig {
     pub margin_fraction: f32,
     /// Refuse plans above this many cells.
     pub max_cells: u32,
+    /// Heap or pit.
+    pub kind: ObjectKind,
 }
 
 impl Default for GridConfig {
@@ -56,6 +81,7 @@ impl Default for GridConfig {
             toe_margin_m: 0.03,
             margin_fraction: 0.1,
             max_cells: 16_000_000,
+            kind: ObjectKind::Heap,
         }
     }
 }
@@ -158,6 +184,8 @@ pub struct GridPlan {
     pub window: PixelRect,
     /// The heap's own pixels in the first frame.
     pub bbox: PixelRect,
+    /// Heap or pit.
+    pub kind: ObjectKind,
     margin_px: u32,
     aggregate: Aggregate,
     toe_cells: u32,
@@ -269,6 +297,7 @@ impl GridPlan {
             id,
             window,
             bbox,
+            kind: cfg.kind,
             margin_px,
             aggregate: cfg.aggregate,
             toe_cells,

@@ -7,6 +7,16 @@
 //! angle of repose, whose unseen flank runs at that angle from the ridge). It is computed for every cell
 //! at once with a two-pass chamfer propagation on a 5x5 neighbourhood, in integers, in O(cells).
 //! When the material is unknown, the angle is mimicked from the slopes measured on the heap itself.
+//!
+//! Pits are measured as heaps of depth (heights negated), so the same bound holds for their walls:
+//! a loose wall stands no steeper than repose, so an unseen wall cell is at least as deep as the
+//! steepest descent from the measured cells allows. A pit's floor is another matter. Applied blindly,
+//! that bound domes an unseen floor patch up from its rim, and an unseen floor is usually standing
+//! water (stereo finds no texture on it) or a dug floor, both level. So for pits, [`level_fill`] first
+//! fills every *enclosed* unseen patch (its whole rim measured and inside the pit's region) level, at
+//! the mid-range of its rim's depths. The repose bound then still applies wherever it is deeper. A patch
+//! that reaches the unmeasured outside gets the repose bound only. What a level fill assumes is stated,
+//! not hidden: the infilled share and its sigma are reported like a heap's.
 #![deny(clippy::arithmetic_side_effects)]
 
 use crate::grid::{Cell, F_FOREIGN, F_GAP, F_HEAP, F_REGION};
@@ -388,14 +398,139 @@ pub(crate) fn repose_fill(cells: &mut [Cell], nx: u32, ny: u32, area: Rect, cost
     for rows in grown.rows(nx) {
         let Some(row) = cells.get_mut(rows) else { continue };
         for c in row.iter_mut() {
-            if unseen(c) && c.aux > 0 {
+            // An unseen cell's own height is zero, or a pit's level fill (kept where it is deeper).
+            let v = c.acc_um.max(i64::from(c.aux));
+            if unseen(c) && v > 0 {
                 c.set(crate::grid::F_FILLED);
-                c.acc_um = i64::from(c.aux);
+                c.acc_um = v;
                 filled = filled.saturating_add(1);
             }
         }
     }
     (filled, grown)
+}
+
+/// Pits only, before [`repose_fill`]: writes into each unseen cell of an enclosed patch the mid-range
+/// of the patch's rim heights (an unbiased level under symmetric noise); 0 into every other unseen cell.
+/// A patch is enclosed when none of its cells touches the edge of the area or a cell outside the region.
+/// Labels spread by repeated raster passes (one or two suffice for compact patches), capped.
+pub(crate) fn level_fill(cells: &mut [Cell], nx: u32, ny: u32, area: Rect) {
+    if area.x1 == 0 {
+        return;
+    }
+    const OPEN: i32 = i32::MAX / 2;
+    const NO_HI: i32 = i32::MIN / 2;
+    const NO_LO: i32 = i32::MAX / 4;
+    let rect = area.grown(1, nx, ny);
+    let (nxi, nyi) = (nx as i32, ny as i32);
+    let index = |x: i32, y: i32| -> Option<usize> {
+        if x < 0 || y < 0 || x >= nxi || y >= nyi {
+            None
+        } else {
+            Some((y as usize).saturating_mul(nx as usize).saturating_add(x as usize))
+        }
+    };
+    const RING: [(i32, i32); 8] = [(-1, -1), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1)];
+    // Seeds: each unseen cell's highest and lowest measured region neighbour (acc_um and aux as scratch),
+    // or OPEN when it touches the outside.
+    for y in rect.y0 as i32..rect.y1 as i32 {
+        for x in rect.x0 as i32..rect.x1 as i32 {
+            let Some(i) = index(x, y) else { continue };
+            if !cells.get(i).is_some_and(unseen) {
+                continue;
+            }
+            let edge = x == rect.x0 as i32
+                || y == rect.y0 as i32
+                || x.saturating_add(1) >= rect.x1 as i32
+                || y.saturating_add(1) >= rect.y1 as i32;
+            let (mut hi, mut lo, mut open) = (NO_HI, NO_LO, edge);
+            for (dx, dy) in RING {
+                let Some(nb) = index(x.saturating_add(dx), y.saturating_add(dy)).and_then(|j| cells.get(j)) else {
+                    open = true;
+                    continue;
+                };
+                if unseen(nb) {
+                    continue;
+                }
+                if nb.has(F_FOREIGN) || !nb.has(F_REGION) {
+                    open = true;
+                } else {
+                    let h = i32::try_from(nb.acc_um.clamp(-(1 << 30), 1 << 30)).unwrap_or(0);
+                    hi = hi.max(h);
+                    lo = lo.min(h);
+                }
+            }
+            if let Some(c) = cells.get_mut(i) {
+                c.acc_um = i64::from(if open { OPEN } else { hi });
+                c.aux = lo;
+            }
+        }
+    }
+    // Spread the patch's extremes (OPEN dominates the maximum) until nothing changes.
+    for _ in 0..64 {
+        let mut changed = false;
+        for forward in [true, false] {
+            let ys = rect.y0 as i32..rect.y1 as i32;
+            let rows: &mut dyn Iterator<Item = i32> = if forward { &mut ys.clone() } else { &mut ys.clone().rev() };
+            for y in rows {
+                let xs = rect.x0 as i32..rect.x1 as i32;
+                let cols: &mut dyn Iterator<Item = i32> = if forward { &mut xs.clone() } else { &mut xs.clone().rev() };
+                for x in cols {
+                    let Some(i) = index(x, y) else { continue };
+                    let Some(&c) = cells.get(i) else { continue };
+                    if !unseen(&c) {
+                        continue;
+                    }
+                    let (mut hi, mut lo) = (c.acc_um, c.aux);
+                    for (dx, dy) in RING {
+                        if let Some(nb) = index(x.saturating_add(dx), y.saturating_add(dy)).and_then(|j| cells.get(j))
+                            && unseen(nb)
+                        {
+                            hi = hi.max(nb.acc_um);
+                            lo = lo.min(nb.aux);
+                        }
+                    }
+                    if (hi, lo) != (c.acc_um, c.aux) {
+                        changed = true;
+                        if let Some(c) = cells.get_mut(i) {
+                            c.acc_um = hi;
+                            c.aux = lo;
+                        }
+                    }
+                }
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    for rows in rect.rows(nx) {
+        let Some(row) = cells.get_mut(rows) else { continue };
+        for c in row.iter_mut().filter(|c| unseen(c)) {
+            let (hi, lo) = (c.acc_um, i64::from(c.aux));
+            c.acc_um = if hi >= i64::from(OPEN) || hi <= i64::from(NO_HI) || lo >= i64::from(NO_LO) {
+                0
+            } else {
+                div_round(hi.saturating_add(lo), 2).max(0)
+            };
+            c.aux = 0;
+        }
+    }
+}
+
+/// Pits only, after [`repose_fill`]: marks the level-filled cells it did not reach. Returns how many.
+pub(crate) fn keep_level(cells: &mut [Cell], nx: u32, rect: Rect) -> u32 {
+    let mut filled = 0u32;
+    for rows in rect.rows(nx) {
+        let Some(row) = cells.get_mut(rows) else { continue };
+        for c in row.iter_mut() {
+            if unseen(c) && !c.has(crate::grid::F_FILLED) && c.acc_um > 0 {
+                c.set(crate::grid::F_FILLED);
+                filled = filled.saturating_add(1);
+            }
+        }
+    }
+    filled
 }
 
 #[cfg(test)]

@@ -43,7 +43,7 @@ pub mod selftest;
 
 pub use camera::{CameraError, Intrinsics};
 pub use frame::{DepthFrame, FrameError, Mask, Observation, PixelRect};
-pub use grid::{Aggregate, Cell, GridConfig, GridPlan, HeapGrid};
+pub use grid::{Aggregate, Cell, GridConfig, GridPlan, HeapGrid, ObjectKind};
 pub use ground::{GroundError, GroundFit, GroundMode, GroundSpec, Plane};
 pub use infill::Repose;
 pub use material::Material;

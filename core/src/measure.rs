@@ -5,7 +5,7 @@
 
 use crate::frame::Observation;
 use crate::grid::{
-    Aggregate, Cell, F_FILLED, F_GAP, F_HEAP, F_HOLE, F_REGION, GridConfig, GridPlan, HeapGrid, PlanError,
+    Aggregate, Cell, F_FILLED, F_GAP, F_HEAP, F_HOLE, F_REGION, GridConfig, GridPlan, HeapGrid, ObjectKind, PlanError,
 };
 use crate::ground::{self, FitConfig, GroundError, GroundFit, GroundMode, GroundSpec, Plane};
 use crate::infill::{self, Repose, ReposeSource};
@@ -75,15 +75,22 @@ impl From<PlanError> for MeasureError {
 pub struct HeapMeasurement {
     /// Mask id.
     pub id: u16,
-    /// Volume above the base plane, m^3 (signed heights integrated; infill included).
+    /// Heap (above the base plane) or pit (below it).
+    pub kind: ObjectKind,
+    /// The object's volume, m^3: above the base plane for a heap, below it for a pit (signed heights
+    /// integrated, infill included; `fill_m3 - cut_m3` for a heap, `cut_m3 - fill_m3` for a pit).
     pub volume_m3: f64,
+    /// Of the integrated cells, the volume above the base plane, m^3 (survey "fill").
+    pub fill_m3: f64,
+    /// Of the integrated cells, the volume below the base plane, m^3 (survey "cut").
+    pub cut_m3: f64,
     /// 1-sigma of the volume, m^3.
     pub sigma_m3: f64,
     /// Of the volume, the part that was infilled (unseen cells), m^3.
     pub infilled_m3: f64,
     /// Area of the cells the heap covers (its own cells, holes and infill), m^2.
     pub footprint_m2: f64,
-    /// Highest cell above the base, m.
+    /// Highest cell above the base (for a pit: deepest below it), m.
     pub max_height_m: f32,
     /// Volume / footprint, m.
     pub mean_height_m: f32,
@@ -171,6 +178,10 @@ impl HeapGrid<'_> {
                         infill::div_round(c.acc_um, wsum)
                     };
                 }
+                // A pit is measured as a heap of depth: every later step then applies unchanged.
+                if plan.kind == ObjectKind::Pit && c.samples() > 0 {
+                    c.acc_um = c.acc_um.saturating_neg();
+                }
                 if c.has(F_HEAP) {
                     own = own.include(x, y);
                 }
@@ -188,10 +199,20 @@ impl HeapGrid<'_> {
         // 4. Repose-bounded infill of everything still unseen.
         let (deg, source) = repose_deg(&cfg.repose, cells, &plan);
         let tan = math::tan_deg(f64::from(deg)).unwrap_or(1.0);
-        let (filled, fill_rect) = infill::repose_fill(cells, nx, ny, area, infill::slope_costs(tan, plan.cell_um));
+        if plan.kind == ObjectKind::Pit {
+            infill::level_fill(cells, nx, ny, area);
+        }
+        let (mut filled, mut fill_rect) =
+            infill::repose_fill(cells, nx, ny, area, infill::slope_costs(tan, plan.cell_um));
+        if plan.kind == ObjectKind::Pit && area.x1 != 0 {
+            let rect = area.grown(1, nx, ny);
+            filled = filled.saturating_add(infill::keep_level(cells, nx, rect));
+            fill_rect = fill_rect.union(rect);
+        }
 
         // 5. Integer totals.
-        let (mut sum, mut infilled_sum) = (0i64, 0i64);
+        let (mut sum, mut infilled_sum, mut above_sum) = (0i64, 0i64, 0i64);
+        let integrated = |c: &Cell| c.has(F_REGION) || c.has(F_FILLED);
         let (mut measured, mut footprint, mut max_um) = (0u32, 0u32, 0i64);
         let (mut inv_samples, mut wx, mut wy, mut wsum, mut area_cells) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0u32);
         let span = area.union(fill_rect);
@@ -207,6 +228,20 @@ impl HeapGrid<'_> {
                 let h = c.acc_um;
                 sum = sum.saturating_add(h);
                 area_cells = area_cells.saturating_add(1);
+                // Fill or cut is decided on the 3x3 mean, not the cell's own noisy sign (a per-cell
+                // split would add noise to both sides of the ledger).
+                let mut local = (0i64, 0i64);
+                for yy in y.saturating_sub(1)..y.saturating_add(2).min(ny) {
+                    for xx in x.saturating_sub(1)..x.saturating_add(2).min(nx) {
+                        let j = (yy as usize).saturating_mul(nx as usize).saturating_add(xx as usize);
+                        if let Some(nb) = cells.get(j).filter(|nb| integrated(nb)) {
+                            local = (local.0.saturating_add(nb.acc_um), local.1.saturating_add(1));
+                        }
+                    }
+                }
+                if local.0 >= 0 {
+                    above_sum = above_sum.saturating_add(h);
+                }
                 if is_filled || c.has(F_GAP) {
                     infilled_sum = infilled_sum.saturating_add(h.max(0));
                 }
@@ -229,6 +264,11 @@ impl HeapGrid<'_> {
         let cell_m = plan.cell_m();
         let area = cell_m * cell_m;
         let volume_m3 = sum as f64 * 1.0e-6 * area;
+        // In the object's own sense (depth for a pit) the cells on its side hold `above_sum`.
+        let (own_side, other_side) =
+            (above_sum as f64 * 1.0e-6 * area, above_sum.saturating_sub(sum) as f64 * 1.0e-6 * area);
+        let (fill_m3, cut_m3) =
+            if plan.kind == ObjectKind::Pit { (other_side, own_side) } else { (own_side, other_side) };
         let infilled_m3 = infilled_sum as f64 * 1.0e-6 * area;
 
         // 6. Uncertainty: depth noise (per-cell means), the ground plane under the whole integrated area,
@@ -275,7 +315,10 @@ impl HeapGrid<'_> {
         let footprint_m2 = footprint_area;
         HeapMeasurement {
             id: plan.id,
+            kind: plan.kind,
             volume_m3,
+            fill_m3,
+            cut_m3,
             sigma_m3,
             infilled_m3,
             footprint_m2,
@@ -407,5 +450,59 @@ mod tests {
         let r = measure_heap(&obs, 1, &cfg, &mut cells).unwrap();
         assert!(r.volume_m3.is_finite() && r.volume_m3 >= 0.0 && r.sigma_m3.is_finite(), "{r:?}");
         assert_eq!(r.hole_pixels, 80);
+    }
+
+    /// A flat-floored pit (inverted frustum) seen from 1 m, exact depths, the middle of its floor
+    /// without depth (standing water): filled level, it measures within 0.5 %; the heap's repose dome
+    /// alone would leave out most of the flooded part.
+    #[test]
+    fn a_flooded_pit_floor_is_filled_level() {
+        let (w, h, f) = (240u32, 240u32, 220.0f32);
+        let k = Intrinsics::new(w, h, f, f, 119.5, 119.5).unwrap();
+        let (r1, r2, depth) = (0.30f64, 0.18f64, 0.08f64);
+        let surface = |x: f64, y: f64| {
+            let r = (x * x + y * y).sqrt();
+            if r < r2 {
+                depth
+            } else if r < r1 {
+                depth * (r1 - r) / (r1 - r2)
+            } else {
+                0.0
+            }
+        };
+        let (mut z, mut m) = (vec![0.0f32; (w * h) as usize], vec![0u8; (w * h) as usize]);
+        for v in 0..h {
+            for u in 0..w {
+                let (a, b) = ((f64::from(u) - 119.5) / f64::from(f), (f64::from(v) - 119.5) / f64::from(f));
+                let mut zz = 1.0f64;
+                for _ in 0..30 {
+                    zz = 1.0 + surface(a * zz, b * zz);
+                }
+                let i = (v * w + u) as usize;
+                let r = ((a * zz).powi(2) + (b * zz).powi(2)).sqrt();
+                m[i] = u8::from(r < r1 + 0.01);
+                z[i] = if r < 0.12 { 0.0 } else { zz as f32 };
+            }
+        }
+        let obs =
+            Observation::new(k, DepthFrame::from_f32_m(w, h, &z).unwrap(), Mask::from_u8(w, h, &m).unwrap()).unwrap();
+        let truth = core::f64::consts::PI * depth * (r1 * r1 + r1 * r2 + r2 * r2) / 3.0;
+        let mut cells = vec![Cell::default(); 1 << 20];
+        let mut cfg = MeasureConfig {
+            noise: StereoNoise { sigma_disparity_px: 0.0, ..StereoNoise::ZED_MINI },
+            ..MeasureConfig::default()
+        };
+        cfg.grid.kind = ObjectKind::Pit;
+        let pit = measure_heap(&obs, 1, &cfg, &mut cells).unwrap();
+        let err = pit.volume_m3 / truth - 1.0;
+        assert!(err.abs() < 0.005, "pit {} vs {truth}: {err:+.4}", pit.volume_m3);
+        assert_eq!(pit.kind, ObjectKind::Pit);
+        assert!(pit.infilled_fraction() > 0.2, "{pit:?}");
+        assert!((pit.cut_m3 - pit.fill_m3 - pit.volume_m3).abs() < 1e-12 && pit.fill_m3 < 0.002 * truth, "{pit:?}");
+        assert!((pit.max_height_m - depth as f32).abs() < 0.002, "{pit:?}");
+        // Measured as a heap, the same frame is a negative volume (below the base).
+        cfg.grid.kind = ObjectKind::Heap;
+        let heap = measure_heap(&obs, 1, &cfg, &mut cells).unwrap();
+        assert!(heap.volume_m3 < -0.5 * truth, "{heap:?}");
     }
 }

@@ -46,7 +46,13 @@ pub fn sitl_camera() -> SimCamera {
 
 fn cone(id: u16, north: f64, east: f64, radius_m: f64) -> Heap {
     let h = radius_m * 34f64.to_radians().tan();
-    Heap { id, centre_m: [north, -east], shape: Shape::Cone { radius_m, height_m: h }, material: "gravel".into() }
+    Heap {
+        id,
+        centre_m: [north, -east],
+        shape: Shape::Cone { radius_m, height_m: h },
+        material: "gravel".into(),
+        kind: crate::scene::Kind::Heap,
+    }
 }
 
 fn yard_scene(heaps: Vec<Heap>) -> Scene {
@@ -100,12 +106,14 @@ pub fn scenario(name: &str, kind: Kind) -> Option<Scenario> {
                     centre_m: [-1.0, -0.8],
                     shape: Shape::Windrow { radius_m: 1.2, height_m: 0.81, length_m: 1.6 },
                     material: "gravel".into(),
+                    kind: crate::scene::Kind::Heap,
                 },
                 Heap {
                     id: 3,
                     centre_m: [1.5, -4.6],
                     shape: Shape::Frustum { radius_m: 1.7, top_radius_m: 0.5, height_m: 0.8 },
                     material: "gravel".into(),
+                    kind: crate::scene::Kind::Heap,
                 },
             ],
         ),
