@@ -62,6 +62,36 @@ enum Command {
         /// Measure only detections at least this confident (default: the sidecar's, else 0.9).
         #[arg(long)]
         min_score: Option<f32>,
+        /// Append the results to this site log (one file per site; `talus history` reads it): each
+        /// heap and pit gets its site id, matched by place and size in the flight controller's local
+        /// frame (from the dataset's telemetry.tlog, or --position and --yaw-deg).
+        #[arg(long)]
+        site: Option<PathBuf>,
+        /// The flight this hover belongs to (one local frame); default: the tlog's FLIGHT_INFORMATION
+        /// UUID, else the dataset folder (registered to the site on its own).
+        #[arg(long, requires = "site")]
+        flight: Option<String>,
+        /// When the hover was: Unix seconds or YYYY-MM-DDTHH:MM:SSZ; default: the tlog's first timestamp.
+        #[arg(long, requires = "site")]
+        time: Option<String>,
+        /// The vehicle's local position north,east,down in metres; default: the tlog's LOCAL_POSITION_NED.
+        #[arg(long, requires = "site", allow_hyphen_values = true, value_delimiter = ',', num_args = 3)]
+        position: Option<Vec<f64>>,
+        /// The vehicle's heading, degrees; default: the tlog's ATTITUDE.
+        #[arg(long, requires = "site", allow_hyphen_values = true)]
+        yaw_deg: Option<f64>,
+    },
+    /// A site's history from its log: each heap's and pit's volume over time, change rate (m3/h) with
+    /// its 1-sigma, changes beyond 2 sigma flagged, removed objects closed; optionally a PNG plot.
+    History {
+        /// The site log (`talus measure --site`, `talus fly --site`).
+        site: PathBuf,
+        /// Print exactly one JSON object on stdout instead of the table.
+        #[arg(long)]
+        json: bool,
+        /// Write volume over time per object as a PNG.
+        #[arg(long)]
+        plot: Option<PathBuf>,
     },
     /// Record a live (or recorded side-by-side) stereo source as a dataset folder that `talus measure`
     /// reads: depth from SGBM in the rectified left camera, and its RGB.
@@ -79,7 +109,8 @@ enum Command {
         /// Output folder.
         out: PathBuf,
         /// Scene preset (test-bed-4l .. test-bed-25l, irregular-masks, holes, tilt-slope, two-heaps,
-        /// windrow-vga, yard).
+        /// windrow-vga, yard, pits), or `changing-site`: a site that changes over six hours, one
+        /// dataset per hover of four flights (for `talus measure --site` and `talus history`).
         #[arg(long)]
         preset: String,
         /// Seed for placement and noise.
@@ -265,6 +296,11 @@ fn run(cli: Cli) -> Result<()> {
             detector,
             provider,
             min_score,
+            site,
+            flight,
+            time,
+            position,
+            yaw_deg,
         } => {
             let opts = measure::Options {
                 material,
@@ -282,16 +318,41 @@ fn run(cli: Cli) -> Result<()> {
                 Some(d) => Dataset::open(d)?,
                 None => live.capture(frames)?,
             };
-            let (r, _, mask) = measure::measure(&ds, &opts, progress_bar)?;
+            let (r, measured, mask) = measure::measure(&ds, &opts, progress_bar)?;
             if json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
                 print!("{}", measure::table(&r));
             }
+            if let Some(log) = site {
+                let added = file_in_site(&log, &ds, &measured, &opts, flight, time, position, yaw_deg)?;
+                if !json {
+                    print!("{}", site_summary(&log, &added));
+                }
+            }
             if let Some(p) = picture {
                 report::write(&p, &ds.intrinsics, &ds.frames[0].depth, ds.camera.depth_scale as f32, &mask, &r)?;
                 if !json {
                     println!("report: {}", p.display());
+                }
+            }
+            Ok(())
+        }
+        Command::History { site, json, plot } => {
+            let c = talus_companion::site::log::read(&site)?;
+            if c.records.is_empty() && c.corrupt == 0 && !c.torn {
+                return Err(InputError(format!("{}: no site log here (or it is empty)", site.display())).into());
+            }
+            let h = talus_companion::site::history::build(&c.records, c.corrupt, c.torn);
+            if json {
+                println!("{}", serde_json::to_string(&h)?);
+            } else {
+                print!("{}", talus_companion::site::history::table(&site.display().to_string(), &h));
+            }
+            if let Some(p) = plot {
+                talus_companion::site::plot::write(&p, &h)?;
+                if !json {
+                    println!("plot: {}", p.display());
                 }
             }
             Ok(())
@@ -308,6 +369,18 @@ fn run(cli: Cli) -> Result<()> {
                 .map(talus_companion::stereo::calib::Resolution::parse)
                 .transpose()
                 .map_err(InputError)?;
+            if preset == "changing-site" {
+                let dirs = talus_companion::sequence::write(&out, seed, 2)?;
+                println!(
+                    "wrote {} hovers of a changing site under {} (sequence.json has the truth):",
+                    dirs.len(),
+                    out.display()
+                );
+                for d in &dirs {
+                    println!("  {}", d.display());
+                }
+                return Ok(());
+            }
             let p = synth::preset(&preset, seed)?;
             synth::write(&p, seed, &out)?;
             println!("wrote {} ({} frames, truth.json)", out.display(), p.frames);
@@ -334,6 +407,93 @@ fn run(cli: Cli) -> Result<()> {
             accuracy(seeds, &out.unwrap_or_else(|| std::env::temp_dir().join("talus-accuracy")))
         }
     }
+}
+
+/// Places a measured dataset in its site log (see `talus measure --site`).
+#[allow(clippy::too_many_arguments)]
+fn file_in_site(
+    log: &Path,
+    ds: &Dataset,
+    measured: &[talus_core::HeapMeasurement],
+    opts: &measure::Options,
+    flight: Option<String>,
+    time: Option<String>,
+    position: Option<Vec<f64>>,
+    yaw_deg: Option<f64>,
+) -> Result<Vec<talus_companion::site::Record>> {
+    use talus_companion::site;
+    let tel = ds.telemetry.clone().unwrap_or_default();
+    let where_ = || format!("{} (--site)", ds.root.display());
+    let t_us = match time {
+        Some(t) => site::parse_time_us(&t)
+            .ok_or_else(|| InputError(format!("--time: {t:?} is not Unix seconds or YYYY-MM-DDTHH:MM:SSZ")))?,
+        None => tel.start_us.filter(|&t| t > 0).ok_or_else(|| {
+            InputError(format!("{}: no time; give --time (the dataset has no telemetry.tlog timestamps)", where_()))
+        })?,
+    };
+    let position_ned_m = match position.as_deref() {
+        Some([n, e, d]) => [*n, *e, *d],
+        Some(_) => return Err(InputError("--position: give north,east,down in metres".into()).into()),
+        None => tel.position_ned_m.map(|p| p.map(f64::from)).ok_or_else(|| {
+            InputError(format!(
+                "{}: no local position; give --position N,E,D (the dataset's telemetry.tlog has no LOCAL_POSITION_NED)",
+                where_()
+            ))
+        })?,
+    };
+    let yaw = match yaw_deg.or(tel.yaw_deg.map(f64::from)) {
+        Some(y) if y.is_finite() => y.to_radians(),
+        _ => {
+            return Err(
+                InputError(format!("{}: no heading; give --yaw-deg (no ATTITUDE in telemetry.tlog)", where_())).into()
+            );
+        }
+    };
+    let place = site::Placement {
+        t_us,
+        position_ned_m,
+        attitude_rad: [f64::from(tel.roll_deg).to_radians(), f64::from(tel.pitch_deg).to_radians(), yaw],
+    };
+    let flight = flight
+        .or_else(|| tel.flight_uuid.map(|u| format!("uuid-{u:016x}")))
+        .unwrap_or_else(|| ds.root.display().to_string());
+    let (cfg, _) = opts.config()?;
+    let hover = site::hover_from_dataset(ds, measured, &cfg.noise, &place, &flight)?;
+    site::file_hover(log, &hover)
+}
+
+/// One line per record `talus measure --site` added.
+fn site_summary(log: &Path, added: &[talus_companion::site::Record]) -> String {
+    use talus_companion::site::Record;
+    let mut s = String::new();
+    for r in added {
+        match r {
+            Record::Survey(v) => {
+                s += &format!(
+                    "site {}: flight {} at offset ({:+.2}, {:+.2}) m, registration {:.2}\n",
+                    log.display(),
+                    v.flight,
+                    v.offset_m[0],
+                    v.offset_m[1],
+                    v.registration
+                )
+            }
+            Record::Measurement(m) => {
+                s += &format!(
+                    "  {} {} at ({:+.2}, {:+.2}) m: {:.6} m3 ({}, confidence {:.2})\n",
+                    m.kind,
+                    m.id,
+                    m.centroid_m[0],
+                    m.centroid_m[1],
+                    m.volume_m3,
+                    if m.new { "new" } else { "matched" },
+                    m.confidence
+                )
+            }
+            Record::Closed(c) => s += &format!("  object {} closed: {}\n", c.id, c.reason),
+        }
+    }
+    s
 }
 
 #[derive(serde::Deserialize)]

@@ -1,6 +1,7 @@
 //! `telemetry.tlog` beside a dataset: MAVLink records (8-byte big-endian microsecond timestamp, then one
 //! raw frame) from which the hover's rangefinder height and attitude are taken, for the declared
-//! camera-height fallback when no ground is visible.
+//! camera-height fallback when no ground is visible; and where and when the hover was (local position,
+//! heading, the log's UTC time, the flight's UUID), which places its heaps in the site's history.
 
 use crate::dataset::InputError;
 use anyhow::Result;
@@ -18,6 +19,15 @@ pub struct Telemetry {
     /// Frames decoded, and frames skipped (unknown message, bad checksum, truncated).
     pub decoded: usize,
     pub skipped: usize,
+    /// Median LOCAL_POSITION_NED (north, east, down), m.
+    pub position_ned_m: Option<[f32; 3]>,
+    /// Mean heading, degrees (circular mean of ATTITUDE yaw).
+    pub yaw_deg: Option<f32>,
+    /// Timestamp of the first decoded record: UTC microseconds since the Unix epoch (QGroundControl and
+    /// MAVProxy write wall-clock time there).
+    pub start_us: Option<u64>,
+    /// FLIGHT_INFORMATION's flight UUID: one per flight, so one local frame.
+    pub flight_uuid: Option<u64>,
 }
 
 /// Length of the MAVLink frame starting at `b[0]` (v1 0xFE or v2 0xFD), if the header is complete.
@@ -37,6 +47,8 @@ fn frame_len(b: &[u8]) -> Option<usize> {
 pub fn parse(bytes: &[u8]) -> Telemetry {
     let mut t = Telemetry::default();
     let (mut ranges, mut roll, mut pitch, mut att_n) = (Vec::new(), 0.0f64, 0.0f64, 0u32);
+    let (mut yaw_s, mut yaw_c) = (0.0f64, 0.0f64);
+    let mut pos: [Vec<f32>; 3] = Default::default();
     let mut p = 0usize;
     while p + 8 < bytes.len() {
         let frame = &bytes[p + 8..];
@@ -53,6 +65,9 @@ pub fn parse(bytes: &[u8]) -> Telemetry {
         match reader.read_any_message::<MavMessage>() {
             Ok((_, msg)) => {
                 t.decoded += 1;
+                if t.start_us.is_none() {
+                    t.start_us = Some(u64::from_be_bytes(bytes[p..p + 8].try_into().unwrap_or_default()));
+                }
                 match msg {
                     MavMessage::DISTANCE_SENSOR(d)
                         if d.orientation == MavSensorOrientation::MAV_SENSOR_ROTATION_PITCH_270
@@ -65,8 +80,16 @@ pub fn parse(bytes: &[u8]) -> Telemetry {
                     MavMessage::ATTITUDE(a) => {
                         roll += f64::from(a.roll);
                         pitch += f64::from(a.pitch);
+                        yaw_s += f64::from(a.yaw).sin();
+                        yaw_c += f64::from(a.yaw).cos();
                         att_n += 1;
                     }
+                    MavMessage::LOCAL_POSITION_NED(l) if l.x.is_finite() && l.y.is_finite() && l.z.is_finite() => {
+                        pos[0].push(l.x);
+                        pos[1].push(l.y);
+                        pos[2].push(l.z);
+                    }
+                    MavMessage::FLIGHT_INFORMATION(f) if f.flight_uuid != 0 => t.flight_uuid = Some(f.flight_uuid),
                     _ => {}
                 }
             }
@@ -81,6 +104,15 @@ pub fn parse(bytes: &[u8]) -> Telemetry {
     if att_n > 0 {
         t.roll_deg = (roll / f64::from(att_n)).to_degrees() as f32;
         t.pitch_deg = (pitch / f64::from(att_n)).to_degrees() as f32;
+        t.yaw_deg = Some(yaw_s.atan2(yaw_c).to_degrees() as f32);
+    }
+    if !pos[0].is_empty() {
+        let mut m = [0.0f32; 3];
+        for (axis, v) in m.iter_mut().zip(pos.iter_mut()) {
+            v.sort_by(f32::total_cmp);
+            *axis = v[v.len() / 2];
+        }
+        t.position_ned_m = Some(m);
     }
     t
 }
