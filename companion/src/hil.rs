@@ -308,7 +308,13 @@ pub fn fly_scenario(rig: &Rig, name: &str) -> Result<(bool, String)> {
     params.set("TAL_SURVEY_EN", 1.0).map_err(anyhow::Error::msg)?;
     let summary = run::fly(FlyOptions {
         link: rig.link.clone(),
-        source: Source::Sim { scene: Box::new(s.scene.clone()), camera: sitl_camera(), pose: PoseSource::Telemetry },
+        site: None,
+        source: Source::Sim {
+            scene: Box::new(s.scene.clone()),
+            camera: sitl_camera(),
+            pose: PoseSource::Telemetry,
+            growth_m3_per_h: s.growth_m3_per_h,
+        },
         config_path: None,
         record: None,
         signing: key_of(rig)?,

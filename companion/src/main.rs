@@ -141,6 +141,9 @@ enum Command {
         /// Record the flight (replay it with `cargo xtask replay DIR`).
         #[arg(long)]
         record: Option<PathBuf>,
+        /// Append every report to this site log (`talus history` reads it).
+        #[arg(long)]
+        site: Option<PathBuf>,
         /// Instead: synthesize the seed paper's test bed (mason sand heaps of 4-25 L under a ZED Mini at
         /// 1 m), measure it, print measured vs truth and write report pictures.
         #[arg(long)]
@@ -390,11 +393,11 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Demo { autopilot, scenario, speed, gcs, record, test_bed, out } => {
+        Command::Demo { autopilot, scenario, speed, gcs, record, site, test_bed, out } => {
             if test_bed {
                 return demo(&out.unwrap_or_else(|| std::env::temp_dir().join("talus-demo")));
             }
-            mission(&autopilot, &scenario, speed, &gcs, record)
+            mission(&autopilot, &scenario, speed, &gcs, record, site)
         }
         Command::Fly(a) => fly(a),
         Command::Hil { rig, send_setpoints, bench_only } => hil(&rig, send_setpoints, bench_only),
@@ -444,9 +447,11 @@ fn file_in_site(
     let yaw = match yaw_deg.or(tel.yaw_deg.map(f64::from)) {
         Some(y) if y.is_finite() => y.to_radians(),
         _ => {
-            return Err(
-                InputError(format!("{}: no heading; give --yaw-deg (no ATTITUDE in telemetry.tlog)", where_())).into()
-            );
+            return Err(InputError(format!(
+                "{}: no heading; give --yaw-deg (no ATTITUDE in telemetry.tlog)",
+                where_()
+            ))
+            .into());
         }
     };
     let place = site::Placement {
@@ -712,6 +717,31 @@ fn sitl(only: Option<&str>, autopilot: Option<&str>, verbose: bool) -> Result<()
             let wall = t0.elapsed().as_secs_f64();
             for h in &o.heaps {
                 let (m, sg, t) = h.reports.first().map_or((f64::NAN, f64::NAN, f64::NAN), |r| *r);
+                if s.monitor_s > 0.0 {
+                    let worst = h
+                        .reports
+                        .iter()
+                        .zip(&h.truth_at_report_m3)
+                        .map(|(r, v)| 100.0 * (r.0 - v) / v)
+                        .fold(0.0f64, |a, e| if e.abs() > a.abs() { e } else { a });
+                    let (rate, rs) = h.rates.last().copied().unwrap_or((f64::NAN, f64::NAN));
+                    let truth = s.growth_m3_per_h.unwrap_or(f64::NAN);
+                    println!(
+                        "{:<10} {:<9} {:>4} {:>10.3} {:>10.3} {:>+8.2} {:>8.2} {:>9.1} {:>6.1}  monitored: {} measurements, worst {worst:+.2} %, rate {rate:+.2} +-{rs:.2} m3/h (truth {truth:+.2}, {:+.2} %)",
+                        o.name,
+                        o.kind,
+                        h.id,
+                        h.truth_at_report_m3.first().copied().unwrap_or(f64::NAN),
+                        m,
+                        100.0 * (m - h.truth_at_report_m3.first().copied().unwrap_or(f64::NAN)) / h.truth_m3,
+                        100.0 * sg / h.truth_m3,
+                        t,
+                        o.max_dist_m,
+                        h.reports.len(),
+                        100.0 * (rate - truth) / truth
+                    );
+                    continue;
+                }
                 println!(
                     "{:<10} {:<9} {:>4} {:>10.3} {:>10.3} {:>+8.2} {:>8.2} {:>9.1} {:>6.1}  {}",
                     o.name,
@@ -779,7 +809,14 @@ fn stop_flag() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
     stop
 }
 
-fn mission(autopilot: &str, scenario: &str, speed: f64, gcs: &str, record: Option<PathBuf>) -> Result<()> {
+fn mission(
+    autopilot: &str,
+    scenario: &str,
+    speed: f64,
+    gcs: &str,
+    record: Option<PathBuf>,
+    site: Option<PathBuf>,
+) -> Result<()> {
     use talus_companion::sim::demo;
     let kind = kind_of(autopilot)?;
     if !talus_companion::sim::scenario::SCENARIOS.contains(&scenario) {
@@ -804,6 +841,7 @@ fn mission(autopilot: &str, scenario: &str, speed: f64, gcs: &str, record: Optio
         speed,
         gcs,
         record: record.clone(),
+        site: site.clone(),
         quiet: false,
     })?;
     println!("\n{:>6} {:>10} {:>12} {:>9} {:>10}", "heap", "truth m3", "measured m3", "error %", "sigma m3");
@@ -822,6 +860,16 @@ fn mission(autopilot: &str, scenario: &str, speed: f64, gcs: &str, record: Optio
                     100.0 * e,
                     rep.sigma_m3
                 );
+                if let (Some(q), Some(qs)) = (rep.rate_m3_per_h, rep.rate_sigma_m3_per_h) {
+                    let n = r.reports.iter().filter(|x| x.heap == rep.heap).count();
+                    let truth =
+                        talus_companion::sim::scenario::scenario(scenario, kind).and_then(|s| s.growth_m3_per_h);
+                    println!(
+                        "{:>6} monitored: {n} measurements, change rate {q:+.2} +-{qs:.2} m3/h{}",
+                        "",
+                        truth.map_or_else(String::new, |t| format!(" (truth {t:+.2}, {:+.2} %)", 100.0 * (q - t) / t))
+                    );
+                }
             }
             None => {
                 missing += 1;
@@ -830,13 +878,16 @@ fn mission(autopilot: &str, scenario: &str, speed: f64, gcs: &str, record: Optio
         }
     }
     println!(
-        "{} heap(s) reported, worst error {:.2} % (seed paper: 4.5 % mean, 9-29 s per estimate); {:.1} s wall",
+        "{} report(s), worst error {:.2} % (seed paper: 4.5 % mean, 9-29 s per estimate); {:.1} s wall",
         r.reports.len(),
         100.0 * worst,
         r.wall_s
     );
     if let Some(d) = record {
         println!("recorded: {} (replay: cargo xtask replay {})", d.display(), d.display());
+    }
+    if let Some(p) = site {
+        println!("site log: {} (talus history {})", p.display(), p.display());
     }
     if missing > 0 {
         anyhow::bail!("{missing} heap(s) not reported");
@@ -889,11 +940,18 @@ struct FlyArgs {
     /// Stop after this many seconds.
     #[arg(long)]
     duration: Option<f64>,
+    /// Monitor (TAL_MONITOR 1): stay over the measured heap, keep re-measuring it and report its change
+    /// rate (NAMED_VALUE_FLOAT HEAP_RATE and HEAP_RSIG in m3/h, STATUSTEXT when the trend changes).
+    #[arg(long)]
+    monitor: bool,
+    /// Append every report to this site log (one file per site; `talus history` reads it).
+    #[arg(long)]
+    site: Option<PathBuf>,
 }
 
 fn fly(a: FlyArgs) -> Result<()> {
     use talus_companion::fly::{codec::Signing, link::LinkSpec, params::Params, run};
-    let (table, params) = match &a.config {
+    let (table, mut params) = match &a.config {
         Some(p) => run::load_config(p)?,
         None => (toml::Table::new(), Params::default()),
     };
@@ -903,6 +961,9 @@ fn fly(a: FlyArgs) -> Result<()> {
         .or_else(|| cfg_str("link"))
         .ok_or_else(|| InputError("--link is required (or link = ... in --config)".into()))?;
     let link = LinkSpec::parse(&link).map_err(InputError)?;
+    if a.monitor {
+        params.set("TAL_MONITOR", 1.0).map_err(anyhow::Error::msg)?;
+    }
     let source = a
         .source
         .or_else(|| cfg_str("source"))
@@ -934,18 +995,19 @@ fn fly(a: FlyArgs) -> Result<()> {
     let system_id =
         a.system_id.or_else(|| table.get("system_id").and_then(|v| v.as_integer()).map(|v| v as u8)).unwrap_or(1);
     let src = if let Some(name) = source.strip_prefix("sim:") {
-        let scene = if name.ends_with(".json") {
+        let (scene, growth_m3_per_h) = if name.ends_with(".json") {
             let text = std::fs::read_to_string(name).map_err(|e| InputError(format!("{name}: cannot read: {e}")))?;
-            serde_json::from_str(&text).map_err(|e| InputError(format!("{name}: not a scene: {e}")))?
+            (serde_json::from_str(&text).map_err(|e| InputError(format!("{name}: not a scene: {e}")))?, None)
         } else {
-            talus_companion::sim::scenario::scenario(name, talus_companion::sim::fc::Kind::ArduPilot)
-                .ok_or_else(|| InputError(format!("--source sim:{name}: no such scenario (or give a scene.json)")))?
-                .scene
+            let s = talus_companion::sim::scenario::scenario(name, talus_companion::sim::fc::Kind::ArduPilot)
+                .ok_or_else(|| InputError(format!("--source sim:{name}: no such scenario (or give a scene.json)")))?;
+            (s.scene, s.growth_m3_per_h)
         };
         run::Source::Sim {
             scene: Box::new(scene),
             camera: talus_companion::sim::scenario::sitl_camera(),
             pose: run::PoseSource::Telemetry,
+            growth_m3_per_h,
         }
     } else {
         let calib = a.calib.or_else(|| cfg_str("calib").map(PathBuf::from));
@@ -954,6 +1016,7 @@ fn fly(a: FlyArgs) -> Result<()> {
     };
     let clock = run::Clock { start: std::time::Instant::now(), t0_us: unix_now_us(), speed: 1.0 };
     let summary = run::fly(run::FlyOptions {
+        site: a.site.clone(),
         link,
         source: src,
         config_path: a.config,

@@ -400,14 +400,25 @@ impl Companion {
         self.collected.clear();
         match result {
             Some(m) if m.volume_m3.is_finite() => {
-                let (o, report) = self.guidance.on_measured(now_us, m.volume_m3, m.sigma_m3, &material);
+                let (o, mut report) = self.guidance.on_measured(now_us, m.volume_m3, m.sigma_m3, &material);
+                if let Some(r) = report.as_mut() {
+                    r.kind = m.kind.name().to_string();
+                    r.footprint_m2 = m.footprint_m2;
+                    r.max_height_m = f64::from(m.max_height_m);
+                }
                 self.log(now_us, format!("measured {n} frames: {:.4} m3 +- {:.4}", m.volume_m3, m.sigma_m3));
                 self.apply(now_us, o, out);
                 if let Some(r) = report {
                     let t = self.boot_ms(now_us);
-                    for (name, value) in
-                        [("HEAP_ID", r.heap as f32), ("HEAP_VOL", r.volume_m3 as f32), ("HEAP_SIG", r.sigma_m3 as f32)]
-                    {
+                    let mut values = vec![
+                        ("HEAP_ID", r.heap as f32),
+                        ("HEAP_VOL", r.volume_m3 as f32),
+                        ("HEAP_SIG", r.sigma_m3 as f32),
+                    ];
+                    if let (Some(rate), Some(s)) = (r.rate_m3_per_h, r.rate_sigma_m3_per_h) {
+                        values.extend([("HEAP_RATE", rate as f32), ("HEAP_RSIG", s as f32)]);
+                    }
+                    for (name, value) in values {
                         let msg = MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
                             time_boot_ms: t,
                             value,

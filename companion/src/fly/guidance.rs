@@ -39,6 +39,10 @@ pub struct GuidanceConfig {
     pub gain_z: f64,
     /// Slower than this (m/s) counts as hovering for a measurement.
     pub still_ms: f64,
+    /// Monitor: after measuring a heap, stay over it, keep measuring and report its change rate.
+    pub monitor: bool,
+    /// The change rate is fitted over the measurements of the last this many seconds.
+    pub monitor_window_s: f64,
 }
 
 impl Default for GuidanceConfig {
@@ -58,6 +62,8 @@ impl Default for GuidanceConfig {
             gain_xy: 0.6,
             gain_z: 0.8,
             still_ms: 0.25,
+            monitor: false,
+            monitor_window_s: 300.0,
         }
     }
 }
@@ -156,6 +162,23 @@ pub struct Report {
     /// Where the heap is in the local frame (None when the FC gave no position).
     pub ned_m: Option<[f64; 2]>,
     pub at_us: u64,
+    /// Monitoring: the change rate over the window and its 1-sigma, m^3/h (from the second
+    /// measurement of the heap on).
+    /// `heap` or `pit`, its footprint (m^2) and highest point above (pit: deepest below) the ground (m).
+    #[serde(default = "heap_kind")]
+    pub kind: String,
+    #[serde(default)]
+    pub footprint_m2: f64,
+    #[serde(default)]
+    pub max_height_m: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rate_m3_per_h: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rate_sigma_m3_per_h: Option<f64>,
+}
+
+fn heap_kind() -> String {
+    "heap".into()
 }
 
 /// What a step asks of the companion.
@@ -180,6 +203,10 @@ struct Target {
     footprint_m2: f64,
     seen_us: u64,
     in_view: bool,
+    /// Monitoring: (time, volume, sigma) of each measurement, and the trend last announced with its
+    /// rate, sigma and time.
+    series: Vec<(u64, f64, f64)>,
+    announced: Option<(&'static str, f64, f64, u64)>,
 }
 
 /// The survey state machine.
@@ -392,7 +419,8 @@ impl Guidance {
         self.phase == Phase::Measure && self.collected >= self.cfg.frames
     }
 
-    /// The measurement of the collected frames came back: report it and move on.
+    /// The measurement of the collected frames came back: report it and move on (monitoring: stay and
+    /// measure again, with the change rate so far).
     pub fn on_measured(
         &mut self,
         now_us: u64,
@@ -401,9 +429,66 @@ impl Guidance {
         material: &str,
     ) -> (Output, Option<Report>) {
         let mut out = Output::default();
+        if self.cfg.monitor {
+            let window_us = (self.cfg.monitor_window_s * 1e6) as u64;
+            let Some(t) = self.target.as_mut() else { return (out, None) };
+            t.series.push((now_us, volume_m3, sigma_m3));
+            t.series.retain(|p| now_us.saturating_sub(p.0) <= window_us);
+            let pts: Vec<(f64, f64, f64)> =
+                t.series.iter().map(|&(at, v, s)| (at.saturating_sub(t.series[0].0) as f64 / 3.6e9, v, s)).collect();
+            let rate = crate::site::history::rate(&pts);
+            if t.announced.is_none() {
+                out.texts
+                    .push(format!("heap {}: {:.2} m3 +-{:.2} {}; monitoring", t.heap, volume_m3, sigma_m3, material));
+                t.announced = Some(("steady", 0.0, f64::INFINITY, now_us));
+            }
+            if let (Some((r, rs)), Some((trend0, r0, rs0, at0))) = (rate, t.announced)
+                && pts.len() >= 3
+            {
+                let trend = if r.abs() <= 2.0 * rs {
+                    "steady"
+                } else if r > 0.0 {
+                    "growing"
+                } else {
+                    "shrinking"
+                };
+                // News: the trend turned, or the rate moved beyond 2 sigma and 20 % (at most every 10 s).
+                let moved = (r - r0).abs() > 2.0 * rs.hypot(rs0.min(1e12)) && (r - r0).abs() > 0.2 * r0.abs();
+                if trend != trend0 || (moved && trend != "steady" && now_us.saturating_sub(at0) >= 10_000_000) {
+                    out.texts.push(format!("heap {}: {trend} {r:+.2} m3/h +-{rs:.2}", t.heap));
+                    t.announced = Some((trend, r, rs, now_us));
+                }
+            }
+            let r = Report {
+                heap: t.heap,
+                volume_m3,
+                sigma_m3,
+                material: material.to_string(),
+                ned_m: t.ned_m,
+                at_us: now_us,
+                kind: heap_kind(),
+                footprint_m2: t.footprint_m2,
+                max_height_m: 0.0,
+                rate_m3_per_h: rate.map(|x| x.0),
+                rate_sigma_m3_per_h: rate.map(|x| x.1),
+            };
+            self.collected = 0;
+            return (out, Some(r));
+        }
         let Some(t) = self.target.take() else { return (out, None) };
-        let r =
-            Report { heap: t.heap, volume_m3, sigma_m3, material: material.to_string(), ned_m: t.ned_m, at_us: now_us };
+        let r = Report {
+            heap: t.heap,
+            volume_m3,
+            sigma_m3,
+            material: material.to_string(),
+            ned_m: t.ned_m,
+            at_us: now_us,
+            kind: heap_kind(),
+            footprint_m2: t.footprint_m2,
+            max_height_m: 0.0,
+            rate_m3_per_h: None,
+            rate_sigma_m3_per_h: None,
+        };
         out.texts.push(format!("heap {}: {:.2} m3 +-{:.2} {}", t.heap, volume_m3, sigma_m3, material));
         if let Some(ned) = t.ned_m {
             self.mark_done(ned, t.footprint_m2);
@@ -687,6 +772,8 @@ impl Guidance {
             footprint_m2: best.footprint_m2,
             seen_us: p.at_us,
             in_view: best.in_view,
+            series: Vec::new(),
+            announced: None,
         })
     }
 

@@ -17,7 +17,7 @@ pub struct ParamDef {
 }
 
 /// Every parameter. `TAL_SURVEY_EN` is never persisted: a reboot must not start a survey.
-pub const DEFS: [ParamDef; 11] = [
+pub const DEFS: [ParamDef; 12] = [
     ParamDef {
         name: "TAL_SURVEY_EN",
         default: 0.0,
@@ -99,6 +99,14 @@ pub const DEFS: [ParamDef; 11] = [
         doc: "give up on a heap unseen this long, s",
     },
     ParamDef { name: "TAL_SP_HZ", default: 10.0, min: 2.0, max: 50.0, persist: true, doc: "setpoint rate, Hz" },
+    ParamDef {
+        name: "TAL_MONITOR",
+        default: 0.0,
+        min: 0.0,
+        max: 1.0,
+        persist: true,
+        doc: "1: stay over the measured heap, re-measure it and report its change rate (HEAP_RATE)",
+    },
 ];
 
 /// Current values, in `DEFS` order.
@@ -154,6 +162,7 @@ impl Params {
             frames: self.get("TAL_FRAMES").round() as usize,
             max_dist_m: f64::from(self.get("TAL_MAX_DIST")),
             lost_giveup_s: f64::from(self.get("TAL_LOST_S")),
+            monitor: self.get("TAL_MONITOR") >= 0.5,
             ..GuidanceConfig::default()
         }
     }

@@ -38,12 +38,11 @@ pub enum Source {
         scene: Box<Scene>,
         camera: SimCamera,
         pose: PoseSource,
+        /// The first heap grows at this rate from when the camera starts, m^3/h (SITL `monitor`).
+        growth_m3_per_h: Option<f64>,
     },
     #[cfg(feature = "opencv")]
-    Stereo {
-        spec: crate::stereo::SourceSpec,
-        calib: crate::stereo::calib::StereoCalib,
-    },
+    Stereo { spec: crate::stereo::SourceSpec, calib: crate::stereo::calib::StereoCalib },
 }
 
 impl Source {
@@ -54,6 +53,27 @@ impl Source {
             Source::Stereo { spec, .. } => spec.label(),
         }
     }
+}
+
+/// Files one in-flight report in the site log: this flight's local frame, no view (nothing is closed
+/// from the air: the heap in view is the one being measured).
+fn file_report(path: &std::path::Path, flight: &str, r: &super::guidance::Report) -> Result<()> {
+    let Some(local_m) = r.ned_m else { anyhow::bail!("heap {} has no local position; not filed", r.heap) };
+    let hover = crate::site::identity::Hover {
+        t_us: r.at_us,
+        flight: flight.to_string(),
+        source: "talus fly".into(),
+        sightings: vec![crate::site::identity::Sighting {
+            kind: r.kind.clone(),
+            volume_m3: r.volume_m3,
+            sigma_m3: r.sigma_m3,
+            footprint_m2: r.footprint_m2,
+            max_height_m: r.max_height_m,
+            local_m,
+        }],
+        view_local_m: Vec::new(),
+    };
+    crate::site::file_hover(path, &hover).map(|_| ())
 }
 
 /// The simulated clock: wall time since `start`, times `speed`, after `t0_us`.
@@ -79,6 +99,8 @@ impl Clock {
 
 pub struct FlyOptions {
     pub link: LinkSpec,
+    /// Append every report to this site log (`talus history`).
+    pub site: Option<PathBuf>,
     pub source: Source,
     pub config_path: Option<PathBuf>,
     pub record: Option<PathBuf>,
@@ -154,8 +176,8 @@ fn start_camera(
     let (req_tx, req_rx) = mpsc::channel::<FrameReq>();
     let (tx, rx) = mpsc::channel::<FrameMsg>();
     match source {
-        Source::Sim { scene, camera, pose } => {
-            let _ = clock;
+        Source::Sim { scene, camera, pose, growth_m3_per_h } => {
+            let started_us = clock.now_us();
             let k = camera.spec;
             let cam_json = CameraJson {
                 width: k.width,
@@ -179,7 +201,9 @@ fn start_camera(
                     };
                     let Some((pos, att)) = p else { continue };
                     n += 1;
-                    let (depth, rgb) = camera.render_rgbd(&scene, &camera_pose(pos, att), 0x5EED ^ n);
+                    let at_us = crate::sim::scenario::EPOCH_US + clock.now_us().saturating_sub(started_us);
+                    let now_scene = crate::sim::scenario::scene_grown(&scene, growth_m3_per_h, at_us);
+                    let (depth, rgb) = camera.render_rgbd(&now_scene, &camera_pose(pos, att), 0x5EED ^ n);
                     if tx.send((tick, depth, Some(rgb))).is_err() {
                         break;
                     }
@@ -259,6 +283,9 @@ pub fn fly(opts: FlyOptions) -> Result<FlySummary> {
     let mut log = Vec::new();
     let (json, quiet) = (opts.log_json, opts.quiet);
     emit(json, quiet, &format!("talus fly: link {}, source {label}", opts.link), &mut log);
+    // One flight, one local frame: named by when it started.
+    let flight_name =
+        format!("fly-{}", crate::site::utc(opts.clock.now_us()).replace(['-', ':'], "").replace(' ', "-"));
     let mut reports = Vec::new();
     let frame_period_us = (1e6 / rate_hz) as u64;
     let mut next_frame = t0;
@@ -321,6 +348,12 @@ pub fn fly(opts: FlyOptions) -> Result<FlySummary> {
                 Event::Report(r) => {
                     if let Some(rc) = rec.as_mut() {
                         rc.report(&r)?;
+                    }
+                    if let Some(path) = &opts.site {
+                        // A full card must not end the flight: say so and fly on.
+                        if let Err(e) = file_report(path, &flight_name, &r) {
+                            emit(json, quiet, &format!("site log {}: {e:#}", path.display()), &mut log);
+                        }
                     }
                     reports.push(r);
                 }

@@ -24,6 +24,8 @@ pub struct DemoOptions {
     pub speed: f64,
     pub gcs: Option<SocketAddr>,
     pub record: Option<PathBuf>,
+    /// Site log for the reports (`talus history`).
+    pub site: Option<PathBuf>,
     pub quiet: bool,
 }
 
@@ -47,7 +49,10 @@ pub fn run(o: DemoOptions) -> Result<DemoResult> {
     let stop = Arc::new(AtomicBool::new(false));
     let truth = Arc::new(Mutex::new(Truth::default()));
     let (tx, rx) = std::sync::mpsc::channel();
-    let params = Params::default();
+    let mut params = Params::default();
+    for (k, v) in &s.params {
+        params.set(k, *v).map_err(anyhow::Error::msg)?;
+    }
     let so = ServerOptions {
         kind: o.kind,
         companion: crate::fly::link::LinkSpec::UdpIn("127.0.0.1:0".parse()?),
@@ -68,10 +73,12 @@ pub fn run(o: DemoOptions) -> Result<DemoResult> {
     let t_wall = Instant::now();
     let flown = run::fly(FlyOptions {
         link: LinkSpec::UdpOut(addr),
+        site: o.site.clone(),
         source: Source::Sim {
             scene: Box::new(s.scene.clone()),
             camera: sitl_camera(),
             pose: PoseSource::Shared(truth),
+            growth_m3_per_h: s.growth_m3_per_h,
         },
         config_path: None,
         record: o.record.clone(),
@@ -84,7 +91,8 @@ pub fn run(o: DemoOptions) -> Result<DemoResult> {
         duration_s: Some(s.max_time_s),
         stop: stop.clone(),
         quiet: o.quiet,
-        stop_after_reports: Some((n, 2.0)),
+        // Monitoring reports about once a second: stop after the scenario's monitoring time.
+        stop_after_reports: Some(if s.monitor_s > 0.0 { (n + s.monitor_s as usize, 0.5) } else { (n, 2.0) }),
     });
     stop.store(true, Ordering::Relaxed);
     let fc_log = server.join().map_err(|_| anyhow::anyhow!("the simulated FC thread panicked"))??;
@@ -97,12 +105,17 @@ pub fn run(o: DemoOptions) -> Result<DemoResult> {
         .iter()
         .map(|h| {
             let ned = super::camera::world_to_ned([h.centre_m[0], h.centre_m[1], 0.0]);
+            // The last report (monitoring re-measures; otherwise there is one).
             let report = flown
                 .reports
                 .iter()
-                .find(|r| r.ned_m.is_some_and(|p| (p[0] - ned[0]).hypot(p[1] - ned[1]) < 1.5))
+                .rfind(|r| r.ned_m.is_some_and(|p| (p[0] - ned[0]).hypot(p[1] - ned[1]) < 1.5))
                 .cloned();
-            DemoRow { id: h.id, truth_m3: h.shape.volume_m3(), report }
+            let truth_m3 = match (&report, h.id == s.scene.heaps[0].id) {
+                (Some(r), true) => s.volume_at(r.at_us),
+                _ => h.shape.volume_m3(),
+            };
+            DemoRow { id: h.id, truth_m3, report }
         })
         .collect();
     Ok(DemoResult { rows, reports: flown.reports, log, wall_s: t_wall.elapsed().as_secs_f64() })

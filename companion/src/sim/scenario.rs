@@ -33,6 +33,43 @@ pub struct Scenario {
     pub skip: Vec<u16>,
     pub max_time_s: f64,
     pub seed: u64,
+    /// The first heap grows at this rate (m^3/h) from the start, keeping its slope (a conveyor or a
+    /// loader feeding it): the monitor's test.
+    pub growth_m3_per_h: Option<f64>,
+    /// Monitoring: keep the run going this long after the first report, s.
+    pub monitor_s: f64,
+}
+
+impl Scenario {
+    /// The scene at `now_us`: the first heap grown by its rate.
+    pub fn scene_at(&self, now_us: u64) -> std::borrow::Cow<'_, Scene> {
+        scene_grown(&self.scene, self.growth_m3_per_h, now_us)
+    }
+
+    /// The first heap's true volume at `now_us`.
+    pub fn volume_at(&self, now_us: u64) -> f64 {
+        self.scene_at(now_us).heaps.first().map_or(0.0, |h| h.shape.volume_m3())
+    }
+}
+
+/// `scene` at `now_us` with its first heap grown by `q` m^3/h since [`EPOCH_US`].
+pub fn scene_grown(scene: &Scene, q: Option<f64>, now_us: u64) -> std::borrow::Cow<'_, Scene> {
+    let Some(q) = q else { return std::borrow::Cow::Borrowed(scene) };
+    let mut s = scene.clone();
+    if let Some(h) = s.heaps.first_mut() {
+        h.shape = grown(&h.shape, q, now_us);
+    }
+    std::borrow::Cow::Owned(s)
+}
+
+/// A cone grown by `q` m^3/h since the epoch, at the same slope.
+fn grown(shape: &Shape, q: f64, now_us: u64) -> Shape {
+    let Shape::Cone { radius_m, height_m } = *shape else { return shape.clone() };
+    let hours = now_us.saturating_sub(EPOCH_US) as f64 / 3.6e9;
+    let v = shape.volume_m3() + q * hours;
+    let t = height_m / radius_m;
+    let h = (3.0 * v * t * t / std::f64::consts::PI).cbrt();
+    Shape::Cone { radius_m: h / t, height_m: h }
 }
 
 /// The camera and noise the SITL flies with: a 12 cm-baseline stereo camera at 424x240, 85 deg.
@@ -72,7 +109,8 @@ fn yard_scene(heaps: Vec<Heap>) -> Scene {
 }
 
 /// Names `cargo xtask sitl --scenario` accepts.
-pub const SCENARIOS: [&str; 8] = ["single", "yard", "takeover", "link-drop", "lossy", "half-view", "wind", "fence"];
+pub const SCENARIOS: [&str; 9] =
+    ["single", "yard", "takeover", "link-drop", "lossy", "half-view", "wind", "fence", "monitor"];
 
 /// A scenario by name for an autopilot kind.
 pub fn scenario(name: &str, kind: Kind) -> Option<Scenario> {
@@ -90,6 +128,8 @@ pub fn scenario(name: &str, kind: Kind) -> Option<Scenario> {
         skip: Vec::new(),
         max_time_s: 90.0,
         seed: 7,
+        growth_m3_per_h: None,
+        monitor_s: 0.0,
     };
     // The outage begins 1.5 s into the survey (centring) and lasts 3 s.
     let start_s = super::server::operator_times(kind).3;
@@ -149,6 +189,17 @@ pub fn scenario(name: &str, kind: Kind) -> Option<Scenario> {
                 vec![cone(1, 0.5, 3.5, 1.5), cone(2, 0.5, 9.5, 1.5)],
             )
         },
+        "monitor" => Scenario {
+            params: vec![("TAL_MONITOR", 1.0)],
+            growth_m3_per_h: Some(20.0),
+            monitor_s: 60.0,
+            max_time_s: 200.0,
+            ..base(
+                "monitor",
+                "a heap fed at 20 m3/h, held over and re-measured (TAL_MONITOR 1)",
+                vec![cone(1, 2.0, 3.0, 1.8)],
+            )
+        },
         _ => return None,
     };
     Some(s)
@@ -161,6 +212,11 @@ pub struct HeapResult {
     pub truth_m3: f64,
     /// Reports attributed to this heap: volume, sigma, seconds after the survey started.
     pub reports: Vec<(f64, f64, f64)>,
+    /// The heap numbers those reports carried, and (monitoring) their change rates, m^3/h, with
+    /// their 1-sigma and the true volume at each report.
+    pub numbers: Vec<u32>,
+    pub rates: Vec<(f64, f64)>,
+    pub truth_at_report_m3: Vec<f64>,
 }
 
 /// How a run went.
@@ -267,7 +323,17 @@ pub fn run(s: &Scenario, mut on_log: impl FnMut(&str)) -> anyhow::Result<Outcome
             (h.id, h.shape.volume_m3(), [ned[0], ned[1]])
         })
         .collect();
-    out.heaps = truth.iter().map(|&(id, v, _)| HeapResult { id, truth_m3: v, reports: Vec::new() }).collect();
+    out.heaps = truth
+        .iter()
+        .map(|&(id, v, _)| HeapResult {
+            id,
+            truth_m3: v,
+            reports: Vec::new(),
+            numbers: Vec::new(),
+            rates: Vec::new(),
+            truth_at_report_m3: Vec::new(),
+        })
+        .collect();
     let limit_us = EPOCH_US + (s.max_time_s * 1e6) as u64;
     let mut now = EPOCH_US;
     while now < limit_us {
@@ -349,7 +415,7 @@ pub fn run(s: &Scenario, mut on_log: impl FnMut(&str)) -> anyhow::Result<Outcome
         if now >= next_frame_us && now >= first_frame_us {
             next_frame_us = now + frame_period_us;
             let pose = camera_pose(fc.truth.pos_ned_m, fc.truth.attitude_rad);
-            let depth = cam.render(&scene, &pose, s.seed ^ now);
+            let depth = cam.render(&s.scene_at(now), &pose, s.seed ^ now);
             out.frames += 1;
             for r in comp.on_depth(now, now, &depth) {
                 deliver_up(&mut up, &mut gcs_decoder, &mut out, now, r);
@@ -379,7 +445,15 @@ pub fn run(s: &Scenario, mut on_log: impl FnMut(&str)) -> anyhow::Result<Outcome
                         .map(|(i, (_, _, c))| (i, (c[0] - at[0]).hypot(c[1] - at[1])))
                         .min_by(|a, b| a.1.total_cmp(&b.1));
                     match nearest {
-                        Some((i, d)) if d < 1.5 => out.heaps[i].reports.push((r.volume_m3, r.sigma_m3, t)),
+                        Some((i, d)) if d < 1.5 => {
+                            let h = &mut out.heaps[i];
+                            h.reports.push((r.volume_m3, r.sigma_m3, t));
+                            h.numbers.push(r.heap);
+                            h.truth_at_report_m3.push(if i == 0 { s.volume_at(r.at_us) } else { h.truth_m3 });
+                            if let (Some(q), Some(qs)) = (r.rate_m3_per_h, r.rate_sigma_m3_per_h) {
+                                h.rates.push((q, qs));
+                            }
+                        }
                         _ => out.stray_reports += 1,
                     }
                 }
@@ -395,7 +469,7 @@ pub fn run(s: &Scenario, mut on_log: impl FnMut(&str)) -> anyhow::Result<Outcome
         }
         let reported: usize = out.heaps.iter().filter(|h| !h.reports.is_empty()).count();
         if reported >= n_expected && done_at.is_none() {
-            done_at = Some(now);
+            done_at = Some(now + (s.monitor_s * 1e6) as u64);
         }
         // Let the run settle a few seconds after the last report (a second report would show).
         if done_at.is_some_and(|d| now > d + 2_000_000) {
@@ -423,6 +497,7 @@ pub fn run(s: &Scenario, mut on_log: impl FnMut(&str)) -> anyhow::Result<Outcome
                     out.violations.push(format!("heap {}: {:+.2} % off its true volume", h.id, 100.0 * e));
                 }
             }
+            (false, n) if s.monitor_s > 0.0 => monitor_checks(s, h, n, &mut out.violations),
             (false, n) => out.violations.push(format!("heap {} reported {n} times (expected once)", h.id)),
         }
     }
@@ -443,7 +518,17 @@ pub fn run(s: &Scenario, mut on_log: impl FnMut(&str)) -> anyhow::Result<Outcome
     let reports: usize = out.heaps.iter().map(|h| h.reports.len()).sum();
     let texts = out.statustexts.iter().filter(|t| t.starts_with("heap ")).count();
     let vols = out.named_values.iter().filter(|(n, _)| n == "HEAP_VOL").count();
-    if texts != reports || vols != reports {
+    if s.monitor_s > 0.0 {
+        let rates = out.named_values.iter().filter(|(n, _)| n == "HEAP_RATE").count();
+        if vols != reports || rates + 1 != reports {
+            out.violations.push(format!(
+                "{reports} report(s) but {vols} HEAP_VOL and {rates} HEAP_RATE on the ground station link"
+            ));
+        }
+        if !out.statustexts.iter().any(|t| t.contains("growing")) {
+            out.violations.push("no STATUSTEXT said the heap is growing".into());
+        }
+    } else if texts != reports || vols != reports {
         out.violations
             .push(format!("{reports} report(s) but {texts} STATUSTEXT and {vols} HEAP_VOL on the ground station link"));
     }
@@ -462,6 +547,29 @@ pub fn run(s: &Scenario, mut on_log: impl FnMut(&str)) -> anyhow::Result<Outcome
         out.link_drop_stop_s = Some(last.map_or(0.0, |&t| (t - a) as f64 * 1e-6));
     }
     Ok(out)
+}
+
+/// Monitoring: one heap number throughout, every volume within 2 % of the truth at its time, and the
+/// last change rate within 5 % of the true rate.
+fn monitor_checks(s: &Scenario, h: &HeapResult, n: usize, violations: &mut Vec<String>) {
+    if n < 10 {
+        violations.push(format!("heap {}: only {n} measurements while monitoring", h.id));
+    }
+    if h.numbers.iter().any(|&k| Some(&k) != h.numbers.first()) {
+        violations.push(format!("heap {}: its number changed while monitoring: {:?}", h.id, h.numbers));
+    }
+    for ((v, _, t), truth) in h.reports.iter().zip(&h.truth_at_report_m3) {
+        let e = (v - truth) / truth;
+        if e.abs() > 0.02 {
+            violations.push(format!("heap {} at {t:.1} s: {:+.2} % off its true volume", h.id, 100.0 * e));
+        }
+    }
+    let truth = s.growth_m3_per_h.unwrap_or(0.0);
+    match h.rates.last() {
+        Some(&(r, _)) if truth != 0.0 && ((r - truth) / truth).abs() <= 0.05 => {}
+        Some(&(r, rs)) => violations.push(format!("heap {}: rate {r:+.2} +-{rs:.2} m3/h, truth {truth:+.2}", h.id)),
+        None => violations.push(format!("heap {}: no change rate reported", h.id)),
+    }
 }
 
 /// Delivers one companion packet to the FC link, and decodes it as the ground station would see it.
