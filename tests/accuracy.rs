@@ -1,18 +1,19 @@
 //! Analytic shapes through the renderer and the core: nadir and tilted up to 15 degrees, flat and
-//! sloped ground, without and with ZED Mini stereo noise at 1280x720 from about 1 m.
+//! sloped ground, without and with ZED Mini stereo noise at 1280x720 from about 1 m; the same shapes
+//! dug in as pits, held to the same targets.
 
 use talus_companion::pipeline::{self, Depth, FrameRef};
 use talus_companion::scene::{CameraSpec, Heap, Kind, NoiseSpec, Scene, Shape};
 use talus_core::MeasureConfig;
 
-pub fn scene(shape: Shape, tilt_deg: f64, slope: [f64; 2], noise: bool) -> Scene {
+pub fn scene_of(kind: Kind, shape: Shape, tilt_deg: f64, slope: [f64; 2], noise: bool) -> Scene {
     let mut s = Scene {
         camera: CameraSpec::centred(1280, 720, 85.0),
         camera_height_m: 1.0,
         tilt_x_deg: tilt_deg,
         tilt_y_deg: 0.4 * tilt_deg,
         ground_slope: slope,
-        heaps: vec![Heap { id: 1, centre_m: [0.02, -0.03], shape, material: "sand".into(), kind: Kind::Heap }],
+        heaps: vec![Heap { id: 1, centre_m: [0.02, -0.03], shape, material: "sand".into(), kind }],
         noise: noise.then_some(NoiseSpec { sigma_disparity_px: 0.2, baseline_m: 0.063 }),
         holes: vec![],
         depth_scale: 1000.0,
@@ -52,13 +53,19 @@ pub fn shapes() -> Vec<(&'static str, Shape)> {
 }
 
 fn check(tilt: f64, slope: [f64; 2], noise: bool, frames: u64, limit: f64) {
+    check_kind(Kind::Heap, tilt, slope, noise, frames, limit);
+}
+
+fn check_kind(kind: Kind, tilt: f64, slope: [f64; 2], noise: bool, frames: u64, limit: f64) {
     let _one = crate::cli::exclusive();
     let mut worst = 0.0f64;
     let mut report = String::new();
     for (name, shape) in shapes() {
-        let s = scene(shape, tilt, slope, noise);
+        let s = scene_of(kind, shape, tilt, slope, noise);
         let truth = s.truth()[0].1;
         let m = measure(&s, frames);
+        let want = if kind == Kind::Pit { talus_core::ObjectKind::Pit } else { talus_core::ObjectKind::Heap };
+        assert_eq!(m.kind, want, "{name}: measured as a {}", m.kind.name());
         let err = (m.volume_m3 - truth) / truth;
         report += &format!(
             "{name:<11} truth {truth:.6} measured {:.6} error {:+.4} % sigma {:.4} %\n",
@@ -68,7 +75,7 @@ fn check(tilt: f64, slope: [f64; 2], noise: bool, frames: u64, limit: f64) {
         );
         worst = worst.max(err.abs());
     }
-    println!("tilt {tilt} slope {slope:?} noise {noise} frames {frames}\n{report}");
+    println!("{kind:?}: tilt {tilt} slope {slope:?} noise {noise} frames {frames}\n{report}");
     assert!(worst < limit, "worst |error| {:.4} % > {:.2} %\n{report}", 100.0 * worst, 100.0 * limit);
 }
 
@@ -91,4 +98,20 @@ fn zed_mini_noise_at_1m_within_0_2_percent() {
 #[test]
 fn zed_mini_noise_tilted_sloped_hover_within_0_2_percent() {
     check(10.0, [0.05, 0.03], true, 3, 0.002);
+}
+
+#[test]
+fn pits_noise_free_nadir_and_tilted_sloped_within_0_2_percent() {
+    check_kind(Kind::Pit, 0.0, [0.0, 0.0], false, 1, 0.002);
+    check_kind(Kind::Pit, 15.0, [0.08, -0.05], false, 1, 0.002);
+}
+
+#[test]
+fn pits_zed_mini_noise_at_1m_within_0_2_percent() {
+    check_kind(Kind::Pit, 0.0, [0.0, 0.0], true, 1, 0.002);
+}
+
+#[test]
+fn pits_zed_mini_noise_tilted_sloped_hover_within_0_2_percent() {
+    check_kind(Kind::Pit, 10.0, [0.05, 0.03], true, 3, 0.002);
 }

@@ -7,8 +7,9 @@ use crate::cli::{run, tmp};
 use talus_companion::sim::fc::Kind;
 use talus_companion::sim::scenario;
 
-fn fly(name: &str) {
+fn fly(name: &str) -> Vec<scenario::Outcome> {
     let _one = crate::cli::exclusive();
+    let mut outcomes = Vec::new();
     for kind in [Kind::ArduPilot, Kind::Px4] {
         let s = scenario::scenario(name, kind).unwrap();
         let o = scenario::run(&s, |_| {}).unwrap();
@@ -17,7 +18,8 @@ fn fly(name: &str) {
             .iter()
             .map(|h| {
                 let v = h.reports.first().map_or(f64::NAN, |r| r.0);
-                format!("heap {}: {:+.2} %", h.id, 100.0 * (v - h.truth_m3) / h.truth_m3)
+                let truth = h.truth_at_report_m3.first().copied().unwrap_or(h.truth_m3);
+                format!("heap {}: {:+.2} %", h.id, 100.0 * (v - truth) / truth)
             })
             .collect();
         eprintln!("{name}/{}: {}; last report {:?} s", kind.name(), rows.join(", "), o.last_report_s);
@@ -34,7 +36,9 @@ fn fly(name: &str) {
         if name == "fence" {
             assert!(o.max_dist_m <= 7.5, "{}", o.max_dist_m);
         }
+        outcomes.push(o);
     }
+    outcomes
 }
 
 #[test]
@@ -68,6 +72,25 @@ fn sitl_wind() {
 #[test]
 fn sitl_fence() {
     fly("fence");
+}
+/// TAL_MONITOR: one heap fed at 20 m3/h, held over for a minute. The scenario's own checks hold every
+/// volume to 2 % of the truth at its time and the last rate to 5 %; here, the telemetry QGC sees.
+#[test]
+fn sitl_monitor() {
+    for o in fly("monitor") {
+        monitor_telemetry(&o);
+    }
+}
+
+fn monitor_telemetry(o: &scenario::Outcome) {
+    let rates: Vec<f32> = o.named_values.iter().filter(|(n, _)| n == "HEAP_RATE").map(|(_, v)| *v).collect();
+    let sigmas: Vec<f32> = o.named_values.iter().filter(|(n, _)| n == "HEAP_RSIG").map(|(_, v)| *v).collect();
+    assert!(rates.len() >= 10 && sigmas.len() == rates.len(), "{rates:?}");
+    let last = *rates.last().unwrap();
+    assert!((last - 20.0).abs() < 1.0, "HEAP_RATE {last} m3/h, truth 20");
+    assert!(sigmas.iter().all(|&s| s > 0.0 && s.is_finite()));
+    let growing: Vec<&String> = o.statustexts.iter().filter(|t| t.contains("growing")).collect();
+    assert!(!growing.is_empty() && growing.len() <= 5, "{:?}", o.statustexts);
 }
 
 /// What the companion sends in a SITL flight never includes arming, take-off or mode commands.

@@ -19,5 +19,6 @@ mod hil;
 #[cfg(feature = "onnx")]
 mod onnx;
 mod properties;
+mod site;
 mod sitl;
 mod stereo;

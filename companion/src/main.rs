@@ -75,7 +75,7 @@ enum Command {
         #[arg(long, requires = "site")]
         time: Option<String>,
         /// The vehicle's local position north,east,down in metres; default: the tlog's LOCAL_POSITION_NED.
-        #[arg(long, requires = "site", allow_hyphen_values = true, value_delimiter = ',', num_args = 3)]
+        #[arg(long, requires = "site", allow_hyphen_values = true, value_delimiter = ',')]
         position: Option<Vec<f64>>,
         /// The vehicle's heading, degrees; default: the tlog's ATTITUDE.
         #[arg(long, requires = "site", allow_hyphen_values = true)]

@@ -5,14 +5,15 @@
 //! {"record":{"type":"measurement",...},"crc32":"1c291ca3"}
 //! ```
 //!
-//! Appends go out as whole lines in one `write` on a file opened for appending, then `fsync`. A torn
-//! last line (no newline: the write was cut short) is skipped on reading and closed off with a newline
-//! before the next append, so it can never glue onto a good record. A line whose CRC does not match
-//! (a bit flipped on the card) is skipped and counted, never half-trusted.
+//! Appends go out as whole lines in one `write` on a file opened for appending, then `fsync`; an append
+//! has happened only when that returns. A torn last line (no newline: the write was cut short by a
+//! crash or power loss) is therefore a record that was never acknowledged: reading skips it, and the
+//! next append cuts it off before writing, so it can never glue onto a good record. A line whose CRC
+//! does not match (a bit flipped on the card) is skipped and counted, never half-trusted.
 
 use super::Record;
 use anyhow::{Context, Result};
-use std::io::{Read, Seek, SeekFrom, Write};
+use std::io::Write;
 use std::path::Path;
 
 const PREFIX: &str = "{\"record\":";
@@ -44,20 +45,15 @@ pub fn append(path: &Path, records: &[Record]) -> Result<()> {
     let mut f = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
-        .read(true)
         .open(path)
         .with_context(|| format!("opening site log {}", path.display()))?;
-    let mut text = String::new();
-    // A torn last line from an earlier crash: end it, so this append starts on a line of its own.
-    let len = f.metadata()?.len();
-    if len > 0 {
-        let mut last = [0u8; 1];
-        f.seek(SeekFrom::Start(len - 1))?;
-        f.read_exact(&mut last)?;
-        if last[0] != b'\n' {
-            text.push('\n');
-        }
+    // A torn last line from an earlier crash: cut it off, so this append starts on a line of its own.
+    let bytes = std::fs::read(path).with_context(|| format!("reading site log {}", path.display()))?;
+    if bytes.last().is_some_and(|&b| b != b'\n') {
+        let keep = bytes.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+        f.set_len(keep as u64).with_context(|| format!("cutting the torn tail of {}", path.display()))?;
     }
+    let mut text = String::new();
     for r in records {
         text += &line(r)?;
     }

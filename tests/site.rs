@@ -1,0 +1,288 @@
+//! Dynamic sites: a synthetic site that changes over six hours, surveyed by four flights of two hovers
+//! each, through `talus measure --site` and `talus history`; the site log's crash safety; identity
+//! matching on its own.
+
+use crate::cli::{run, tmp};
+use talus_companion::site::identity::{self, Hover, Sighting, Site};
+use talus_companion::site::{Measurement, Record, Survey, log};
+
+fn ok(out: &std::process::Output) -> String {
+    let s = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(out.status.success(), "{s}\n{}", String::from_utf8_lossy(&out.stderr));
+    s
+}
+
+#[test]
+fn a_changing_site_keeps_ids_and_gives_rates_within_5_percent() {
+    let _one = crate::cli::exclusive();
+    let dir = tmp("changing-site");
+    let seq = dir.join("seq");
+    let site = dir.join("site.jsonl");
+    ok(&run(&["synth", "--preset", "changing-site", seq.to_str().unwrap()]));
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(seq.join("sequence.json")).unwrap()).unwrap();
+    let hovers = truth["hovers"].as_array().unwrap();
+    assert_eq!(hovers.len(), 8);
+    for h in hovers {
+        ok(&run(&["measure", h[0].as_str().unwrap(), "--site", site.to_str().unwrap()]));
+    }
+    let plot = dir.join("history.png");
+    let table = ok(&run(&["history", site.to_str().unwrap(), "--plot", plot.to_str().unwrap()]));
+    println!("{table}");
+    let png = std::fs::read(&plot).unwrap();
+    assert!(png.starts_with(b"\x89PNG\r\n\x1a\n") && png.len() > 3_000, "plot: {} bytes", png.len());
+    let history: serde_json::Value =
+        serde_json::from_str(&ok(&run(&["history", site.to_str().unwrap(), "--json"]))).unwrap();
+    let records = log::read(&site).unwrap();
+    assert_eq!((records.corrupt, records.torn), (0, false));
+
+    // Which site id each true object got: the first sighting nearest its centre (the first flight's
+    // local frame is the site frame, and its origin is the truth's).
+    let objects = truth["objects"].as_array().unwrap();
+    let first_seen = |id: u32| {
+        records.records.iter().find_map(|r| match r {
+            Record::Measurement(m) if m.id == id => Some(m.centroid_m),
+            _ => None,
+        })
+    };
+    let hist = history["objects"].as_array().unwrap();
+    assert_eq!(hist.len(), 4, "{table}");
+    let id_of = |name: &str| {
+        let o = objects.iter().find(|o| o["name"] == name).unwrap();
+        let c = [o["centre_m"][0].as_f64().unwrap(), o["centre_m"][1].as_f64().unwrap()];
+        let h = hist
+            .iter()
+            .min_by(|a, b| {
+                let d = |h: &serde_json::Value| {
+                    let p = first_seen(h["id"].as_u64().unwrap() as u32).unwrap();
+                    (p[0] - c[0]).hypot(p[1] - c[1])
+                };
+                d(a).total_cmp(&d(b))
+            })
+            .unwrap();
+        let p = first_seen(h["id"].as_u64().unwrap() as u32).unwrap();
+        assert!((p[0] - c[0]).hypot(p[1] - c[1]) < 0.05, "{name} first seen at {p:?}, truth {c:?}");
+        h.clone()
+    };
+    let rate_of = |name: &str| objects.iter().find(|o| o["name"] == name).unwrap()["rate_m3_per_h"].as_f64().unwrap();
+    for (name, kind, n, status, trend) in [
+        ("fed-heap", "heap", 8, "open", "growing"),
+        ("widening-pit", "pit", 8, "open", "growing"),
+        ("hauled-heap", "heap", 4, "closed", "steady"),
+        ("new-heap", "heap", 4, "open", "steady"),
+    ] {
+        let h = id_of(name);
+        assert_eq!(h["kind"], kind, "{name}");
+        assert_eq!(h["points"].as_array().unwrap().len(), n, "{name}: one id for every sighting\n{table}");
+        assert_eq!(h["status"], status, "{name}\n{table}");
+        assert_eq!(h["trend"], trend, "{name}\n{table}");
+        let truth_rate = rate_of(name);
+        let rate = h["rate_m3_per_h"].as_f64().unwrap();
+        let sigma = h["rate_sigma_m3_per_h"].as_f64().unwrap();
+        if truth_rate != 0.0 {
+            assert!(((rate - truth_rate) / truth_rate).abs() < 0.05, "{name}: rate {rate} vs {truth_rate}\n{table}");
+        } else {
+            assert!(rate.abs() < 2.0 * sigma + 1e-9, "{name}: rate {rate} +-{sigma} for a steady object");
+        }
+    }
+    // The hauled heap is closed by the first hover that saw its place empty; the new heap opens there.
+    let third = hovers[4][1].as_u64().unwrap();
+    assert_eq!(id_of("hauled-heap")["closed_us"].as_u64(), Some(third));
+    assert_eq!(id_of("new-heap")["points"][0]["t_us"].as_u64(), Some(third));
+    // Every volume against the truth at its hover, and each flight registered to the site frame.
+    let origins = [[0.0, 0.0], [1.3, -0.7], [-2.1, 0.4], [0.6, 2.2]];
+    let mut surveys = 0;
+    for r in &records.records {
+        match r {
+            Record::Survey(s) => {
+                let o = origins[surveys / 2];
+                assert!((s.offset_m[0] - o[0]).hypot(s.offset_m[1] - o[1]) < 0.03, "{s:?} vs {o:?}");
+                surveys += 1;
+            }
+            Record::Measurement(m) => {
+                let hover = hovers.iter().position(|h| h[1].as_u64() == Some(m.t_us)).unwrap();
+                let t: serde_json::Value = serde_json::from_str(
+                    &std::fs::read_to_string(
+                        std::path::Path::new(hovers[hover][0].as_str().unwrap()).join("truth.json"),
+                    )
+                    .unwrap(),
+                )
+                .unwrap();
+                let want = t["objects"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .filter(|o| o["kind"] == m.kind.as_str())
+                    .map(|o| o["volume_m3"].as_f64().unwrap())
+                    .min_by(|a, b| (a - m.volume_m3).abs().total_cmp(&(b - m.volume_m3).abs()))
+                    .unwrap();
+                assert!(((m.volume_m3 - want) / want).abs() < 0.02, "{m:?}: truth {want}");
+                assert!(m.confidence > 0.5, "{m:?}");
+            }
+            Record::Closed(_) => {}
+        }
+    }
+    assert_eq!(surveys, 8);
+}
+
+fn measurement(id: u32, t_us: u64, v: f64) -> Record {
+    Record::Measurement(Measurement {
+        t_us,
+        flight: "f".into(),
+        source: "test".into(),
+        id,
+        kind: "heap".into(),
+        volume_m3: v,
+        sigma_m3: 0.01,
+        footprint_m2: 4.0,
+        max_height_m: 1.0,
+        centroid_m: [f64::from(id), 0.0],
+        local_m: [f64::from(id), 0.0],
+        confidence: 1.0,
+        new: t_us == 0,
+    })
+}
+
+/// A crash or power loss leaves some prefix of the last write on the card. At every byte where a
+/// write can stop, the log reads back every record written before it, none corrupt, and the next
+/// append cuts the torn tail off and lands whole.
+#[test]
+fn the_site_log_survives_a_crash_at_every_byte_of_a_write() {
+    let dir = tmp("site-crash");
+    let path = dir.join("site.jsonl");
+    let records: Vec<Record> =
+        (0..6).map(|i| measurement(1 + i % 2, u64::from(i) * 1_000_000, 1.0 + f64::from(i))).collect();
+    log::append(&path, &records[..3]).unwrap();
+    log::append(&path, &records[3..]).unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    let ends: Vec<usize> = bytes.iter().enumerate().filter(|(_, b)| **b == b'\n').map(|(i, _)| i + 1).collect();
+    assert_eq!(ends.len(), 6);
+    let extra = measurement(3, 99_000_000, 42.0);
+    for cut in 0..=bytes.len() {
+        let whole = ends.iter().filter(|&&e| e <= cut).count();
+        let c = log::parse(&bytes[..cut]);
+        assert_eq!(c.records, records[..whole], "cut at {cut}");
+        assert_eq!(c.corrupt, 0, "cut at {cut}");
+        assert_eq!(c.torn, !ends.contains(&cut) && cut > 0, "cut at {cut}");
+        // Every 13th cut (and each boundary): the file as the crash left it, then the next append.
+        if cut % 13 == 0 || ends.contains(&cut) {
+            std::fs::write(&path, &bytes[..cut]).unwrap();
+            log::append(&path, std::slice::from_ref(&extra)).unwrap();
+            let after = log::read(&path).unwrap();
+            let mut want = records[..whole].to_vec();
+            want.push(extra.clone());
+            assert_eq!((after.records, after.corrupt, after.torn), (want, 0, false), "append after a cut at {cut}");
+        }
+    }
+    // A flipped bit inside one record costs that record only, and is counted.
+    let mut bad = bytes.clone();
+    let mid = (ends[2] + ends[3]) / 2;
+    bad[mid] ^= 0x04;
+    let c = log::parse(&bad);
+    assert_eq!(c.corrupt, 1);
+    assert_eq!(c.records.len(), 5);
+    assert!(!c.records.contains(&records[3]));
+}
+
+fn hover(flight: &str, t_s: u64, objs: &[([f64; 2], f64)], view: [[f64; 2]; 2]) -> Hover {
+    let [a, b] = view;
+    Hover {
+        t_us: t_s * 1_000_000,
+        flight: flight.into(),
+        source: "test".into(),
+        sightings: objs
+            .iter()
+            .map(|&(p, fp)| Sighting {
+                kind: "heap".into(),
+                volume_m3: fp,
+                sigma_m3: 0.01,
+                footprint_m2: fp,
+                max_height_m: 1.0,
+                local_m: p,
+            })
+            .collect(),
+        view_local_m: vec![a, [b[0], a[1]], b, [a[0], b[1]]],
+    }
+}
+
+fn apply(records: &mut Vec<Record>, h: &Hover) -> Vec<Record> {
+    let added = identity::assign(&Site::from_records(records), h);
+    records.extend(added.clone());
+    added
+}
+
+fn ids(added: &[Record]) -> Vec<(u32, bool)> {
+    added
+        .iter()
+        .filter_map(|r| match r {
+            Record::Measurement(m) => Some((m.id, m.new)),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn a_new_flight_is_registered_by_its_objects_and_a_gone_object_closed() {
+    let mut log = Vec::new();
+    // Yard heaps of a few m^2 (match radius about a metre), unevenly spaced.
+    let site = [([0.0, 0.0], 9.0), ([6.0, 1.0], 4.0), ([2.0, 7.0], 6.0)];
+    let big = [[-20.0, -20.0], [20.0, 20.0]];
+    assert_eq!(ids(&apply(&mut log, &hover("a", 0, &site, big))), vec![(1, true), (2, true), (3, true)]);
+    // Flight b's local frame sits 12.5 m north, 4 m west of flight a's; heap 2 grew, heap 3 is gone and
+    // a new heap stands where nothing was.
+    let off = [12.5, -4.0];
+    let seen: Vec<([f64; 2], f64)> = [(site[0].0, 9.0), (site[1].0, 5.0), ([-5.0, 5.0], 3.0)]
+        .iter()
+        .map(|&(p, fp)| ([p[0] - off[0], p[1] - off[1]], fp))
+        .collect();
+    let view = [[big[0][0] - off[0], big[0][1] - off[1]], [big[1][0] - off[0], big[1][1] - off[1]]];
+    let added = apply(&mut log, &hover("b", 3600, &seen, view));
+    assert_eq!(ids(&added), vec![(1, false), (2, false), (4, true)]);
+    let Record::Survey(Survey { offset_m, registration, .. }) = &added[0] else { panic!("{added:?}") };
+    assert!((offset_m[0] - off[0]).hypot(offset_m[1] - off[1]) < 1e-9 && *registration > 0.5, "{added:?}");
+    assert!(added.iter().any(|r| matches!(r, Record::Closed(c) if c.id == 3)), "{added:?}");
+    // Flight b again, looking only at heap 1: heap 2 and 4 are out of view, so stay open.
+    let added =
+        apply(&mut log, &hover("b", 3700, &seen[..1], [[-3.0 - off[0], -3.0 - off[1]], [3.0 - off[0], 3.0 - off[1]]]));
+    assert_eq!(ids(&added), vec![(1, false)]);
+    assert!(!added.iter().any(|r| matches!(r, Record::Closed(_))), "{added:?}");
+    // A pit where heap 1 stands is not heap 1.
+    let mut pit = hover("b", 3800, &seen[..1], view);
+    pit.sightings[0].kind = "pit".into();
+    let added = apply(&mut log, &pit);
+    assert_eq!(ids(&added), vec![(5, true)]);
+}
+
+#[test]
+fn site_inputs_that_cannot_be_placed_are_refused_clearly() {
+    let dir = tmp("site-cli");
+    let ds = dir.join("ds");
+    ok(&run(&["synth", "--preset", "test-bed-4l", ds.to_str().unwrap()]));
+    let site = dir.join("s.jsonl");
+    let out = run(&["measure", ds.to_str().unwrap(), "--site", site.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("--time"), "{err}");
+    let out =
+        run(&["measure", ds.to_str().unwrap(), "--site", site.to_str().unwrap(), "--time", "2026-12-15T08:00:00Z"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("--position"), "{err}");
+    let out = run(&[
+        "measure",
+        ds.to_str().unwrap(),
+        "--site",
+        site.to_str().unwrap(),
+        "--time",
+        "2026-12-15T08:00:00Z",
+        "--position",
+        "1.5,-2,-1",
+        "--yaw-deg",
+        "0",
+    ]);
+    let text = ok(&out);
+    assert!(text.contains("heap 1 at (+1.5"), "{text}");
+    let out = run(&["history", dir.join("nothing.jsonl").to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no site log"));
+}
