@@ -16,6 +16,7 @@ fn scene(radius_m: f32, height_m: f32, hole_px: u32) -> ConeScene {
         height_m,
         noise_m: 0.0,
         hole_px,
+        pit: false,
     }
 }
 
@@ -32,6 +33,8 @@ fn measure_with(s: &ConeScene, mask_edit: impl Fn(&mut [u8], u32, u32), repose: 
     .unwrap();
     // A fixed cell: the derived one follows the heap's mean depth, which a different mask changes.
     let grid = talus_core::GridConfig { cell_m: Some(0.016), ..Default::default() };
+    let kind = if s.pit { talus_core::ObjectKind::Pit } else { talus_core::ObjectKind::Heap };
+    let grid = talus_core::GridConfig { kind, ..grid };
     let cfg = MeasureConfig { repose, grid, ..MeasureConfig::default() };
     let mut cells = vec![Cell::default(); 1 << 18];
     measure_heap(&obs, 1, &cfg, &mut cells).unwrap()
@@ -83,6 +86,30 @@ proptest! {
         let holed = measure_with(&scene(r, r * 34f32.to_radians().tan(), hole), |_, _, _| {}, Repose::Deg(34.0));
         prop_assert!(holed.hole_pixels > 0 && holed.infilled_m3 >= 0.0);
         prop_assert!((holed.volume_m3 / full.volume_m3 - 1.0).abs() < 0.01, "{} vs {}", holed.volume_m3, full.volume_m3);
+    }
+
+    #[test]
+    fn a_pit_measures_like_the_heap_it_mirrors(r in 0.12f32..0.3, slope in 0.3f32..0.67, hole in 0u32..8) {
+        // The same cone standing up and dug in: the same volume within the grid's discretisation, all
+        // of it cut, none of it fill. Fine pixels (3 mm at 1 m, about 30 per 16 mm cell): at the coarse
+        // scenes' 8 mm, where a cell holds two samples, where a sample falls in its cell biases a heap up
+        // and a pit down by 5-13 %; here the same effect is under 1 % each way on the shallowest cone.
+        let fine = ConeScene { width: 480, height: 360, focal_px: 360.0, ..scene(r, r * slope, 0) };
+        let heap = measure_with(&fine, |_, _, _| {}, Repose::Deg(34.0));
+        let pit = measure_with(&ConeScene { pit: true, ..fine }, |_, _, _| {}, Repose::Deg(34.0));
+        prop_assert_eq!(pit.kind, talus_core::ObjectKind::Pit);
+        let truth = fine.true_volume_m3();
+        prop_assert!((heap.volume_m3 / truth - 1.0).abs() < 0.02, "heap {} vs {truth}", heap.volume_m3);
+        prop_assert!((pit.volume_m3 / truth - 1.0).abs() < 0.02, "pit {} vs {truth}", pit.volume_m3);
+        prop_assert!(pit.fill_m3 < 0.01 * pit.volume_m3 && (pit.cut_m3 - pit.fill_m3 - pit.volume_m3).abs() < 1e-12);
+        // With its floor unseen (water at the bottom) the pit is filled level with the water's edge: it
+        // loses at most the cone's tip below that level (the edge as the grid sees it: up to one 16 mm
+        // cell wider than the hole), never gains.
+        let flooded = measure_with(&ConeScene { pit: true, hole_px: 3 * hole, ..fine }, |_, _, _| {}, Repose::Deg(34.0));
+        let reach = 3.0 * hole as f32 * fine.camera_height_m / fine.focal_px * (1.0 + r * slope) + 0.016;
+        let tip = std::f64::consts::PI * f64::from(reach).powi(3) * f64::from(slope) / 3.0;
+        prop_assert!(flooded.volume_m3 <= pit.volume_m3 + 0.002 * truth, "{} > {}", flooded.volume_m3, pit.volume_m3);
+        prop_assert!(flooded.volume_m3 >= pit.volume_m3 - tip - 0.005 * truth, "{} < {} - tip {tip}", flooded.volume_m3, pit.volume_m3);
     }
 
     #[test]

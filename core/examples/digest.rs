@@ -1,18 +1,19 @@
-//! Prints the known-answer vector's DIGEST line, so `cargo xtask qemu` can compare other Linux targets
+//! Prints the known-answer vectors' DIGEST lines (the cone, then the pit), so `cargo xtask qemu` can compare other Linux targets
 //! (aarch64 under qemu-user) with the host bit for bit.
 use talus_core::Cell;
 use talus_core::selftest::{self, ConeScene, Digest};
 
 fn main() {
-    let s = ConeScene::REFERENCE;
-    let mut depth = vec![0u16; s.pixels()];
-    let mut mask = vec![0u8; s.pixels()];
-    let mut cells = vec![Cell::default(); 4096];
-    match selftest::run(&s, &mut depth, &mut mask, &mut cells) {
-        Ok(m) => println!("{}", Digest::from(&m)),
-        Err(e) => {
-            eprintln!("selftest failed: {e:?}");
-            std::process::exit(1);
+    for s in [ConeScene::REFERENCE, ConeScene::REFERENCE_PIT] {
+        let mut depth = vec![0u16; s.pixels()];
+        let mut mask = vec![0u8; s.pixels()];
+        let mut cells = vec![Cell::default(); 4096];
+        match selftest::run(&s, &mut depth, &mut mask, &mut cells) {
+            Ok(m) => println!("{}", Digest::from(&m)),
+            Err(e) => {
+                eprintln!("selftest failed: {e:?}");
+                std::process::exit(1);
+            }
         }
     }
 }

@@ -1,4 +1,5 @@
-//! Known-answer test: an analytic cone scene rendered in integers and measured end to end.
+//! Known-answer test: an analytic cone scene (a heap, or the same cone dug in as a pit with its floor
+//! unseen) rendered in integers and measured end to end.
 //!
 //! The same code runs on the host and on a Cortex-M (`cargo xtask qemu`); equal [`Digest`]s prove the
 //! fixed-point path is bit-identical across targets. The benchmark renders a large version of it.
@@ -28,8 +29,10 @@ pub struct ConeScene {
     pub height_m: f32,
     /// Peak-to-peak uniform depth noise, m.
     pub noise_m: f32,
-    /// Radius of a no-depth hole on the cone's flank, pixels (0 = none).
+    /// Radius of a no-depth hole on the cone's flank (pit: at its floor), pixels (0 = none).
     pub hole_px: u32,
+    /// The cone is dug into the ground (a pit) instead of standing on it.
+    pub pit: bool,
 }
 
 /// Depth units per metre of the rendered frames (0.1 mm).
@@ -46,7 +49,11 @@ impl ConeScene {
         height_m: 0.20,
         noise_m: 0.003,
         hole_px: 3,
+        pit: false,
     };
+
+    /// [`ConeScene::REFERENCE`] dug in: a pit whose floor has no depth (standing water).
+    pub const REFERENCE_PIT: ConeScene = ConeScene { pit: true, hole_px: 6, ..ConeScene::REFERENCE };
 
     /// The benchmark frame: 1280 x 720, ZED Mini focal length, the cone covering about a quarter of it.
     pub const BENCH_720P: ConeScene = ConeScene {
@@ -58,6 +65,7 @@ impl ConeScene {
         height_m: 0.26,
         noise_m: 0.004,
         hole_px: 12,
+        pit: false,
     };
 
     /// Pixels in one frame.
@@ -92,8 +100,8 @@ impl ConeScene {
         let k = self.camera().map_err(|_| FrameError::BadSize)?;
         let (hc, r, h) = (self.camera_height_m, self.radius_m, self.height_m);
         let slope = h / r;
-        // The hole sits on the flank, half way out along +x.
-        let hole_u = k.cx() + 0.5 * r / hc * self.focal_px;
+        // The hole sits on the flank, half way out along +x (a pit's: on its floor).
+        let hole_u = if self.pit { k.cx() } else { k.cx() + 0.5 * r / hc * self.focal_px };
         let hole_v = k.cy();
         let mut seed = 0x1234_5678u32;
         for v in 0..self.height {
@@ -102,7 +110,11 @@ impl ConeScene {
                 let ray = k.ray(u as f32, v as f32);
                 let rho = math::sqrt_f32(ray[0] * ray[0] + ray[1] * ray[1]);
                 let on_cone = rho * hc < r;
-                let z = if on_cone { (hc - h) / (1.0 - slope * rho) } else { hc };
+                let z = match (on_cone, self.pit) {
+                    (false, _) => hc,
+                    (true, false) => (hc - h) / (1.0 - slope * rho),
+                    (true, true) => (hc + h) / (1.0 + slope * rho),
+                };
                 seed ^= seed << 13;
                 seed ^= seed >> 17;
                 seed ^= seed << 5;
@@ -209,7 +221,11 @@ pub fn run(
         .map_err(SelftestError::Frame)?;
     let m = Mask::from_u8(scene.width, scene.height, mask.get(..n).unwrap_or(&[])).map_err(SelftestError::Frame)?;
     let obs = Observation::new(k, d, m).map_err(SelftestError::Frame)?;
-    measure_heap(&obs, 1, &config(), cells).map_err(SelftestError::Measure)
+    let mut cfg = config();
+    if scene.pit {
+        cfg.grid.kind = crate::grid::ObjectKind::Pit;
+    }
+    measure_heap(&obs, 1, &cfg, cells).map_err(SelftestError::Measure)
 }
 
 #[cfg(test)]
@@ -229,5 +245,10 @@ mod tests {
         assert!(m.cells_infilled > 0 && m.hole_pixels > 0);
         let again = run(&s, &mut depth, &mut mask, &mut cells).unwrap();
         assert_eq!(Digest::from(&m), Digest::from(&again));
+        let pit = run(&ConeScene::REFERENCE_PIT, &mut depth, &mut mask, &mut cells).unwrap();
+        let err = (pit.volume_m3 - s.true_volume_m3()) / s.true_volume_m3();
+        // The unseen floor is filled level with its rim; the cone's tip below it (2 % of the volume
+        // here) is not seen, so a pit with a holed apex reads low by that much on top of the coarse grid.
+        assert!(err < 0.0 && err > -0.07 && pit.cells_infilled > 0, "pit error {err}, {pit:?}");
     }
 }

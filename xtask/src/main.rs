@@ -227,7 +227,7 @@ fn qemu() -> Result<()> {
     Ok(())
 }
 
-/// Runs the firmware on QEMU and returns its DIGEST line.
+/// Runs the firmware on QEMU and returns its DIGEST lines (the cone's, then the pit's).
 fn run_firmware() -> Result<String> {
     let elf = firmware_elf();
     eprintln!("\n== qemu: mps2-an386 (Cortex-M4F)");
@@ -242,19 +242,25 @@ fn run_firmware() -> Result<String> {
     if !out.status.success() {
         bail!("firmware failed ({}): {}{}", out.status, text, String::from_utf8_lossy(&out.stderr));
     }
-    let at = text.find("DIGEST").context("no DIGEST line from the firmware")?;
-    Ok(text[at..].lines().next().unwrap_or_default().trim().to_string())
+    let lines: Vec<&str> = text.lines().filter_map(|l| l.find("DIGEST").map(|at| l[at..].trim())).collect();
+    if lines.is_empty() {
+        bail!("no DIGEST line from the firmware");
+    }
+    Ok(lines.join("\n"))
 }
 
 fn host_digest() -> Result<String> {
     use talus_core::selftest::{self, ConeScene, Digest};
-    let s = ConeScene::REFERENCE;
-    let mut depth = vec![0u16; s.pixels()];
-    let mut mask = vec![0u8; s.pixels()];
-    let mut cells = vec![talus_core::Cell::default(); 4096];
-    let m =
-        selftest::run(&s, &mut depth, &mut mask, &mut cells).map_err(|e| anyhow::anyhow!("host selftest: {e:?}"))?;
-    Ok(Digest::from(&m).to_string())
+    let mut lines = Vec::new();
+    for s in [ConeScene::REFERENCE, ConeScene::REFERENCE_PIT] {
+        let mut depth = vec![0u16; s.pixels()];
+        let mut mask = vec![0u8; s.pixels()];
+        let mut cells = vec![talus_core::Cell::default(); 4096];
+        let m = selftest::run(&s, &mut depth, &mut mask, &mut cells)
+            .map_err(|e| anyhow::anyhow!("host selftest: {e:?}"))?;
+        lines.push(Digest::from(&m).to_string());
+    }
+    Ok(lines.join("\n"))
 }
 
 fn bench() -> Result<()> {

@@ -1,4 +1,4 @@
-//! Cortex-M4 firmware: measures talus-core's reference cone and prints the result's digest over
+//! Cortex-M4 firmware: measures talus-core's reference cone and pit and prints the results' digests over
 //! semihosting, so the host can check the fixed-point path is bit-identical on this target.
 #![no_std]
 #![no_main]
@@ -17,20 +17,19 @@ const PIXELS: usize = 96 * 72;
 
 #[entry]
 fn main() -> ! {
-    let scene = ConeScene::REFERENCE;
     let mut depth = [0u16; PIXELS];
     let mut mask = [0u8; PIXELS];
     let mut cells = [Cell::default(); 4096];
-    match selftest::run(&scene, &mut depth, &mut mask, &mut cells) {
-        Ok(m) => {
-            hprintln!("{}", Digest::from(&m));
-            debug::exit(debug::EXIT_SUCCESS);
-        }
-        Err(e) => {
-            hprintln!("SELFTEST FAILED {:?}", e);
-            debug::exit(debug::EXIT_FAILURE);
+    for scene in [ConeScene::REFERENCE, ConeScene::REFERENCE_PIT] {
+        match selftest::run(&scene, &mut depth, &mut mask, &mut cells) {
+            Ok(m) => hprintln!("{}", Digest::from(&m)),
+            Err(e) => {
+                hprintln!("SELFTEST FAILED {:?}", e);
+                debug::exit(debug::EXIT_FAILURE);
+            }
         }
     }
+    debug::exit(debug::EXIT_SUCCESS);
     loop {}
 }
 
