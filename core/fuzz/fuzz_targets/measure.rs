@@ -4,7 +4,7 @@
 
 use libfuzzer_sys::fuzz_target;
 use talus_core::grid::GridConfig;
-use talus_core::{Cell, DepthFrame, Intrinsics, Mask, MeasureConfig, Observation, Repose, measure::plan_heap, measure_heap};
+use talus_core::{Cell, DepthFrame, Intrinsics, Mask, MeasureConfig, ObjectKind, Observation, Repose, measure::plan_heap, measure_heap};
 
 fn f32_at(b: &[u8], i: usize) -> f32 {
     b.get(i..i + 4).map_or(0.0, |s| f32::from_le_bytes([s[0], s[1], s[2], s[3]]))
@@ -42,7 +42,12 @@ fuzz_target!(|data: &[u8]| {
     };
     let cfg = MeasureConfig {
         repose,
-        grid: GridConfig { cell_m: if mode & 4 != 0 { Some(f32_at(data, 16).abs()) } else { None }, max_cells: 1 << 18, ..GridConfig::default() },
+        grid: GridConfig {
+            cell_m: if mode & 4 != 0 { Some(f32_at(data, 16).abs()) } else { None },
+            max_cells: 1 << 18,
+            kind: if mode & 8 != 0 { ObjectKind::Pit } else { ObjectKind::Heap },
+            ..GridConfig::default()
+        },
         ..MeasureConfig::default()
     };
     for id in obs.mask().ids::<4>() {
@@ -50,6 +55,7 @@ fuzz_target!(|data: &[u8]| {
         let mut cells = vec![Cell::default(); plan.cells()];
         if let Ok(r) = measure_heap(&obs, id, &cfg, &mut cells) {
             assert!(r.volume_m3.is_finite() && r.sigma_m3.is_finite() && r.sigma_m3 >= 0.0, "{r:?}");
+            assert!(r.fill_m3.is_finite() && r.cut_m3.is_finite(), "{r:?}");
         }
     }
 });
