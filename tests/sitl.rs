@@ -152,7 +152,7 @@ fn demo_survey_and_a_byte_identical_replay() {
     let out = run(&["demo", "--scenario", "single", "--gcs", "none", "--record", rec.to_str().unwrap()]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
-    assert!(text.contains("1 heap(s) reported"), "{text}");
+    assert!(text.contains("1 report(s)"), "{text}");
     let (a, b) = (dir.join("replay-a"), dir.join("replay-b"));
     for o in [&a, &b] {
         let r = run(&["replay", rec.to_str().unwrap(), "--out", o.to_str().unwrap()]);

@@ -915,7 +915,7 @@ struct FlyArgs {
     #[arg(long, default_value = "geometric")]
     detector: String,
     /// TOML config: link, source, calib, resolution, material, signing_key, accept_unsigned,
-    /// system_id, and [params]
+    /// system_id, site, and [params]
     /// (parameters set from the ground station are saved back here).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -1016,7 +1016,7 @@ fn fly(a: FlyArgs) -> Result<()> {
     };
     let clock = run::Clock { start: std::time::Instant::now(), t0_us: unix_now_us(), speed: 1.0 };
     let summary = run::fly(run::FlyOptions {
-        site: a.site.clone(),
+        site: a.site.clone().or_else(|| cfg_str("site").map(PathBuf::from)),
         link,
         source: src,
         config_path: a.config,

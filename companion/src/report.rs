@@ -1,4 +1,5 @@
-//! `--report out.png`: the first frame as a height colour map, heap outlines, ids and volumes.
+//! `--report out.png`: the first frame as a height colour map (below the ground in purple), heap and pit
+//! outlines, ids and volumes (a pit's with a minus: volume below the ground).
 
 use crate::measure::Report;
 use anyhow::Result;
@@ -66,8 +67,14 @@ pub fn text(rgb: &mut [u8], w: u32, h: u32, x: i64, y: i64, scale: i64, s: &str)
     }
 }
 
-/// Height colour: dark blue (ground) through cyan, yellow to red at the top.
+/// Height colour: dark blue (ground) through cyan, yellow to red at the top; below the ground, towards
+/// purple at the deepest.
 fn colour(t: f32) -> [u8; 3] {
+    if t < 0.0 {
+        let f = (-t).min(1.0);
+        let (a, b) = ([30.0f32, 40.0, 90.0], [170.0f32, 60.0, 190.0]);
+        return [0, 1, 2].map(|i| (a[i] + f * (b[i] - a[i])) as u8);
+    }
     let stops: [(f32, [f32; 3]); 5] = [
         (0.0, [30.0, 40.0, 90.0]),
         (0.25, [40.0, 150.0, 200.0]),
@@ -128,7 +135,8 @@ pub fn write(
     }
     let scale = (i64::from(w) / 400).max(2);
     for hp in &report.heaps {
-        let label = format!("#{} {:.2}L", hp.id, hp.volume_l);
+        let sign = if hp.kind == "pit" { "-" } else { "" };
+        let label = format!("#{} {sign}{:.2}L", hp.id, hp.volume_l);
         let (x, y) = (hp.centroid_px[0] as i64 - 2 * scale * label.len() as i64, hp.centroid_px[1] as i64 - 3 * scale);
         text(&mut rgb, w, h, x, y, scale, &label);
     }

@@ -424,6 +424,7 @@ impl Guidance {
     pub fn on_measured(
         &mut self,
         now_us: u64,
+        kind: &str,
         volume_m3: f64,
         sigma_m3: f64,
         material: &str,
@@ -455,7 +456,7 @@ impl Guidance {
                 // News: the trend turned, or the rate moved beyond 2 sigma and 20 % (at most every 10 s).
                 let moved = (r - r0).abs() > 2.0 * rs.hypot(rs0.min(1e12)) && (r - r0).abs() > 0.2 * r0.abs();
                 if trend != trend0 || (moved && trend != "steady" && now_us.saturating_sub(at0) >= 10_000_000) {
-                    out.texts.push(format!("heap {}: {trend} {r:+.2} m3/h +-{rs:.2}", t.heap));
+                    out.texts.push(format!("{kind} {}: {trend} {r:+.2} m3/h +-{rs:.2}", t.heap));
                     t.announced = Some((trend, r, rs, now_us));
                 }
             }
@@ -466,7 +467,7 @@ impl Guidance {
                 material: material.to_string(),
                 ned_m: t.ned_m,
                 at_us: now_us,
-                kind: heap_kind(),
+                kind: kind.to_string(),
                 footprint_m2: t.footprint_m2,
                 max_height_m: 0.0,
                 rate_m3_per_h: rate.map(|x| x.0),
@@ -483,13 +484,13 @@ impl Guidance {
             material: material.to_string(),
             ned_m: t.ned_m,
             at_us: now_us,
-            kind: heap_kind(),
+            kind: kind.to_string(),
             footprint_m2: t.footprint_m2,
             max_height_m: 0.0,
             rate_m3_per_h: None,
             rate_sigma_m3_per_h: None,
         };
-        out.texts.push(format!("heap {}: {:.2} m3 +-{:.2} {}", t.heap, volume_m3, sigma_m3, material));
+        out.texts.push(format!("{kind} {}: {:.2} m3 +-{:.2} {}", t.heap, volume_m3, sigma_m3, material));
         if let Some(ned) = t.ned_m {
             self.mark_done(ned, t.footprint_m2);
         }
