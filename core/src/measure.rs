@@ -178,13 +178,15 @@ impl HeapGrid<'_> {
                         infill::div_round(c.acc_um, wsum)
                     };
                 }
-                // A pit is measured as a heap of depth: every later step then applies unchanged.
-                if plan.kind == ObjectKind::Pit && c.samples() > 0 {
-                    c.acc_um = c.acc_um.saturating_neg();
-                }
                 if c.has(F_HEAP) {
                     own = own.include(x, y);
                 }
+            }
+        }
+        // A pit is measured as a heap of depth: every later step then applies unchanged.
+        if plan.kind == ObjectKind::Pit {
+            for c in cells.iter_mut().filter(|c| c.samples() > 0) {
+                c.acc_um = c.acc_um.saturating_neg();
             }
         }
         let area = if own.x1 == 0 { own } else { own.grown(plan.toe_cells().saturating_mul(5) / 4 + 3, nx, ny) };
@@ -213,6 +215,14 @@ impl HeapGrid<'_> {
         // 5. Integer totals.
         let (mut sum, mut infilled_sum, mut above_sum) = (0i64, 0i64, 0i64);
         let integrated = |c: &Cell| c.has(F_REGION) || c.has(F_FILLED);
+        // One sample's height noise, micrometres (the noise model over this heap's pixels), times three.
+        let one_sample_m = {
+            let focal = self.reference.map_or(1.0, |(_, k)| k.focal_px());
+            let s = &self.sums;
+            let mean_sq = if s.heap_px > 0 { s.noise_moment / s.heap_px as f64 } else { 0.0 };
+            f64::from(cfg.noise.sigma_inv_depth(focal)) * math::sqrt_f64(mean_sq)
+        };
+        let clear_um = math::round_i64(3.0e6 * one_sample_m).clamp(0, i64::from(i32::MAX)) as u64;
         let (mut measured, mut footprint, mut max_um) = (0u32, 0u32, 0i64);
         let (mut inv_samples, mut wx, mut wy, mut wsum, mut area_cells) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0u32);
         let span = area.union(fill_rect);
@@ -228,18 +238,25 @@ impl HeapGrid<'_> {
                 let h = c.acc_um;
                 sum = sum.saturating_add(h);
                 area_cells = area_cells.saturating_add(1);
-                // Fill or cut is decided on the 3x3 mean, not the cell's own noisy sign (a per-cell
-                // split would add noise to both sides of the ledger).
-                let mut local = (0i64, 0i64);
-                for yy in y.saturating_sub(1)..y.saturating_add(2).min(ny) {
-                    for xx in x.saturating_sub(1)..x.saturating_add(2).min(nx) {
-                        let j = (yy as usize).saturating_mul(nx as usize).saturating_add(xx as usize);
-                        if let Some(nb) = cells.get(j).filter(|nb| integrated(nb)) {
-                            local = (local.0.saturating_add(nb.acc_um), local.1.saturating_add(1));
+                // Fill or cut: a cell clearly off the ground (beyond three samples' noise) by its own
+                // sign; one near it by its 3x3 mean, not its own noisy sign (a per-cell split would add
+                // noise to both sides of the ledger).
+                let above = if h.unsigned_abs() > clear_um {
+                    h > 0
+                } else {
+                    let (x0, x1) = (x.saturating_sub(1) as usize, x.saturating_add(2).min(nx) as usize);
+                    let mut local = 0i64;
+                    for yy in y.saturating_sub(1)..y.saturating_add(2).min(ny) {
+                        let row = (yy as usize).saturating_mul(nx as usize);
+                        for nb in cells.get(row.saturating_add(x0)..row.saturating_add(x1)).unwrap_or(&[]) {
+                            if integrated(nb) {
+                                local = local.saturating_add(nb.acc_um);
+                            }
                         }
                     }
-                }
-                if local.0 >= 0 {
+                    local >= 0
+                };
+                if above {
                     above_sum = above_sum.saturating_add(h);
                 }
                 if is_filled || c.has(F_GAP) {
