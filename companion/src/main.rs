@@ -475,12 +475,17 @@ fn site_summary(log: &Path, added: &[talus_companion::site::Record]) -> String {
         match r {
             Record::Survey(v) => {
                 s += &format!(
-                    "site {}: flight {} at offset ({:+.2}, {:+.2}) m, registration {:.2}\n",
+                    "site {}: flight {} at offset ({:+.2}, {:+.2}) m, registration {:.2}{}\n",
                     log.display(),
                     v.flight,
                     v.offset_m[0],
                     v.offset_m[1],
-                    v.registration
+                    v.registration,
+                    if v.registration < 0.5 {
+                        " (weak: few of the site's objects matched this hover's; check the ids below)"
+                    } else {
+                        ""
+                    }
                 )
             }
             Record::Measurement(m) => {

@@ -430,6 +430,19 @@ impl Guidance {
         material: &str,
     ) -> (Output, Option<Report>) {
         let mut out = Output::default();
+        let report = |t: &Target, rate: Option<(f64, f64)>| Report {
+            heap: t.heap,
+            volume_m3,
+            sigma_m3,
+            material: material.to_string(),
+            ned_m: t.ned_m,
+            at_us: now_us,
+            kind: kind.to_string(),
+            footprint_m2: t.footprint_m2,
+            max_height_m: 0.0,
+            rate_m3_per_h: rate.map(|x| x.0),
+            rate_sigma_m3_per_h: rate.map(|x| x.1),
+        };
         if self.cfg.monitor {
             let window_us = (self.cfg.monitor_window_s * 1e6) as u64;
             let Some(t) = self.target.as_mut() else { return (out, None) };
@@ -460,36 +473,12 @@ impl Guidance {
                     t.announced = Some((trend, r, rs, now_us));
                 }
             }
-            let r = Report {
-                heap: t.heap,
-                volume_m3,
-                sigma_m3,
-                material: material.to_string(),
-                ned_m: t.ned_m,
-                at_us: now_us,
-                kind: kind.to_string(),
-                footprint_m2: t.footprint_m2,
-                max_height_m: 0.0,
-                rate_m3_per_h: rate.map(|x| x.0),
-                rate_sigma_m3_per_h: rate.map(|x| x.1),
-            };
+            let r = report(t, rate);
             self.collected = 0;
             return (out, Some(r));
         }
         let Some(t) = self.target.take() else { return (out, None) };
-        let r = Report {
-            heap: t.heap,
-            volume_m3,
-            sigma_m3,
-            material: material.to_string(),
-            ned_m: t.ned_m,
-            at_us: now_us,
-            kind: kind.to_string(),
-            footprint_m2: t.footprint_m2,
-            max_height_m: 0.0,
-            rate_m3_per_h: None,
-            rate_sigma_m3_per_h: None,
-        };
+        let r = report(&t, None);
         out.texts.push(format!("{kind} {}: {:.2} m3 +-{:.2} {}", t.heap, volume_m3, sigma_m3, material));
         if let Some(ned) = t.ned_m {
             self.mark_done(ned, t.footprint_m2);
