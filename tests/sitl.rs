@@ -200,7 +200,8 @@ fn pymavlink_ground_station_sees_the_survey() {
     assert_eq!(seen["heartbeat"]["base_mode"], 0);
     assert_eq!(seen["heartbeat"]["system"], 1);
     assert_eq!(seen["fc_heartbeat"], true);
-    assert_eq!(seen["params"].as_object().unwrap().len(), 11);
+    let all = talus_companion::fly::params::DEFS.len();
+    assert_eq!((seen["params"].as_object().unwrap().len(), seen["param_count"].as_u64()), (all, Some(all as u64)));
     assert!((seen["params"]["TAL_MAX_SPD"].as_f64().unwrap() - 1.2).abs() < 1e-6, "the PARAM_SET took");
     assert!(seen["acks"].as_array().unwrap().iter().any(|a| a[0] == 31010 && a[1] == 0), "USER_1 acknowledged");
     let texts: Vec<&str> = seen["texts"].as_array().unwrap().iter().filter_map(|t| t.as_str()).collect();

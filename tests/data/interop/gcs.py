@@ -14,7 +14,8 @@ from pymavlink import mavutil  # noqa: E402
 
 port, timeout = int(sys.argv[1]), float(sys.argv[2])
 m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190, dialect="common")
-seen = {"heartbeat": None, "params": {}, "acks": [], "texts": [], "named": [], "fc_heartbeat": False}
+seen = {"heartbeat": None, "params": {}, "param_count": None, "acks": [], "texts": [], "named": [],
+        "fc_heartbeat": False}
 asked = False
 deadline = time.time() + timeout
 while time.time() < deadline:
@@ -37,6 +38,7 @@ while time.time() < deadline:
     elif kind == "PARAM_VALUE":
         pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
         seen["params"][pid] = msg.param_value
+        seen["param_count"] = msg.param_count
     elif kind == "COMMAND_ACK":
         seen["acks"].append([msg.command, msg.result])
     elif kind == "STATUSTEXT":
@@ -44,7 +46,8 @@ while time.time() < deadline:
     elif kind == "NAMED_VALUE_FLOAT":
         name = msg.name if isinstance(msg.name, str) else msg.name.decode()
         seen["named"].append([name, msg.value])
-    done = (seen["acks"] and len(seen["params"]) >= 11 and any(t.startswith("heap ") for t in seen["texts"])
+    done = (seen["acks"] and seen["param_count"] and len(seen["params"]) >= seen["param_count"]
+            and any(t.startswith("heap ") for t in seen["texts"])
             and all(any(n == want for n, _ in seen["named"]) for want in ("HEAP_ID", "HEAP_VOL", "HEAP_SIG")))
     if done:
         break
