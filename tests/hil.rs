@@ -22,7 +22,8 @@ fn shipped_rig_files_parse() {
     assert!(n >= 3);
     let ci = Rig::load(&dir.join("ci-pty.toml")).unwrap();
     assert_eq!(ci.autopilot, Kind::Px4);
-    assert_eq!(ci.skip.len(), 7, "one scenario flies over the pty");
+    let all = talus_companion::sim::scenario::SCENARIOS.len();
+    assert_eq!(ci.skip.len(), all - 1, "one scenario flies over the pty");
 }
 
 #[test]
