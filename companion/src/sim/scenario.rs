@@ -273,8 +273,7 @@ pub fn sitl_companion(cam: &SimCamera, params: Params) -> anyhow::Result<Compani
 /// Runs a scenario to the end (all heaps reported and settled, or the time limit).
 pub fn run(s: &Scenario, mut on_log: impl FnMut(&str)) -> anyhow::Result<Outcome> {
     let cam = sitl_camera();
-    let scene = s.scene.clone();
-    let surface_scene = scene.clone();
+    let surface_scene = s.scene.clone();
     let surface = Box::new(move |n: f64, e: f64| {
         let w = ned_to_world([n, e, 0.0]);
         surface_scene.surface_height_m(w[0], w[1])

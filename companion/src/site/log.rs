@@ -13,7 +13,7 @@
 
 use super::Record;
 use anyhow::{Context, Result};
-use std::io::Write;
+use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::Path;
 
 const PREFIX: &str = "{\"record\":";
@@ -45,11 +45,19 @@ pub fn append(path: &Path, records: &[Record]) -> Result<()> {
     let mut f = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
+        .read(true)
         .open(path)
         .with_context(|| format!("opening site log {}", path.display()))?;
     // A torn last line from an earlier crash: cut it off, so this append starts on a line of its own.
-    let bytes = std::fs::read(path).with_context(|| format!("reading site log {}", path.display()))?;
-    if bytes.last().is_some_and(|&b| b != b'\n') {
+    // Only the last byte is read unless the tail is torn (the log is read whole only then).
+    let len = f.metadata()?.len();
+    let mut last = [b'\n'];
+    if len > 0 {
+        f.seek(SeekFrom::Start(len - 1))?;
+        f.read_exact(&mut last)?;
+    }
+    if last[0] != b'\n' {
+        let bytes = std::fs::read(path).with_context(|| format!("reading site log {}", path.display()))?;
         let keep = bytes.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
         f.set_len(keep as u64).with_context(|| format!("cutting the torn tail of {}", path.display()))?;
     }
