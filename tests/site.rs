@@ -255,6 +255,8 @@ fn a_new_flight_is_registered_by_its_objects_and_a_gone_object_closed() {
 
 #[test]
 fn site_inputs_that_cannot_be_placed_are_refused_clearly() {
+    // Renders and measures a 720p dataset: CPU-heavy, so not beside the real-time tests.
+    let _one = crate::cli::exclusive();
     let dir = tmp("site-cli");
     let ds = dir.join("ds");
     ok(&run(&["synth", "--preset", "test-bed-4l", ds.to_str().unwrap()]));

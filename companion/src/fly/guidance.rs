@@ -742,6 +742,9 @@ impl Guidance {
             .heaps
             .iter()
             .filter(|h| !self.is_done(h.ned_m, h.footprint_m2))
+            // Unplaced (no local position, e.g. just after a link outage), a heap cannot be told apart
+            // from one already measured: once any is done, wait for the position.
+            .filter(|h| h.ned_m.is_some() || self.done.is_empty())
             .min_by(|a, b| norm(a.offset_m).total_cmp(&norm(b.offset_m)))?;
         let _ = i;
         let known = best.ned_m.and_then(|n| {
