@@ -2,9 +2,9 @@
 //! sloped ground, without and with ZED Mini stereo noise at 1280x720 from about 1 m; the same shapes
 //! dug in as pits, held to the same targets.
 
-use talus_companion::pipeline::{self, Depth, FrameRef};
-use talus_companion::scene::{CameraSpec, Heap, Kind, NoiseSpec, Scene, Shape};
 use talus_core::MeasureConfig;
+use talus_measure::pipeline::{self, Depth, FrameRef};
+use talus_sim::scene::{CameraSpec, Heap, Kind, Scene, Shape, StereoSpec};
 
 pub fn scene_of(kind: Kind, shape: Shape, tilt_deg: f64, slope: [f64; 2], noise: bool) -> Scene {
     let mut s = Scene {
@@ -14,7 +14,7 @@ pub fn scene_of(kind: Kind, shape: Shape, tilt_deg: f64, slope: [f64; 2], noise:
         tilt_y_deg: 0.4 * tilt_deg,
         ground_slope: slope,
         heaps: vec![Heap { id: 1, centre_m: [0.02, -0.03], shape, material: "sand".into(), kind }],
-        noise: noise.then_some(NoiseSpec { sigma_disparity_px: 0.2, baseline_m: 0.063 }),
+        noise: noise.then_some(StereoSpec { sigma_disparity_px: 0.2, baseline_m: 0.063 }),
         holes: vec![],
         depth_scale: 1000.0,
         max_range_m: 15.0,
@@ -26,7 +26,7 @@ pub fn scene_of(kind: Kind, shape: Shape, tilt_deg: f64, slope: [f64; 2], noise:
 
 /// Measures with the noise model the scene was rendered with (none: a noise-free camera).
 pub fn measure(s: &Scene, frames: u64) -> talus_core::HeapMeasurement {
-    let k = pipeline::intrinsics(&s.camera).unwrap();
+    let k = s.camera.intrinsics().unwrap();
     let rendered: Vec<_> = (0..frames).map(|i| s.render(i)).collect();
     let refs: Vec<_> = rendered.iter().map(|f| FrameRef { depth: Depth::F32(&f.depth_m), mask: &f.mask }).collect();
     let mut cfg = MeasureConfig::default();

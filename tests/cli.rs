@@ -8,8 +8,8 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-use talus_companion::dataset::{self, CameraJson};
-use talus_companion::scene::Scene;
+use talus_data::dataset::{self, CameraJson};
+use talus_sim::scene::Scene;
 
 /// The `talus` binary, brought up to date once per test run: `cargo test -p talus-tests` alone does not
 /// rebuild other packages' binaries, and a stale one would test old code.
@@ -17,12 +17,12 @@ pub fn talus() -> Command {
     static BIN: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
     let bin = BIN.get_or_init(|| {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let mut args = vec!["build", "--quiet", "-p", "talus-companion", "--bin", "talus", "--message-format", "json"];
+        let mut args = vec!["build", "--quiet", "-p", "talus", "--bin", "talus", "--message-format", "json"];
         if cfg!(feature = "onnx") {
-            args.extend(["--features", "talus-companion/onnx"]);
+            args.extend(["--features", "talus/onnx"]);
         }
         if cfg!(feature = "opencv") {
-            args.extend(["--features", "talus-companion/opencv"]);
+            args.extend(["--features", "talus/opencv"]);
         }
         let out = Command::new(cargo).args(&args).output().unwrap();
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -61,7 +61,7 @@ pub fn golden_scene(case: &str) -> Scene {
 pub fn write_scene(dir: &Path, scene: &Scene, frames: u32, masks: bool) {
     std::fs::create_dir_all(dir.join("frames")).unwrap();
     let k = scene.camera;
-    dataset::write_camera(dir, &CameraJson::for_scene(scene)).unwrap();
+    dataset::write_camera(dir, &scene.camera_json()).unwrap();
     for f in 0..frames {
         let fr = scene.render(u64::from(f) + 7);
         let d: Vec<u16> = fr.depth_m.iter().map(|&z| (f64::from(z) * scene.depth_scale).round() as u16).collect();
@@ -321,7 +321,7 @@ fn telemetry_rangefinder_is_the_declared_fallback() {
         ..Default::default()
     };
     let att = ATTITUDE_DATA::default();
-    let mut log = talus_companion::telemetry::encode(&[
+    let mut log = talus_data::tlog::encode(&[
         (1, MavMessage::DISTANCE_SENSOR(range.clone())),
         (2, MavMessage::ATTITUDE(att)),
         (3, MavMessage::DISTANCE_SENSOR(range)),

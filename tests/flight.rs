@@ -4,10 +4,10 @@
 
 use mavlink::Message;
 use mavlink::dialects::common::*;
-use talus_companion::fly::codec::{Decoder, Encoder, Signing, statustext};
-use talus_companion::fly::guidance::{Block, Guidance, GuidanceConfig, Inputs, Phase, Setpoint};
-use talus_companion::fly::perception::{Perception, SeenHeap};
-use talus_companion::fly::vehicle::{Autopilot, LocalPosition};
+use talus_fly::codec::{Decoder, Encoder, Signing, statustext};
+use talus_fly::guidance::{Block, Guidance, GuidanceConfig, Inputs, Phase, Setpoint};
+use talus_fly::perception::{Perception, SeenHeap};
+use talus_fly::vehicle::{Autopilot, LocalPosition};
 
 const S: u64 = 1_000_000;
 
@@ -388,8 +388,8 @@ fn statustext_fits_or_is_chunked() {
 
 // ----- parameters, commands, identity: the companion object -----
 
-use talus_companion::fly::companion::{COMPONENT_ID, Companion, CompanionConfig};
-use talus_companion::fly::params::{DEFS, Params};
+use talus_fly::companion::{COMPONENT_ID, Companion, CompanionConfig};
+use talus_fly::params::{DEFS, Params};
 
 fn companion() -> Companion {
     let k = talus_core::Intrinsics::new(424, 240, 231.0, 231.0, 211.5, 119.5).unwrap();
@@ -478,26 +478,26 @@ fn params_persist_to_the_config_file_and_survey_enable_never_does() {
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("talus.toml");
     std::fs::write(&path, "link = \"udpin:0.0.0.0:14540\"\n[params]\nTAL_HEIGHT_M = 8.0\n").unwrap();
-    let (table, mut p) = talus_companion::fly::run::load_config(&path).unwrap();
+    let (table, mut p) = talus_fly::config::load_config(&path).unwrap();
     assert_eq!(p.get("TAL_HEIGHT_M"), 8.0);
     assert_eq!(table["link"].as_str(), Some("udpin:0.0.0.0:14540"));
     p.set("TAL_FRAMES", 7.0).unwrap();
     p.set("TAL_SURVEY_EN", 1.0).unwrap();
-    talus_companion::fly::run::save_params(&path, &p).unwrap();
-    let (table, q) = talus_companion::fly::run::load_config(&path).unwrap();
+    talus_fly::config::save_params(&path, &p).unwrap();
+    let (table, q) = talus_fly::config::load_config(&path).unwrap();
     assert_eq!((q.get("TAL_FRAMES"), q.get("TAL_HEIGHT_M"), q.get("TAL_SURVEY_EN")), (7.0, 8.0, 0.0));
     assert_eq!(table["link"].as_str(), Some("udpin:0.0.0.0:14540"), "other keys kept");
     std::fs::write(&path, "[params]\nTAL_SURVEY_EN = 1\n").unwrap();
-    assert!(talus_companion::fly::run::load_config(&path).is_err());
+    assert!(talus_fly::config::load_config(&path).is_err());
     std::fs::write(&path, "[params]\nTAL_HEIGHT_M = 500\n").unwrap();
-    assert!(talus_companion::fly::run::load_config(&path).is_err());
+    assert!(talus_fly::config::load_config(&path).is_err());
     let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn user_1_starts_user_2_stops_others_unsupported() {
     let mut c = companion();
-    let cmd = |command, comp| talus_companion::fly::codec::command_long(command, [0.0; 2], 1, comp, 0);
+    let cmd = |command, comp| talus_fly::codec::command_long(command, [0.0; 2], 1, comp, 0);
     let ack_of = |msgs: &[MavMessage]| {
         msgs.iter().find_map(|m| {
             if let MavMessage::COMMAND_ACK(a) = m { Some((a.command, a.result, a.target_system)) } else { None }
@@ -518,11 +518,11 @@ fn user_1_starts_user_2_stops_others_unsupported() {
 
 /// The simulated FC and the companion wired back to back (no camera), for `secs` seconds.
 fn back_to_back(
-    fc: &mut talus_companion::sim::fc::SimFc,
+    fc: &mut talus_sim::fc::SimFc,
     c: &mut Companion,
     from_s: f64,
     secs: f64,
-    mut each: impl FnMut(u64, &mut talus_companion::sim::fc::SimFc),
+    mut each: impl FnMut(u64, &mut talus_sim::fc::SimFc),
 ) {
     let t0 = (from_s * 1e6) as u64;
     let mut t = t0;
@@ -551,8 +551,9 @@ fn back_to_back(
 
 #[test]
 fn learns_the_fc_requests_rates_and_asks_again_after_a_reboot() {
-    use talus_companion::sim::fc::{Kind, SimFc, SimFcConfig};
-    let mut cfg = SimFcConfig::new(Kind::Px4);
+    use talus_fly::vehicle::Autopilot;
+    use talus_sim::fc::{SimFc, SimFcConfig};
+    let mut cfg = SimFcConfig::new(Autopilot::Px4);
     cfg.system_id = 42;
     let mut fc = SimFc::new(cfg, Box::new(|_, _| 0.0));
     fc.place(0, [0.0, 0.0, -5.0]);
@@ -579,7 +580,7 @@ fn learns_the_fc_requests_rates_and_asks_again_after_a_reboot() {
 // ----- transports -----
 
 use std::time::{Duration, Instant};
-use talus_companion::fly::link::{Link, LinkSpec};
+use talus_fly::link::{Link, LinkSpec};
 
 /// Polls `link` until `want` bytes arrived (or 3 s).
 fn read_n(link: &mut Link, want: usize) -> Vec<u8> {

@@ -3,9 +3,9 @@
 //! so the serial path from `talus hil` down to the FC is exercised without hardware.
 
 use std::path::Path;
-use talus_companion::fly::link::LinkSpec;
-use talus_companion::hil::Rig;
-use talus_companion::sim::fc::Kind;
+use talus_fly::link::LinkSpec;
+use talus_fly::vehicle::Autopilot;
+use talus_sim::hil::Rig;
 
 #[test]
 fn shipped_rig_files_parse() {
@@ -21,8 +21,8 @@ fn shipped_rig_files_parse() {
     }
     assert!(n >= 3);
     let ci = Rig::load(&dir.join("ci-pty.toml")).unwrap();
-    assert_eq!(ci.autopilot, Kind::Px4);
-    let all = talus_companion::sim::scenario::SCENARIOS.len();
+    assert_eq!(ci.autopilot, Autopilot::Px4);
+    let all = talus_sim::scenario::SCENARIOS.len();
     assert_eq!(ci.skip.len(), all - 1, "one scenario flies over the pty");
 }
 
@@ -108,7 +108,7 @@ fn hil_runner_against_the_simulated_fc_over_a_pty_pair() {
 fn the_setup_files_are_well_formed() {
     let hil = Path::new(env!("CARGO_MANIFEST_DIR")).join("../hil");
     // The config template loads, and its link is one `talus fly` accepts.
-    let (table, params) = talus_companion::fly::run::load_config(&hil.join("talus.toml")).unwrap();
+    let (table, params) = talus_fly::config::load_config(&hil.join("talus.toml")).unwrap();
     assert!(LinkSpec::parse(table["link"].as_str().unwrap()).is_ok());
     assert_eq!(params.get("TAL_HEIGHT_M"), 6.0);
     // QGC parameter files: vehicle, component, name, value, MAV_PARAM_TYPE per line.

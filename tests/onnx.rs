@@ -4,9 +4,9 @@
 
 use crate::cli::{run, tmp, write_scene};
 use std::path::{Path, PathBuf};
-use talus_companion::dataset;
-use talus_companion::detect::onnx::{OnnxDetector, Provider};
-use talus_companion::scene::Scene;
+use talus_data::dataset;
+use talus_measure::detect::onnx::{OnnxDetector, Provider};
+use talus_sim::scene::Scene;
 
 fn model(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("data/onnx").join(name)
@@ -43,7 +43,7 @@ fn maskrcnn_layout_decodes_labels_scores_and_masks() {
     assert_eq!(inst[0].mask[5 * w + 30], 0);
     assert_eq!(inst[1].mask[5 * w + 30], 1);
     // The 0.9 gate keeps two; the sidecar maps sand to mason sand.
-    let (ids, kept) = talus_companion::detect::to_id_mask(&inst, d.sidecar().score_threshold, w * h);
+    let (ids, kept) = talus_measure::detect::to_id_mask(&inst, d.sidecar().score_threshold, w * h);
     assert_eq!(kept.len(), 2);
     assert_eq!((ids[5 * w + 3], ids[5 * w + 30], ids[5 * w + 50]), (1, 2, 0));
     assert_eq!(d.sidecar().material("sand"), Some(talus_core::Material::MasonSand));

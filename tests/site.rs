@@ -3,8 +3,8 @@
 //! matching on its own.
 
 use crate::cli::{run, tmp};
-use talus_companion::site::identity::{self, Hover, Sighting, Site};
-use talus_companion::site::{Measurement, Record, Survey, log};
+use talus_measure::site::identity::{self, Hover, Sighting, Site};
+use talus_measure::site::{Measurement, Record, Survey, log};
 
 fn ok(out: &std::process::Output) -> String {
     let s = String::from_utf8_lossy(&out.stdout).into_owned();

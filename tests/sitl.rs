@@ -4,20 +4,20 @@
 //! station.
 
 use crate::cli::{run, tmp};
-use talus_companion::sim::fc::Kind;
-use talus_companion::sim::scenario;
+use talus_fly::vehicle::Autopilot;
+use talus_sim::scenario;
 
 fn fly(name: &str) -> Vec<scenario::Outcome> {
     let _one = crate::cli::exclusive();
     let mut outcomes = Vec::new();
-    for kind in [Kind::ArduPilot, Kind::Px4] {
+    for kind in [Autopilot::ArduPilot, Autopilot::Px4] {
         let s = scenario::scenario(name, kind).unwrap();
         let o = scenario::run(&s, |_| {}).unwrap();
         let rows: Vec<String> = o
             .heaps
             .iter()
             .map(|h| {
-                let v = h.reports.first().map_or(f64::NAN, |r| r.0);
+                let v = h.reports.first().map_or(f64::NAN, |r| r.volume_m3);
                 let truth = h.truth_at_report_m3.first().copied().unwrap_or(h.truth_m3);
                 format!("heap {}: {:+.2} %", h.id, 100.0 * (v - truth) / truth)
             })
@@ -98,12 +98,12 @@ fn monitor_telemetry(o: &scenario::Outcome) {
 #[allow(deprecated)] // SET_MODE is superseded, and must still never be sent
 fn the_companion_never_arms_takes_off_or_changes_mode() {
     use mavlink::dialects::common::{MavCmd, MavMessage};
-    use talus_companion::fly::codec::Decoder;
-    use talus_companion::sim::fc::{SimFc, SimFcConfig};
-    let s = scenario::scenario("single", Kind::Px4).unwrap();
-    let cam = scenario::sitl_camera();
-    let mut c = scenario::sitl_companion(&cam, talus_companion::fly::params::Params::default()).unwrap();
-    let mut fc = SimFc::new(SimFcConfig::new(Kind::Px4), Box::new(|_, _| 0.0));
+    use talus_fly::codec::Decoder;
+    use talus_sim::fc::{SimFc, SimFcConfig};
+    let s = scenario::scenario("single", Autopilot::Px4).unwrap();
+    let cam = talus_sim::camera::sitl_camera();
+    let mut c = scenario::sitl_companion(&cam, talus_fly::params::Params::default()).unwrap();
+    let mut fc = SimFc::new(SimFcConfig::new(Autopilot::Px4), Box::new(|_, _| 0.0));
     fc.place(0, [0.0, 0.0, -6.0]);
     fc.arm(0);
     let mut d = Decoder::new(None);
@@ -121,7 +121,7 @@ fn the_companion_never_arms_takes_off_or_changes_mode() {
             }
         }
         if t.is_multiple_of(200_000) {
-            let pose = talus_companion::sim::camera::camera_pose(fc.truth.pos_ned_m, fc.truth.attitude_rad);
+            let pose = talus_sim::camera::camera_pose(fc.truth.pos_ned_m, fc.truth.attitude_rad);
             for r in c.on_depth(t, t, &cam.render(&s.scene, &pose, t)) {
                 sent.extend(d.push(&r));
             }
@@ -200,7 +200,7 @@ fn pymavlink_ground_station_sees_the_survey() {
     assert_eq!(seen["heartbeat"]["base_mode"], 0);
     assert_eq!(seen["heartbeat"]["system"], 1);
     assert_eq!(seen["fc_heartbeat"], true);
-    let all = talus_companion::fly::params::DEFS.len();
+    let all = talus_fly::params::DEFS.len();
     assert_eq!((seen["params"].as_object().unwrap().len(), seen["param_count"].as_u64()), (all, Some(all as u64)));
     assert!((seen["params"]["TAL_MAX_SPD"].as_f64().unwrap() - 1.2).abs() < 1e-6, "the PARAM_SET took");
     assert!(seen["acks"].as_array().unwrap().iter().any(|a| a[0] == 31010 && a[1] == 0), "USER_1 acknowledged");
@@ -275,12 +275,12 @@ fn talus_fly_against_talus_sim_fc_in_separate_processes() {
 /// Signed links: a companion with a key logs when the FC's frames stop matching it.
 #[test]
 fn a_signing_key_mismatch_is_logged() {
-    use talus_companion::fly::codec::{Encoder, Signing};
-    use talus_companion::fly::companion::Event;
-    let cam = scenario::sitl_camera();
-    let mut c = scenario::sitl_companion(&cam, talus_companion::fly::params::Params::default()).unwrap();
+    use talus_fly::codec::{Encoder, Signing};
+    use talus_fly::companion::Event;
+    let cam = talus_sim::camera::sitl_camera();
+    let mut c = scenario::sitl_companion(&cam, talus_fly::params::Params::default()).unwrap();
     c.cfg.signing = Some(Signing { key: [1; 32], link_id: 0, accept_unsigned: false });
-    let mut c = talus_companion::fly::companion::Companion::new(c.cfg.clone(), c.params.clone());
+    let mut c = talus_fly::companion::Companion::new(c.cfg.clone(), c.params.clone());
     let hb = mavlink::dialects::common::MavMessage::HEARTBEAT(mavlink::dialects::common::HEARTBEAT_DATA {
         custom_mode: 0,
         mavtype: mavlink::dialects::common::MavType::MAV_TYPE_QUADROTOR,
@@ -291,10 +291,10 @@ fn a_signing_key_mismatch_is_logged() {
     });
     let mut right = Encoder::new(1, 1, Some(Signing { key: [1; 32], link_id: 0, accept_unsigned: false }));
     let mut wrong = Encoder::new(1, 1, Some(Signing { key: [2; 32], link_id: 0, accept_unsigned: false }));
-    c.on_bytes(1_000_000, &right.encode(&hb, scenario::EPOCH_US));
+    c.on_bytes(1_000_000, &right.encode(&hb, talus_sim::scene::EPOCH_US));
     assert_eq!(c.vehicle.system_id, Some(1), "a correctly signed FC is heard");
     for k in 0..5u64 {
-        c.on_bytes(2_000_000 + k * 100_000, &wrong.encode(&hb, scenario::EPOCH_US + k));
+        c.on_bytes(2_000_000 + k * 100_000, &wrong.encode(&hb, talus_sim::scene::EPOCH_US + k));
     }
     let logs: Vec<String> =
         c.take_events().into_iter().filter_map(|e| if let Event::Log(l) = e { Some(l) } else { None }).collect();

@@ -3,7 +3,7 @@
 //! OpenCV's VideoWriter) through `talus measure --source` and `talus record` to a volume.
 
 use crate::cli::run;
-use talus_companion::stereo::calib::{Resolution, parse_zed_conf};
+use talus_stereo::calib::{Resolution, parse_zed_conf};
 
 const SAMPLE_CONF: &str = include_str!("data/stereo/SN10027281.conf");
 
@@ -77,16 +77,16 @@ fn stereo_source_without_opencv_says_how_to_get_it() {
 mod sgbm {
     use crate::cli::{run, tmp};
     use std::path::Path;
-    use talus_companion::stereo::calib::Resolution;
-    use talus_companion::stereo::live::{SGBM_SIGMA_DISPARITY_PX, SgbmParams, StereoDepth};
-    use talus_companion::stereo::synthetic::{SyntheticRig, eye_poses, render_pair, true_depth};
-    use talus_companion::synth::{STEREO_SENSOR_NOISE_GREY, STEREO_TEXTURE_M};
+    use talus_sim::render::{SyntheticRig, eye_poses, render_pair, true_depth};
+    use talus_sim::synth::{STEREO_SENSOR_NOISE_GREY, STEREO_TEXTURE_M};
+    use talus_stereo::calib::Resolution;
+    use talus_stereo::live::{SGBM_SIGMA_DISPARITY_PX, SgbmParams, StereoDepth};
 
     /// Disparity error statistics of SGBM (+ refinement) on a rendered test-bed pair, against the
     /// exact depth seen by the rectified left camera: (valid share, median px, robust sigma px, share
     /// off by more than 1 px).
     fn disparity_errors(p: SgbmParams) -> (f64, f64, f64, f64) {
-        let scene = talus_companion::synth::preset("test-bed-10l", 1).unwrap().scene;
+        let scene = talus_sim::synth::preset("test-bed-10l", 1).unwrap().scene;
         let calib = SyntheticRig::default().calib(Resolution::Vga).unwrap();
         let pair = render_pair(&scene, &calib, STEREO_TEXTURE_M, STEREO_SENSOR_NOISE_GREY, 1);
         let mut sd = StereoDepth::new(&calib, p).unwrap();
@@ -187,13 +187,13 @@ mod sgbm {
         let d = dir.to_str().unwrap();
         assert!(run(&["synth", d, "--preset", "test-bed-5l", "--stereo", "vga"]).status.success());
         let c = SyntheticRig::default().calib(Resolution::Vga).unwrap();
-        let m = |l: &talus_companion::stereo::calib::Lens| {
+        let m = |l: &talus_stereo::calib::Lens| {
             format!(
                 "!!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ {}, 0., {}, 0., {}, {}, 0., 0., 1. ]\n",
                 l.fx, l.cx, l.fy, l.cy
             )
         };
-        let dist = |l: &talus_companion::stereo::calib::Lens| {
+        let dist = |l: &talus_stereo::calib::Lens| {
             format!(
                 "!!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n   data: [ {}, {}, {}, {}, {} ]\n",
                 l.dist[0], l.dist[1], l.dist[2], l.dist[3], l.dist[4]

@@ -45,16 +45,14 @@ fn run() -> Result<()> {
         Some("bench") => bench(),
         Some("accuracy") => step(
             "accuracy",
-            cargo().args(["run", "--release", "--quiet", "-p", "talus-companion", "--", "accuracy"]).args(&args[1..]),
+            cargo().args(["run", "--release", "--quiet", "-p", "talus", "--", "accuracy"]).args(&args[1..]),
         ),
-        Some("sitl") => step(
-            "sitl",
-            cargo().args(["run", "--release", "--quiet", "-p", "talus-companion", "--", "sitl"]).args(&args[1..]),
-        ),
-        Some("hil") => step(
-            "hil",
-            cargo().args(["run", "--release", "--quiet", "-p", "talus-companion", "--", "hil"]).args(&args[1..]),
-        ),
+        Some("sitl") => {
+            step("sitl", cargo().args(["run", "--release", "--quiet", "-p", "talus", "--", "sitl"]).args(&args[1..]))
+        }
+        Some("hil") => {
+            step("hil", cargo().args(["run", "--release", "--quiet", "-p", "talus", "--", "hil"]).args(&args[1..]))
+        }
         Some("replay") => replay(args.get(1).context("usage: cargo xtask replay <DIR> [--key FILE]")?, &args[2..]),
         Some("fuzz") => fuzz(args.get(1).map(|s| s.parse()).transpose().context("fuzz seconds")?.unwrap_or(30)),
         _ => {
@@ -97,7 +95,7 @@ fn ci(args: &[String]) -> Result<()> {
     step(
         "clippy native features",
         cargo().args(["clippy", "--workspace", "--all-targets", "--features"]).args([
-            "talus-tests/onnx,talus-tests/opencv,talus-tests/interop,talus-companion/cuda,talus-companion/tensorrt",
+            "talus-tests/onnx,talus-tests/opencv,talus-tests/interop,talus/cuda,talus/tensorrt",
             "--",
             "-D",
             "warnings",
@@ -114,10 +112,7 @@ fn ci(args: &[String]) -> Result<()> {
     cross_companion("aarch64-unknown-linux-gnu")?;
     qemu()?;
     // Deterministic (seeded scenes): a regression guard on the accuracy targets, not a timing.
-    step(
-        "accuracy",
-        cargo().args(["run", "--release", "--quiet", "-p", "talus-companion", "--", "accuracy", "--seeds", "1"]),
-    )?;
+    step("accuracy", cargo().args(["run", "--release", "--quiet", "-p", "talus", "--", "accuracy", "--seeds", "1"]))?;
     if !quick {
         fuzz(30)?;
     }
@@ -163,7 +158,7 @@ fn cross() -> Result<()> {
 fn cross_companion(target: &str) -> Result<()> {
     step(
         &format!("companion for {target}"),
-        cargo().args(["build", "--release", "-p", "talus-companion", "--bin", "talus", "--target", target]),
+        cargo().args(["build", "--release", "-p", "talus", "--bin", "talus", "--target", target]),
     )?;
     let bin = root().join("target").join(target).join("release").join("talus");
     let size = std::fs::metadata(&bin).with_context(|| format!("{}", bin.display()))?.len();
@@ -265,16 +260,13 @@ fn host_digest() -> Result<String> {
 
 fn bench() -> Result<()> {
     step("core bench", cargo().args(["bench", "-p", "talus-core", "--bench", "frame"]))?;
-    step("whole-path bench", cargo().args(["bench", "-p", "talus-companion", "--bench", "pipeline"]))?;
+    step("whole-path bench", cargo().args(["bench", "-p", "talus-sim", "--bench", "pipeline"]))?;
     let onnx: &[&str] = if std::env::var_os("ORT_DYLIB_PATH").is_some() { &["--features", "onnx"] } else { &[] };
-    step("detection bench", cargo().args(["bench", "-p", "talus-companion", "--bench", "detect"]).args(onnx))?;
+    step("detection bench", cargo().args(["bench", "-p", "talus-measure", "--bench", "detect"]).args(onnx))?;
     let has_opencv =
         Command::new("pkg-config").args(["--exists", "opencv4"]).status().map(|s| s.success()).unwrap_or(false);
     if has_opencv {
-        step(
-            "stereo bench",
-            cargo().args(["bench", "-p", "talus-companion", "--features", "opencv", "--bench", "stereo"]),
-        )
+        step("stereo bench", cargo().args(["bench", "-p", "talus-sim", "--features", "opencv", "--bench", "stereo"]))
     } else {
         eprintln!("\n== stereo bench skipped: no OpenCV (apt-get install libopencv-dev clang libclang-dev)");
         Ok(())
@@ -290,7 +282,7 @@ fn replay(dir: &str, extra: &[String]) -> Result<()> {
         step(
             "replay",
             cargo()
-                .args(["run", "--release", "--quiet", "-p", "talus-companion", "--", "replay", dir, "--out"])
+                .args(["run", "--release", "--quiet", "-p", "talus", "--", "replay", dir, "--out"])
                 .arg(r)
                 .args(extra),
         )?;

@@ -1,0 +1,277 @@
+//! RGB-D dataset folders (docs/dataset.md): Open3D `camera.json`, 16-bit PNG depth frames,
+//! optional instance masks and RGB. Reading checks everything a user can get wrong and names the file.
+
+use anyhow::{Context, Result};
+use std::fs;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use talus_core::Intrinsics;
+
+pub use crate::camera::CameraJson;
+pub use crate::error::InputError;
+
+fn bad(path: &Path, what: impl std::fmt::Display) -> anyhow::Error {
+    InputError(format!("{}: {what}", path.display())).into()
+}
+
+/// Largest image side we accept from a file (keeps a hostile PNG header from allocating gigabytes).
+pub const MAX_SIDE_PX: u32 = 16_384;
+
+/// One frame as read from disk.
+pub struct Frame {
+    pub index: u32,
+    pub depth: Vec<u16>,
+    pub mask: Option<Vec<u16>>,
+    pub rgb: Option<Vec<u8>>,
+}
+
+/// A dataset folder, read and checked.
+pub struct Dataset {
+    pub root: PathBuf,
+    pub camera: CameraJson,
+    pub intrinsics: Intrinsics,
+    pub frames: Vec<Frame>,
+    /// `telemetry.tlog`, when the dataset has one.
+    pub telemetry: Option<crate::tlog::Telemetry>,
+}
+
+/// A decoded PNG: size, bit depth, channels, samples (8-bit widened to u16).
+struct Png {
+    width: u32,
+    height: u32,
+    bits: u8,
+    channels: usize,
+    data: Vec<u16>,
+}
+
+/// Width and height from a PNG's IHDR, read before any decoding, so a hostile header is refused with
+/// what it claims rather than an allocation failure or a decoder error.
+fn claimed_size(path: &Path) -> Result<Option<(u32, u32)>> {
+    use std::io::Read;
+    let mut head = [0u8; 24];
+    let mut f = fs::File::open(path).map_err(|e| bad(path, format!("cannot open: {e}")))?;
+    if f.read_exact(&mut head).is_err() || &head[..8] != b"\x89PNG\r\n\x1a\n" || &head[12..16] != b"IHDR" {
+        return Ok(None);
+    }
+    let be = |i: usize| u32::from_be_bytes([head[i], head[i + 1], head[i + 2], head[i + 3]]);
+    Ok(Some((be(16), be(20))))
+}
+
+fn read_png(path: &Path) -> Result<Png> {
+    if let Some((w, h)) = claimed_size(path)?
+        && (w == 0 || h == 0 || w > MAX_SIDE_PX || h > MAX_SIDE_PX)
+    {
+        return Err(bad(path, format!("PNG claims {w}x{h} pixels; at most {MAX_SIDE_PX} per side is accepted")));
+    }
+    let file = fs::File::open(path).map_err(|e| bad(path, format!("cannot open: {e}")))?;
+    let mut decoder = png::Decoder::new(std::io::BufReader::new(file));
+    // Bounds the decoder's allocation before it reads pixel data.
+    decoder.set_limits(png::Limits { bytes: 64 * 1024 * 1024 });
+    let mut reader = match decoder.read_info() {
+        Ok(r) => r,
+        Err(png::DecodingError::LimitsExceeded) => return Err(bad(path, "PNG is larger than 64 MiB decoded")),
+        Err(e) => return Err(bad(path, format!("not a readable PNG: {e}"))),
+    };
+    let info = reader.info();
+    let (width, height) = (info.width, info.height);
+    if width == 0 || height == 0 || width > MAX_SIDE_PX || height > MAX_SIDE_PX {
+        return Err(bad(
+            path,
+            format!("PNG claims {width}x{height} pixels; at most {MAX_SIDE_PX} per side is accepted"),
+        ));
+    }
+    let bits = match info.bit_depth {
+        png::BitDepth::Eight => 8,
+        png::BitDepth::Sixteen => 16,
+        other => return Err(bad(path, format!("unsupported PNG bit depth {other:?}"))),
+    };
+    let channels = info.color_type.samples();
+    if info.color_type == png::ColorType::Indexed {
+        return Err(bad(path, "palette PNGs are not accepted; write grayscale"));
+    }
+    let mut buf = vec![0u8; reader.output_buffer_size().ok_or_else(|| bad(path, "PNG too large"))?];
+    let frame = reader.next_frame(&mut buf).map_err(|e| bad(path, format!("corrupt PNG data: {e}")))?;
+    buf.truncate(frame.buffer_size());
+    let data = if bits == 16 {
+        buf.chunks_exact(2).map(|c| u16::from_be_bytes([c[0], c[1]])).collect()
+    } else {
+        buf.iter().map(|&b| u16::from(b)).collect()
+    };
+    Ok(Png { width, height, bits, channels, data })
+}
+
+fn frame_paths(dir: &Path) -> Result<Vec<(u32, PathBuf)>> {
+    let entries = fs::read_dir(dir).map_err(|e| bad(dir, format!("cannot list frames: {e}")))?;
+    let mut out = Vec::new();
+    for e in entries {
+        let e = e.with_context(|| format!("listing {}", dir.display()))?;
+        let name = e.file_name().to_string_lossy().into_owned();
+        if let Some(stem) = name.strip_suffix(".depth.png")
+            && let Ok(n) = stem.parse::<u32>()
+        {
+            out.push((n, e.path()));
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+impl Dataset {
+    /// Reads and checks a dataset folder.
+    pub fn open(root: &Path) -> Result<Self> {
+        if !root.is_dir() {
+            return Err(bad(root, "not a dataset folder (expected camera.json and frames/)"));
+        }
+        let cam_path = root.join("camera.json");
+        let text = fs::read_to_string(&cam_path).map_err(|_| {
+            bad(&cam_path, "missing: a dataset needs camera.json (Open3D intrinsics: width, height, intrinsic_matrix)")
+        })?;
+        let camera: CameraJson = serde_json::from_str(&text).map_err(|e| bad(&cam_path, format!("invalid: {e}")))?;
+        if !(camera.depth_scale.is_finite() && camera.depth_scale > 0.0) {
+            return Err(bad(
+                &cam_path,
+                format!("depth_scale must be a positive number of units per metre, found {}", camera.depth_scale),
+            ));
+        }
+        let intrinsics = camera.intrinsics().map_err(|e| {
+            let m = camera.intrinsic_matrix;
+            bad(
+                &cam_path,
+                format!(
+                    "impossible intrinsics ({e:?}): {}x{}, fx {} fy {} cx {} cy {}",
+                    camera.width, camera.height, m[0], m[4], m[6], m[7]
+                ),
+            )
+        })?;
+        let frames_dir = root.join("frames");
+        let paths = frame_paths(&frames_dir)?;
+        if paths.is_empty() {
+            return Err(bad(&frames_dir, "no frames (expected NNNNNN.depth.png)"));
+        }
+        let mut frames = Vec::new();
+        for (index, depth_path) in paths {
+            let png = read_png(&depth_path)?;
+            if png.bits != 16 || png.channels != 1 {
+                return Err(bad(
+                    &depth_path,
+                    format!(
+                        "depth must be a 16-bit single-channel PNG, found {}-bit with {} channel(s)",
+                        png.bits, png.channels
+                    ),
+                ));
+            }
+            if (png.width, png.height) != (camera.width, camera.height) {
+                return Err(bad(
+                    &depth_path,
+                    format!(
+                        "{}x{} pixels but camera.json says {}x{}",
+                        png.width, png.height, camera.width, camera.height
+                    ),
+                ));
+            }
+            if png.data.iter().all(|&d| d == 0) {
+                return Err(bad(&depth_path, "no pixel has depth (all zero)"));
+            }
+            let stem = format!("{index:06}");
+            let mask_path = frames_dir.join(format!("{stem}.mask.png"));
+            let mask = if mask_path.exists() {
+                let m = read_png(&mask_path)?;
+                if m.channels != 1 {
+                    return Err(bad(
+                        &mask_path,
+                        format!("mask must be single-channel (8- or 16-bit ids), found {} channels", m.channels),
+                    ));
+                }
+                if (m.width, m.height) != (camera.width, camera.height) {
+                    return Err(bad(
+                        &mask_path,
+                        format!(
+                            "{}x{} pixels but the depth frame is {}x{}",
+                            m.width, m.height, camera.width, camera.height
+                        ),
+                    ));
+                }
+                Some(m.data)
+            } else {
+                None
+            };
+            let rgb_path = frames_dir.join(format!("{stem}.rgb.png"));
+            let rgb = if rgb_path.exists() {
+                let c = read_png(&rgb_path)?;
+                if (c.width, c.height) != (camera.width, camera.height) || c.channels < 3 || c.bits != 8 {
+                    return Err(bad(&rgb_path, "RGB must be 8-bit RGB of the depth frame's size"));
+                }
+                Some(c.data.chunks_exact(c.channels).flat_map(|p| [p[0] as u8, p[1] as u8, p[2] as u8]).collect())
+            } else {
+                None
+            };
+            frames.push(Frame { index, depth: png.data, mask, rgb });
+        }
+        let tlog = root.join("telemetry.tlog");
+        let telemetry = if tlog.exists() { Some(crate::tlog::read(&tlog)?) } else { None };
+        Ok(Self { root: root.to_path_buf(), camera, intrinsics, frames, telemetry })
+    }
+}
+
+/// Reads one 16-bit single-channel depth PNG (any content, all-zero included): width, height, samples.
+pub fn read_depth_png(path: &Path) -> Result<(u32, u32, Vec<u16>)> {
+    let png = read_png(path)?;
+    if png.bits != 16 || png.channels != 1 {
+        return Err(bad(path, "depth must be a 16-bit single-channel PNG"));
+    }
+    Ok((png.width, png.height, png.data))
+}
+
+/// Writes a grayscale PNG of `bits` 8 or 16.
+pub fn write_gray_png(path: &Path, width: u32, height: u32, data: &[u16], bits16: bool) -> Result<()> {
+    let f = fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut enc = png::Encoder::new(BufWriter::new(f), width, height);
+    enc.set_color(png::ColorType::Grayscale);
+    enc.set_depth(if bits16 { png::BitDepth::Sixteen } else { png::BitDepth::Eight });
+    let mut w = enc.write_header()?;
+    let bytes: Vec<u8> = if bits16 {
+        data.iter().flat_map(|v| v.to_be_bytes()).collect()
+    } else {
+        data.iter().map(|&v| v.min(255) as u8).collect()
+    };
+    w.write_image_data(&bytes)?;
+    Ok(())
+}
+
+/// Writes an 8-bit RGB PNG.
+pub fn write_rgb_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<()> {
+    let f = fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut enc = png::Encoder::new(BufWriter::new(f), width, height);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    let mut w = enc.write_header()?;
+    w.write_image_data(rgb)?;
+    Ok(())
+}
+
+/// Writes camera.json.
+pub fn write_camera(root: &Path, c: &CameraJson) -> Result<()> {
+    fs::write(root.join("camera.json"), serde_json::to_string_pretty(c)? + "\n")
+        .with_context(|| format!("writing {}/camera.json", root.display()))
+}
+
+impl Dataset {
+    /// Writes the dataset in the folder layout `open` reads (camera.json, depth, RGB and masks).
+    pub fn write(&self, root: &Path) -> Result<()> {
+        let frames_dir = root.join("frames");
+        fs::create_dir_all(&frames_dir).with_context(|| format!("creating {}", frames_dir.display()))?;
+        write_camera(root, &self.camera)?;
+        let (w, h) = (self.camera.width, self.camera.height);
+        for f in &self.frames {
+            let stem = format!("{:06}", f.index);
+            write_gray_png(&frames_dir.join(format!("{stem}.depth.png")), w, h, &f.depth, true)?;
+            if let Some(rgb) = &f.rgb {
+                write_rgb_png(&frames_dir.join(format!("{stem}.rgb.png")), w, h, rgb)?;
+            }
+            if let Some(m) = &f.mask {
+                write_gray_png(&frames_dir.join(format!("{stem}.mask.png")), w, h, m, m.iter().any(|&v| v > 255))?;
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,98 @@
+//! The depth-source seam: whatever delivers depth frames to the flight side (a stereo camera, the
+//! simulator, a recorded dataset) implements [`DepthSource`]; the flight code sees nothing else of it.
+//! Time comes from a [`Clock`] the caller owns, so a source stamps its frames on the companion's clock.
+
+use crate::camera::CameraJson;
+use crate::dataset::Dataset;
+
+/// Microseconds on the caller's clock.
+pub trait Clock: Send + Sync {
+    /// Now, microseconds.
+    fn now_us(&self) -> u64;
+    /// Returns once the clock reads `t_us` (at once for a simulated clock).
+    fn sleep_until(&self, t_us: u64);
+}
+
+/// Where the vehicle is as the flight controller says: local NED position (m) and attitude (roll,
+/// pitch, yaw; rad).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct VehiclePose {
+    pub ned_m: [f64; 3],
+    pub attitude_rad: [f64; 3],
+}
+
+/// A request for one frame: the tick it is asked at and, when known, the vehicle's pose then (a
+/// simulated camera renders from it; a real one ignores it).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameRequest {
+    pub at_us: u64,
+    pub pose: Option<VehiclePose>,
+}
+
+/// One frame: when it was captured (the caller's clock), depth in metres (0 = no data) and the left
+/// image as RGB when the source has one.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CapturedFrame {
+    pub captured_us: u64,
+    pub depth_m: Vec<f32>,
+    pub rgb: Option<Vec<u8>>,
+}
+
+/// Why a source delivers no more frames.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SourceError(pub String);
+
+impl std::fmt::Display for SourceError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for SourceError {}
+
+/// A depth camera, real or not.
+pub trait DepthSource: Send {
+    /// The camera's intrinsics and noise (what a recording's `camera.json` holds).
+    fn camera(&self) -> CameraJson;
+    /// Frames per second to ask for.
+    fn rate_hz(&self) -> f64;
+    /// What to call it in logs and recordings.
+    fn label(&self) -> String;
+    /// One frame for `req`: `Ok(None)` when there is none this time (no pose yet, a dropped frame),
+    /// `Err` when the source is gone for good.
+    fn capture(&mut self, req: &FrameRequest, clock: &dyn Clock) -> Result<Option<CapturedFrame>, SourceError>;
+}
+
+/// A dataset folder's frames, one per request, in order (then none): a recorded hover as a camera.
+pub struct DatasetSource {
+    camera: CameraJson,
+    label: String,
+    frames: std::vec::IntoIter<crate::dataset::Frame>,
+    rate_hz: f64,
+}
+
+impl DatasetSource {
+    pub fn new(ds: Dataset, rate_hz: f64) -> Self {
+        Self { camera: ds.camera, label: ds.root.display().to_string(), frames: ds.frames.into_iter(), rate_hz }
+    }
+}
+
+impl DepthSource for DatasetSource {
+    fn camera(&self) -> CameraJson {
+        self.camera.clone()
+    }
+    fn rate_hz(&self) -> f64 {
+        self.rate_hz
+    }
+    fn label(&self) -> String {
+        format!("dataset:{}", self.label)
+    }
+    fn capture(&mut self, _req: &FrameRequest, clock: &dyn Clock) -> Result<Option<CapturedFrame>, SourceError> {
+        let scale = self.camera.depth_scale;
+        Ok(self.frames.next().map(|f| CapturedFrame {
+            captured_us: clock.now_us(),
+            depth_m: f.depth.iter().map(|&d| (f64::from(d) / scale) as f32).collect(),
+            rgb: f.rgb,
+        }))
+    }
+}

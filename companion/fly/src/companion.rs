@@ -1,0 +1,586 @@
+//! The companion as one sans-IO object: MAVLink bytes and depth frames in (each with the time it
+//! arrived), MAVLink bytes out when polled. Identity and heartbeat, message-rate requests with their
+//! ACKs, the parameter and command protocols, perception, guidance, measurement and the telemetry a
+//! ground station shows. Real links, the SITL and a replay all drive this same object, so a recorded
+//! flight replays to the same bytes.
+
+use super::codec::{self, DecodeStats, Decoder, Encoder, Frame, Signing};
+use super::guidance::{Guidance, Inputs, Output, Report, Setpoint};
+use super::params::Params;
+use super::perception::{self, Perception};
+use super::vehicle::{Autopilot, Vehicle, VehicleEvent};
+use mavlink::dialects::common::{
+    COMMAND_LONG_DATA, HEARTBEAT_DATA, MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavResult, MavSeverity,
+    MavState, MavType, NAMED_VALUE_FLOAT_DATA, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
+};
+use talus_core::{Intrinsics, MeasureConfig, Repose};
+use talus_measure::pipeline::{self, Depth, FrameRef};
+
+/// MAV_COMP_ID_ONBOARD_COMPUTER.
+pub const COMPONENT_ID: u8 = 191;
+/// Velocity + yaw rate (position, acceleration and yaw ignored).
+pub const TYPE_MASK_VEL_YAWRATE: u16 = 0x05C7;
+/// Messages we need from the FC and the interval we ask for, microseconds.
+pub const RATES: [(u32, i32); 3] = [(30, 50_000), (32, 100_000), (132, 100_000)];
+
+/// Fixed settings of one companion.
+#[derive(Debug, Clone)]
+pub struct CompanionConfig {
+    pub camera: Intrinsics,
+    pub measure: MeasureConfig,
+    /// Material name for reports and the infill (None: angle from the parameter or mimicked).
+    pub material: Option<String>,
+    /// System id until the FC's heartbeat tells us its own.
+    pub default_system_id: u8,
+    pub signing: Option<Signing>,
+}
+
+/// Something worth logging or asserting on.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Event {
+    Log(String),
+    /// A setpoint went out, with the gate's view at that moment.
+    Setpoint {
+        at_us: u64,
+        sp: Setpoint,
+        steering_mode: bool,
+        armed: bool,
+        link_alive: bool,
+        enabled: bool,
+    },
+    Report(Report),
+}
+
+struct RateRequest {
+    msg_id: u32,
+    interval_us: i32,
+    sent_us: Option<u64>,
+    tries: u32,
+}
+
+/// The companion.
+pub struct Companion {
+    pub cfg: CompanionConfig,
+    pub params: Params,
+    pub vehicle: Vehicle,
+    pub guidance: Guidance,
+    decoder: Decoder,
+    encoder: Encoder,
+    rate_queue: Vec<RateRequest>,
+    last_hb_us: Option<u64>,
+    last_sp_us: Option<u64>,
+    last_frame_us: Option<u64>,
+    perception: Option<Perception>,
+    collected: Vec<(Vec<f32>, Vec<u16>)>,
+    events: Vec<Event>,
+    text_id: u16,
+    start_us: Option<u64>,
+    params_changed: bool,
+    sig_seen: (u64, u64),
+    sig_logged_us: Option<u64>,
+    /// When set, every accepted inbound frame is kept (time, bytes) for a recording.
+    pub keep_inbound: bool,
+    /// Bench dry run: setpoints are computed, gated and logged, never sent.
+    pub dry_run: bool,
+    inbound: Vec<(u64, Vec<u8>)>,
+    refused_logged_us: Option<u64>,
+    rates_asked_us: Option<u64>,
+    link_up: bool,
+    link_was_lost: bool,
+    link_back_us: Option<u64>,
+    dry_logged_us: Option<u64>,
+}
+
+impl Companion {
+    pub fn new(cfg: CompanionConfig, params: Params) -> Self {
+        let signing = cfg.signing.clone();
+        Self {
+            decoder: Decoder::new(signing.clone()),
+            encoder: Encoder::new(cfg.default_system_id, COMPONENT_ID, signing),
+            guidance: Guidance::new(params.guidance()),
+            cfg,
+            params,
+            vehicle: Vehicle::default(),
+            rate_queue: Vec::new(),
+            last_hb_us: None,
+            last_sp_us: None,
+            last_frame_us: None,
+            perception: None,
+            collected: Vec::new(),
+            events: Vec::new(),
+            text_id: 0,
+            start_us: None,
+            params_changed: false,
+            sig_seen: (0, 0),
+            sig_logged_us: None,
+            keep_inbound: false,
+            dry_run: false,
+            inbound: Vec::new(),
+            refused_logged_us: None,
+            rates_asked_us: None,
+            link_up: false,
+            link_was_lost: false,
+            link_back_us: None,
+            dry_logged_us: None,
+        }
+    }
+
+    /// Events since the last call.
+    pub fn take_events(&mut self) -> Vec<Event> {
+        std::mem::take(&mut self.events)
+    }
+
+    /// Inbound frames kept since the last call (see `keep_inbound`).
+    pub fn take_inbound(&mut self) -> Vec<(u64, Vec<u8>)> {
+        std::mem::take(&mut self.inbound)
+    }
+
+    /// True once after a parameter changed through MAVLink (the runner persists them).
+    pub fn take_params_changed(&mut self) -> bool {
+        std::mem::take(&mut self.params_changed)
+    }
+
+    pub fn decode_stats(&self) -> DecodeStats {
+        self.decoder.stats
+    }
+
+    fn log(&mut self, now_us: u64, s: impl Into<String>) {
+        let t = now_us.saturating_sub(self.start_us.unwrap_or(now_us)) as f64 * 1e-6;
+        self.events.push(Event::Log(format!("[{t:8.2} s] {}", s.into())));
+    }
+
+    fn send(&mut self, now_us: u64, msg: &MavMessage, out: &mut Vec<Vec<u8>>) {
+        out.push(self.encoder.encode(msg, now_us));
+    }
+
+    fn text(&mut self, now_us: u64, severity: MavSeverity, s: &str, out: &mut Vec<Vec<u8>>) {
+        self.log(now_us, format!("STATUSTEXT {s}"));
+        self.text_id = self.text_id.wrapping_add(1).max(1);
+        for m in codec::statustext(severity, s, self.text_id) {
+            self.send(now_us, &m, out);
+        }
+    }
+
+    fn boot_ms(&self, now_us: u64) -> u32 {
+        (now_us.saturating_sub(self.start_us.unwrap_or(now_us)) / 1000) as u32
+    }
+
+    /// Bytes from the link.
+    pub fn on_bytes(&mut self, now_us: u64, bytes: &[u8]) -> Vec<Vec<u8>> {
+        self.start_us.get_or_insert(now_us);
+        let mut out = Vec::new();
+        let frames = self.decoder.push(bytes);
+        for f in frames {
+            self.on_frame_msg(now_us, &f, &mut out);
+            if self.keep_inbound {
+                self.inbound.push((now_us, f.raw));
+            }
+        }
+        self.watch_signing(now_us);
+        out
+    }
+
+    fn watch_signing(&mut self, now_us: u64) {
+        if self.cfg.signing.is_none() {
+            return;
+        }
+        let s = self.decoder.stats;
+        let (bad, frames) = (s.bad_signature + s.unsigned_dropped, s.frames);
+        if bad > self.sig_seen.0 && frames == self.sig_seen.1 {
+            let due = self.sig_logged_us.is_none_or(|t| now_us.saturating_sub(t) > 5_000_000);
+            if due {
+                self.sig_logged_us = Some(now_us);
+                self.log(
+                    now_us,
+                    format!(
+                        "signing: {} frame(s) dropped (bad signature {}, unsigned {}) and none accepted since: key mismatch?",
+                        bad - self.sig_seen.0,
+                        s.bad_signature,
+                        s.unsigned_dropped
+                    ),
+                );
+            }
+        }
+        self.sig_seen = (bad, frames);
+    }
+
+    fn on_frame_msg(&mut self, now_us: u64, f: &Frame, out: &mut Vec<Vec<u8>>) {
+        for ev in self.vehicle.update(now_us, f) {
+            match ev {
+                VehicleEvent::Found { system_id, autopilot } => {
+                    self.encoder.system_id = system_id;
+                    self.log(
+                        now_us,
+                        format!("FC found: system {system_id}, {}, mode {}", autopilot.name(), self.vehicle.mode()),
+                    );
+                    self.queue_rates();
+                }
+                VehicleEvent::Rebooted => {
+                    self.log(now_us, "FC rebooted: requesting message rates again");
+                    self.queue_rates();
+                }
+                VehicleEvent::ModeChanged { .. } => {
+                    let m = self.vehicle.mode();
+                    self.log(now_us, format!("FC mode {m}"));
+                }
+                VehicleEvent::Armed(a) => self.log(now_us, if a { "FC armed" } else { "FC disarmed" }),
+            }
+        }
+        let sys = self.encoder.system_id;
+        match &f.msg {
+            MavMessage::COMMAND_ACK(a) if Some(f.system_id) == self.vehicle.system_id => {
+                if a.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL
+                    && let Some(r) = self.rate_queue.first()
+                    && r.sent_us.is_some()
+                {
+                    let id = r.msg_id;
+                    if a.result == MavResult::MAV_RESULT_ACCEPTED {
+                        self.log(now_us, format!("FC accepted message {id} at {} Hz", 1e6 / f64::from(r.interval_us)));
+                    } else {
+                        self.log(now_us, format!("FC refused message {id} rate: {:?}", a.result));
+                    }
+                    self.rate_queue.remove(0);
+                }
+            }
+            MavMessage::COMMAND_LONG(c) if c.target_system == sys && c.target_component == COMPONENT_ID => {
+                self.on_command(now_us, f, c, out);
+            }
+            m => {
+                let r = self.params.handle(m, sys, COMPONENT_ID);
+                for msg in &r.send {
+                    self.send(now_us, msg, out);
+                }
+                if let Some(name) = r.changed {
+                    self.log(now_us, format!("parameter {name} = {}", self.params.get(name)));
+                    self.guidance.cfg = self.params.guidance();
+                    self.params_changed = true;
+                }
+            }
+        }
+    }
+
+    fn on_command(&mut self, now_us: u64, f: &Frame, c: &COMMAND_LONG_DATA, out: &mut Vec<Vec<u8>>) {
+        let result = match c.command {
+            MavCmd::MAV_CMD_USER_1 => {
+                let _ = self.params.set("TAL_SURVEY_EN", 1.0);
+                self.log(now_us, "command: start survey");
+                MavResult::MAV_RESULT_ACCEPTED
+            }
+            MavCmd::MAV_CMD_USER_2 => {
+                let _ = self.params.set("TAL_SURVEY_EN", 0.0);
+                self.log(now_us, "command: stop survey");
+                MavResult::MAV_RESULT_ACCEPTED
+            }
+            other => {
+                self.log(now_us, format!("command {other:?} not supported"));
+                MavResult::MAV_RESULT_UNSUPPORTED
+            }
+        };
+        let ack = codec::command_ack(c.command, result, f.system_id, f.component_id);
+        self.send(now_us, &ack, out);
+        if result == MavResult::MAV_RESULT_ACCEPTED
+            && let Some(m) = self.params.value_of("TAL_SURVEY_EN")
+        {
+            self.send(now_us, &m, out);
+        }
+    }
+
+    fn queue_rates(&mut self) {
+        self.rate_queue = RATES
+            .iter()
+            .map(|&(msg_id, interval_us)| RateRequest { msg_id, interval_us, sent_us: None, tries: 0 })
+            .collect();
+    }
+
+    fn inputs(&self, now_us: u64) -> Inputs {
+        let link_us = (self.guidance.cfg.link_max_age_s * 1e6) as u64;
+        let att = self.vehicle.attitude.filter(|a| a.fresh(now_us, 1_000_000));
+        let range_height_m = self.vehicle.range_m.filter(|r| r.fresh(now_us, 500_000)).map(|r| {
+            let [roll, pitch, _] = att.map_or([0.0; 3], |a| a.value);
+            f64::from(r.value) * f64::from(roll).cos() * f64::from(pitch).cos()
+        });
+        // After a link outage the mode and arming we last heard may be stale (an FC failsafe during
+        // the outage): only a heartbeat from after the link came back counts.
+        let confirmed = self.vehicle.heartbeat.is_some_and(|h| self.link_back_us.is_none_or(|b| h.at_us >= b));
+        Inputs {
+            now_us,
+            autopilot: self.vehicle.autopilot,
+            armed: self.vehicle.armed && confirmed,
+            steering_mode: self.vehicle.in_steering_mode() && confirmed,
+            link_alive: self.vehicle.alive(now_us, link_us),
+            survey_enabled: self.params.survey_enabled(),
+            position: self.vehicle.position.filter(|p| p.fresh(now_us, 500_000)).map(|p| p.value),
+            yaw_rad: att.map_or(0.0, |a| f64::from(a.value[2])),
+            range_height_m,
+            state_confirmed: confirmed,
+        }
+    }
+
+    fn apply(&mut self, now_us: u64, o: Output, out: &mut Vec<Vec<u8>>) {
+        for t in &o.texts {
+            self.text(now_us, MavSeverity::MAV_SEVERITY_INFO, t, out);
+        }
+        if o.disable_survey {
+            let _ = self.params.set("TAL_SURVEY_EN", 0.0);
+            if let Some(m) = self.params.value_of("TAL_SURVEY_EN") {
+                self.send(now_us, &m, out);
+            }
+        }
+        if o.discard {
+            self.collected.clear();
+        }
+    }
+
+    /// A depth frame (metres, 0 = no data) captured at `now_us`.
+    /// A depth frame captured at `captured_us`, handed over at `now_us`: it is placed with the pose
+    /// the vehicle had when it was captured, and its age counts toward perception freshness.
+    pub fn on_depth(&mut self, now_us: u64, captured_us: u64, depth_m: &[f32]) -> Vec<Vec<u8>> {
+        self.start_us.get_or_insert(now_us);
+        let mut out = Vec::new();
+        // Without attitude a heap cannot be placed relative to the vehicle.
+        let Some((att, pos)) = self.vehicle.pose_at(captured_us.min(now_us)) else { return out };
+        let seg = perception::flight_segment_config();
+        let at = captured_us.min(now_us);
+        let (p, mask) =
+            match perception::perceive(self.cfg.camera, depth_m, &self.cfg.measure.noise, &seg, at, att, pos) {
+                Ok(x) => x,
+                Err(e) => {
+                    // Once per 5 s: on the ground every frame is too close to have depth.
+                    if self.refused_logged_us.is_none_or(|t| now_us.saturating_sub(t) > 5_000_000) {
+                        self.refused_logged_us = Some(now_us);
+                        self.log(now_us, format!("frame refused: {e:#}"));
+                    }
+                    return out;
+                }
+            };
+        self.last_frame_us = Some(at);
+        let i = self.inputs(now_us);
+        let o = self.guidance.on_perception(&i, &p);
+        let collect = o.collect;
+        self.apply(now_us, o, &mut out);
+        if let (Some(id), Some(mask)) = (collect, mask) {
+            // The target becomes id 1; other heaps keep their own ids (shifted past 1) so their pixels
+            // stay out of the target's ground fit.
+            let m: Vec<u16> = mask
+                .iter()
+                .map(|&v| {
+                    if v == id {
+                        1
+                    } else if v == 0 {
+                        0
+                    } else {
+                        v.saturating_add(1)
+                    }
+                })
+                .collect();
+            self.collected.push((depth_m.to_vec(), m));
+        }
+        self.perception = Some(p);
+        if self.guidance.ready_to_measure() {
+            self.measure(now_us, &mut out);
+        }
+        out
+    }
+
+    fn measure(&mut self, now_us: u64, out: &mut Vec<Vec<u8>>) {
+        let mut cfg = self.cfg.measure;
+        let repose = self.params.get("TAL_REPOSE_DEG");
+        let material = self.cfg.material.clone().unwrap_or_default();
+        if let Some(m) = self.cfg.material.as_deref().and_then(talus_core::Material::from_name) {
+            cfg.repose = Repose::Material(m);
+        } else if repose > 0.0 {
+            cfg.repose = Repose::Deg(repose);
+        }
+        let frames: Vec<FrameRef<'_>> =
+            self.collected.iter().map(|(d, m)| FrameRef { depth: Depth::F32(d), mask: m }).collect();
+        let n = frames.len();
+        let result = pipeline::measure_frames(self.cfg.camera, &frames, &cfg)
+            .ok()
+            .and_then(|ms| ms.into_iter().find(|m| m.id == 1));
+        self.collected.clear();
+        match result {
+            Some(m) if m.volume_m3.is_finite() => {
+                let (o, mut report) =
+                    self.guidance.on_measured(now_us, m.kind.name(), m.volume_m3, m.sigma_m3, &material);
+                if let Some(r) = report.as_mut() {
+                    r.footprint_m2 = m.footprint_m2;
+                    r.max_height_m = f64::from(m.max_height_m);
+                }
+                self.log(now_us, format!("measured {n} frames: {:.4} m3 +- {:.4}", m.volume_m3, m.sigma_m3));
+                self.apply(now_us, o, out);
+                if let Some(r) = report {
+                    let t = self.boot_ms(now_us);
+                    let mut values = vec![
+                        ("HEAP_ID", r.heap as f32),
+                        ("HEAP_VOL", r.volume_m3 as f32),
+                        ("HEAP_SIG", r.sigma_m3 as f32),
+                    ];
+                    if let (Some(rate), Some(s)) = (r.rate_m3_per_h, r.rate_sigma_m3_per_h) {
+                        values.extend([("HEAP_RATE", rate as f32), ("HEAP_RSIG", s as f32)]);
+                    }
+                    for (name, value) in values {
+                        let msg = MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+                            time_boot_ms: t,
+                            value,
+                            name: name.into(),
+                        });
+                        self.send(now_us, &msg, out);
+                    }
+                    self.events.push(Event::Report(r));
+                }
+            }
+            _ => {
+                let o = self.guidance.on_measure_failed("no ground around the heap");
+                self.apply(now_us, o, out);
+            }
+        }
+    }
+
+    /// Periodic work at `now_us`: heartbeat, rate requests, guidance and setpoints.
+    pub fn poll(&mut self, now_us: u64) -> Vec<Vec<u8>> {
+        self.start_us.get_or_insert(now_us);
+        let mut out = Vec::new();
+        if self.last_hb_us.is_none_or(|t| now_us.saturating_sub(t) >= 1_000_000) {
+            self.last_hb_us = Some(now_us);
+            let sees = self.last_frame_us.is_some_and(|t| now_us.saturating_sub(t) < 2_000_000);
+            let status = if !sees {
+                MavState::MAV_STATE_CRITICAL
+            } else if self.params.survey_enabled() {
+                MavState::MAV_STATE_ACTIVE
+            } else {
+                MavState::MAV_STATE_STANDBY
+            };
+            // Never the default heartbeat: its base_mode says ARMED.
+            let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode: 0,
+                mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+                base_mode: MavModeFlag::empty(),
+                system_status: status,
+                mavlink_version: 3,
+            });
+            self.send(now_us, &hb, &mut out);
+        }
+        // An FC that rebooted (or dropped our requests) keeps its heartbeat but stops streaming:
+        // ask again.
+        let streaming = self.vehicle.attitude.is_some_and(|a| a.fresh(now_us, 2_000_000));
+        let hb = self.vehicle.heartbeat.is_some_and(|h| h.fresh(now_us, 1_500_000));
+        if hb
+            && !streaming
+            && self.rate_queue.is_empty()
+            && self.rates_asked_us.is_none_or(|t| now_us.saturating_sub(t) > 3_000_000)
+        {
+            self.log(now_us, "FC is not streaming attitude (rebooted?): requesting message rates again");
+            self.queue_rates();
+        }
+        if !self.rate_queue.is_empty() && self.rate_queue[0].tries == 0 {
+            self.rates_asked_us = Some(now_us);
+        }
+        self.poll_rates(now_us, &mut out);
+        let alive = self.vehicle.alive(now_us, (self.guidance.cfg.link_max_age_s * 1e6) as u64);
+        if alive && !self.link_up {
+            self.link_back_us = self.vehicle.last_rx_us;
+            if self.link_was_lost {
+                self.log(now_us, "link to the FC back: waiting for its heartbeat before steering");
+            }
+        }
+        if !alive && self.link_up {
+            self.link_was_lost = true;
+            self.log(now_us, "link to the FC lost: setpoints stopped");
+        }
+        self.link_up = alive;
+        let period_us = (1e6 / f64::from(self.params.get("TAL_SP_HZ"))) as u64;
+        if self.last_sp_us.is_none_or(|t| now_us.saturating_sub(t) >= period_us) {
+            self.last_sp_us = Some(now_us);
+            let i = self.inputs(now_us);
+            let o = self.guidance.tick(&i);
+            let sp = o.setpoint;
+            self.apply(now_us, o, &mut out);
+            if let Some(sp) = sp {
+                self.send_setpoint(now_us, &i, sp, &mut out);
+            }
+        }
+        out
+    }
+
+    fn poll_rates(&mut self, now_us: u64, out: &mut Vec<Vec<u8>>) {
+        let Some(sys) = self.vehicle.system_id else { return };
+        let comp = self.vehicle.component_id;
+        let Some(r) = self.rate_queue.first_mut() else { return };
+        if r.sent_us.is_some_and(|t| now_us.saturating_sub(t) < 1_000_000) {
+            return;
+        }
+        if r.tries >= 3 {
+            let id = r.msg_id;
+            self.rate_queue.remove(0);
+            self.log(now_us, format!("FC did not acknowledge the rate of message {id} after 3 tries"));
+            return;
+        }
+        r.tries += 1;
+        r.sent_us = Some(now_us);
+        let msg = codec::command_long(
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            [r.msg_id as f32, r.interval_us as f32],
+            sys,
+            comp,
+            (r.tries - 1) as u8,
+        );
+        self.send(now_us, &msg, out);
+    }
+
+    fn send_setpoint(&mut self, now_us: u64, i: &Inputs, sp: Setpoint, out: &mut Vec<Vec<u8>>) {
+        let Some(sys) = self.vehicle.system_id else { return };
+        let [f, r, d] = sp.vel_frd_ms;
+        // ArduPilot takes heading-frame velocities in BODY_NED (8; the dialect marks it superseded by
+        // BODY_FRD, which ArduPilot does not accept here); PX4 gets them in LOCAL_NED (its BODY_NED
+        // handling differs between releases), rotated by the current yaw.
+        #[allow(deprecated)]
+        let (frame, vx, vy) = match i.autopilot {
+            Some(Autopilot::Px4) => {
+                let n = talus_data::geometry::heading_to_ned([f, r], i.yaw_rad);
+                (MavFrame::MAV_FRAME_LOCAL_NED, n[0], n[1])
+            }
+            _ => (MavFrame::MAV_FRAME_BODY_NED, f, r),
+        };
+        let msg = MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+            time_boot_ms: self.boot_ms(now_us),
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            vx: vx as f32,
+            vy: vy as f32,
+            vz: d as f32,
+            afx: 0.0,
+            afy: 0.0,
+            afz: 0.0,
+            yaw: 0.0,
+            // Yaw rate 0, not ignored: ArduCopter would otherwise turn toward the direction of travel.
+            yaw_rate: 0.0,
+            type_mask: PositionTargetTypemask::from_bits_truncate(TYPE_MASK_VEL_YAWRATE),
+            target_system: sys,
+            target_component: self.vehicle.component_id,
+            coordinate_frame: frame,
+        });
+        if self.dry_run {
+            if self.dry_logged_us.is_none_or(|t| now_us.saturating_sub(t) >= 1_000_000) {
+                self.dry_logged_us = Some(now_us);
+                self.log(now_us, format!("dry run: would send {frame:?} v = ({vx:.2}, {vy:.2}, {d:.2}) m/s"));
+            }
+        } else {
+            self.send(now_us, &msg, out);
+        }
+        self.events.push(Event::Setpoint {
+            at_us: now_us,
+            sp,
+            steering_mode: i.steering_mode,
+            armed: i.armed,
+            link_alive: i.link_alive,
+            enabled: i.survey_enabled,
+        });
+    }
+
+    /// The latest perception (for the demo's printout).
+    pub fn perception(&self) -> Option<&Perception> {
+        self.perception.as_ref()
+    }
+}

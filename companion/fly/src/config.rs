@@ -1,0 +1,120 @@
+//! `talus fly` settings: the TOML config file (link, source, calib, resolution, material, signing_key,
+//! accept_unsigned, system_id, site and the persisted `[params]`), merged with what the command line
+//! says (the command line wins), checked once into [`Settings`].
+
+use crate::codec::Signing;
+use crate::link::LinkSpec;
+use crate::params::Params;
+use anyhow::{Context, Result};
+use std::path::{Path, PathBuf};
+use talus_data::InputError;
+
+/// What the command line gave (each `None` falls back to the config file, then a default).
+#[derive(Debug, Clone, Default)]
+pub struct Overrides {
+    pub config: Option<PathBuf>,
+    pub link: Option<String>,
+    pub source: Option<String>,
+    pub calib: Option<PathBuf>,
+    pub resolution: Option<String>,
+    pub material: Option<String>,
+    pub signing_key: Option<PathBuf>,
+    pub accept_unsigned: bool,
+    pub system_id: Option<u8>,
+    pub site: Option<PathBuf>,
+    pub monitor: bool,
+}
+
+/// Checked settings of one flight.
+#[derive(Debug, Clone)]
+pub struct Settings {
+    pub config_path: Option<PathBuf>,
+    pub link: LinkSpec,
+    /// `sim:<scenario or scene.json>`, `uvc:/dev/videoN` or `video:<file>`.
+    pub source: String,
+    pub calib: Option<PathBuf>,
+    /// Stereo capture resolution per eye (hd720 unless told).
+    pub resolution: String,
+    pub material: Option<String>,
+    pub signing: Option<Signing>,
+    pub system_id: u8,
+    pub site: Option<PathBuf>,
+    pub params: Params,
+}
+
+impl Settings {
+    /// Merges the command line with the config file it names; bad values are `InputError`s.
+    pub fn resolve(o: Overrides) -> Result<Settings> {
+        let (table, mut params) = match &o.config {
+            Some(p) => load_config(p)?,
+            None => (toml::Table::new(), Params::default()),
+        };
+        let text = |k: &str| table.get(k).and_then(|v| v.as_str()).map(str::to_string);
+        let link = o
+            .link
+            .or_else(|| text("link"))
+            .ok_or_else(|| InputError("--link is required (or link = ... in --config)".into()))?;
+        let link = LinkSpec::parse(&link).map_err(InputError)?;
+        if o.monitor {
+            params.set("TAL_MONITOR", 1.0).map_err(anyhow::Error::msg)?;
+        }
+        let source = o
+            .source
+            .or_else(|| text("source"))
+            .ok_or_else(|| InputError("--source is required (or source = ... in --config)".into()))?;
+        let material = o.material.or_else(|| text("material"));
+        if let Some(m) = &material
+            && talus_core::Material::from_name(m).is_none()
+        {
+            return Err(InputError(format!("--material {m}: unknown material")).into());
+        }
+        let accept_unsigned =
+            o.accept_unsigned || table.get("accept_unsigned").and_then(|v| v.as_bool()).unwrap_or(false);
+        let signing = match o.signing_key.or_else(|| text("signing_key").map(PathBuf::from)) {
+            Some(p) => Some(Signing::load(&p, 0, accept_unsigned)?),
+            None => None,
+        };
+        let system_id = o
+            .system_id
+            .or_else(|| table.get("system_id").and_then(|v| v.as_integer()).and_then(|v| u8::try_from(v).ok()))
+            .unwrap_or(1);
+        Ok(Settings {
+            link,
+            source,
+            calib: o.calib.or_else(|| text("calib").map(PathBuf::from)),
+            resolution: o.resolution.or_else(|| text("resolution")).unwrap_or_else(|| "hd720".into()),
+            material,
+            signing,
+            system_id,
+            site: o.site.or_else(|| text("site").map(PathBuf::from)),
+            params,
+            config_path: o.config,
+        })
+    }
+}
+
+/// Reads the `[params]` of a config file (defaults where absent).
+pub fn load_config(path: &Path) -> Result<(toml::Table, Params)> {
+    let bad = |w: String| anyhow::Error::from(InputError(format!("{}: {w}", path.display())));
+    let text = std::fs::read_to_string(path).map_err(|e| bad(format!("cannot read: {e}")))?;
+    let t: toml::Table = text.parse().map_err(|e| bad(format!("not valid TOML: {e}")))?;
+    let params = match t.get("params") {
+        Some(toml::Value::Table(p)) => Params::from_table(p).map_err(bad)?,
+        Some(_) => return Err(bad("[params] must be a table".into())),
+        None => Params::default(),
+    };
+    Ok((t, params))
+}
+
+/// Writes the persisted parameters back into the config file's `[params]` (other keys kept).
+pub fn save_params(path: &Path, params: &Params) -> Result<()> {
+    let mut t: toml::Table = match std::fs::read_to_string(path) {
+        Ok(text) => text.parse().unwrap_or_default(),
+        Err(_) => toml::Table::new(),
+    };
+    t.insert("params".into(), toml::Value::Table(params.to_table()));
+    let tmp = path.with_extension("toml.tmp");
+    std::fs::write(&tmp, toml::to_string(&t)?).with_context(|| format!("writing {}", tmp.display()))?;
+    // Rename: a crash mid-write never leaves half a config.
+    std::fs::rename(&tmp, path).with_context(|| format!("replacing {}", path.display()))
+}

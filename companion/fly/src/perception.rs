@@ -1,0 +1,117 @@
+//! One depth frame -> what guidance needs: each heap's centroid on the ground as an offset from the
+//! vehicle in the level heading frame (from the camera's own 3-D points, so no GPS and no scale
+//! guess), its place in the local frame, whether it lies wholly inside the image, and the camera's
+//! height above the ground plane. The instance mask is kept for the measurement.
+
+use super::vehicle::LocalPosition;
+use anyhow::Result;
+use talus_core::{Intrinsics, StereoNoise};
+use talus_data::geometry::{cam_to_heading, heading_to_ned};
+use talus_measure::pipeline::{self, Depth, FrameRef};
+use talus_measure::segment::{self, SegmentConfig};
+
+/// A heap seen in one frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SeenHeap {
+    /// Its id in this frame's mask.
+    pub mask_id: u16,
+    /// Vehicle -> heap centroid on the ground, heading frame (forward, right), metres.
+    pub offset_m: [f64; 2],
+    /// The centroid in local NED (north, east), when the FC's position was known.
+    pub ned_m: Option<[f64; 2]>,
+    /// Footprint on the ground, m^2 (pixel count times each pixel's ground footprint).
+    pub footprint_m2: f64,
+    /// No mask pixel within the border margin: the whole heap is in view.
+    pub in_view: bool,
+}
+
+/// What one frame says.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Perception {
+    pub at_us: u64,
+    pub heaps: Vec<SeenHeap>,
+    /// Camera height above the fitted ground plane, metres.
+    pub height_m: Option<f64>,
+}
+
+/// Segmenter thresholds for survey heights (metres of noise per pixel): what the test bed's
+/// centimetre settings would call heaps is noise from 6 m up.
+pub fn flight_segment_config() -> SegmentConfig {
+    SegmentConfig {
+        smooth_px: 3,
+        min_height_m: 0.10,
+        prominence_m: 0.30,
+        min_pixels: 150,
+        min_peak_m: 0.30,
+        dilate_m: 0.12,
+    }
+}
+
+/// Pixels from the border a heap must keep to count as wholly in view.
+pub const EDGE_MARGIN_PX: usize = 3;
+
+/// Perceives one frame taken at `at_us` with the vehicle at `attitude` (roll, pitch, yaw) and
+/// `position` (if known). Returns the perception and the instance mask (None: no ground in view).
+pub fn perceive(
+    k: Intrinsics,
+    depth_m: &[f32],
+    noise: &StereoNoise,
+    seg: &SegmentConfig,
+    at_us: u64,
+    attitude: [f32; 3],
+    position: Option<LocalPosition>,
+) -> Result<(Perception, Option<Vec<u16>>)> {
+    let empty = vec![0u16; depth_m.len()];
+    let f = FrameRef { depth: Depth::F32(depth_m), mask: &empty };
+    let obs = pipeline::observation(k, &f)?;
+    let Some((mask, g)) = segment::segment_with_ground(&obs, noise, seg) else {
+        return Ok((Perception { at_us, heaps: Vec::new(), height_m: None }, None));
+    };
+    let (w, h) = (k.width() as usize, k.height() as usize);
+    let n_ids = mask.iter().copied().max().unwrap_or(0) as usize;
+    // Per id: sum of 3-D points, count, footprint, touches the border.
+    let mut acc = vec![([0.0f64; 3], 0usize, 0.0f64, false); n_ids + 1];
+    let plane = g.plane;
+    for v in 0..h {
+        for u in 0..w {
+            let id = mask[v * w + u] as usize;
+            if id == 0 {
+                continue;
+            }
+            let a = &mut acc[id];
+            if u < EDGE_MARGIN_PX || v < EDGE_MARGIN_PX || u + EDGE_MARGIN_PX >= w || v + EDGE_MARGIN_PX >= h {
+                a.3 = true;
+            }
+            // The ground point under this pixel's ray: footprint and centroid do not depend on
+            // whether the heap surface there had depth.
+            if let Some(p) = plane.intersect(&k, u as f32, v as f32) {
+                let p = [f64::from(p[0]), f64::from(p[1]), f64::from(p[2])];
+                a.0 = [a.0[0] + p[0], a.0[1] + p[1], a.0[2] + p[2]];
+                a.1 += 1;
+                // A pixel's area on the plane: solid angle times distance squared over the
+                // incidence cosine, which reduces to z^2 / (fx fy (n . r)) for the ray r = (x, y, 1).
+                let r = k.ray(u as f32, v as f32);
+                let n = plane.normal();
+                let rn = f64::from(n[0] * r[0] + n[1] * r[1] + n[2] * r[2]).max(1e-3);
+                a.2 += p[2] * p[2] / (f64::from(k.fx()) * f64::from(k.fy()) * rn);
+            }
+        }
+    }
+    let (roll, pitch, yaw) = (f64::from(attitude[0]), f64::from(attitude[1]), f64::from(attitude[2]));
+    let heaps = acc
+        .iter()
+        .enumerate()
+        .skip(1)
+        .filter(|(_, a)| a.1 > 0)
+        .map(|(id, a)| {
+            let c = [a.0[0] / a.1 as f64, a.0[1] / a.1 as f64, a.0[2] / a.1 as f64];
+            let hd = cam_to_heading(c, roll, pitch);
+            let ned_m = position.map(|p| {
+                let d = heading_to_ned([hd[0], hd[1]], yaw);
+                [f64::from(p.ned_m[0]) + d[0], f64::from(p.ned_m[1]) + d[1]]
+            });
+            SeenHeap { mask_id: id as u16, offset_m: [hd[0], hd[1]], ned_m, footprint_m2: a.2, in_view: !a.3 }
+        })
+        .collect();
+    Ok((Perception { at_us, heaps, height_m: Some(f64::from(plane.distance_m())) }, Some(mask)))
+}

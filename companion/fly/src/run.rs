@@ -1,0 +1,237 @@
+//! A whole flight through the [`Runner`]: `talus fly` on a real link in real time, and the same loop
+//! for every other run (demo, HIL rig, SITL scenarios in simulated time, replays). The clock paces the
+//! ticks; the loop ends on the stop flag, the time limit, a number of reports, or when the port says
+//! its side is done. Reports go to the site log when one is given, parameters set from the ground
+//! station back into the config file.
+
+use crate::clock::TICK_US;
+use crate::codec::Signing;
+use crate::companion::{Companion, CompanionConfig, Event};
+use crate::guidance::Report;
+use crate::params::{DEFS, Params};
+use crate::record::{FlightMeta, Recorder};
+use crate::runner::{FrameFeed, InlineFeed, Port, Runner, ThreadedFeed};
+use crate::vehicle::Vehicle;
+use anyhow::Result;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use talus_core::MeasureConfig;
+use talus_data::CameraJson;
+use talus_data::source::{Clock, DepthSource};
+
+/// Where frames come from.
+pub enum Frames {
+    /// A camera in real time, on its own thread.
+    Camera(Box<dyn DepthSource>),
+    /// A source captured in step with simulated time.
+    InStep(Box<dyn DepthSource>),
+    /// Any other feed (a replay's recorded frames), with the camera it shows.
+    Feed { feed: Box<dyn FrameFeed>, camera: CameraJson, rate_hz: f64, label: String },
+}
+
+pub struct FlyOptions {
+    /// What to call the link in the log and the recording.
+    pub link_label: String,
+    /// Append every report to this site log (`talus history`).
+    pub site: Option<PathBuf>,
+    pub frames: Frames,
+    /// Parameters set from the ground station are saved back here.
+    pub config_path: Option<PathBuf>,
+    pub record: Option<PathBuf>,
+    pub signing: Option<Signing>,
+    pub material: Option<String>,
+    pub params: Params,
+    pub system_id: u8,
+    pub log_json: bool,
+    pub clock: Arc<dyn Clock>,
+    /// Stop after this much time (on the clock).
+    pub duration_us: Option<u64>,
+    pub stop: Arc<AtomicBool>,
+    /// Keep the log off stderr (it is still returned).
+    pub quiet: bool,
+    /// Stop this long (seconds) after this many reports (demos and tests).
+    pub stop_after_reports: Option<StopAfter>,
+    /// Bench dry run: setpoints are computed, gated and logged, never sent.
+    pub dry_run: bool,
+}
+
+/// Stop once `reports` reports came, `linger_s` seconds after the last of them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StopAfter {
+    pub reports: usize,
+    pub linger_s: f64,
+}
+
+impl FlyOptions {
+    /// The options of a flight with defaults for everything but what it flies with.
+    pub fn new(link_label: String, frames: Frames, clock: Arc<dyn Clock>) -> Self {
+        Self {
+            link_label,
+            site: None,
+            frames,
+            config_path: None,
+            record: None,
+            signing: None,
+            material: None,
+            params: Params::default(),
+            system_id: 1,
+            log_json: false,
+            clock,
+            duration_us: None,
+            stop: Arc::new(AtomicBool::new(false)),
+            quiet: true,
+            stop_after_reports: None,
+            dry_run: false,
+        }
+    }
+}
+
+/// What a flight produced.
+pub struct FlySummary {
+    pub reports: Vec<Report>,
+    pub log: Vec<String>,
+    /// What the companion knew of the FC at the end.
+    pub vehicle: Vehicle,
+    /// Setpoints the gate let through (sent, or in a dry run only logged).
+    pub setpoints: usize,
+    /// The last tick processed.
+    pub last_tick_us: u64,
+}
+
+fn emit(json: bool, quiet: bool, line: &str, log: &mut Vec<String>) {
+    if !quiet {
+        if json {
+            eprintln!("{}", serde_json::json!({ "msg": line }));
+        } else {
+            eprintln!("{line}");
+        }
+    }
+    log.push(line.to_string());
+}
+
+/// Files one in-flight report in the site log: this flight's local frame, no view (nothing is closed
+/// from the air: the heap in view is the one being measured).
+fn file_report(path: &std::path::Path, flight: &str, r: &Report) -> Result<()> {
+    use talus_measure::site::identity::{Hover, Sighting};
+    let Some(local_m) = r.ned_m else { anyhow::bail!("heap {} has no local position; not filed", r.heap) };
+    let hover = Hover {
+        t_us: r.at_us,
+        flight: flight.to_string(),
+        source: "talus fly".into(),
+        sightings: vec![Sighting {
+            kind: r.kind.clone(),
+            volume_m3: r.volume_m3,
+            sigma_m3: r.sigma_m3,
+            footprint_m2: r.footprint_m2,
+            max_height_m: r.max_height_m,
+            local_m,
+        }],
+        view_local_m: Vec::new(),
+    };
+    talus_measure::site::file_hover(path, &hover).map(|_| ())
+}
+
+/// Flies until stopped (the stop flag, the time limit, enough reports, or the port finished).
+pub fn fly(opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
+    let clock = opts.clock.clone();
+    let (feed, cam_json, rate_hz, label): (Box<dyn FrameFeed>, _, _, _) = match opts.frames {
+        Frames::Camera(s) => {
+            let (c, r, l) = (s.camera(), s.rate_hz(), s.label());
+            (Box::new(ThreadedFeed::start(s, clock.clone())), c, r, l)
+        }
+        Frames::InStep(s) => {
+            let (c, r, l) = (s.camera(), s.rate_hz(), s.label());
+            (Box::new(InlineFeed::new(s, clock.clone())), c, r, l)
+        }
+        Frames::Feed { feed, camera, rate_hz, label } => (feed, camera, rate_hz, label),
+    };
+    let k = cam_json.intrinsics().map_err(|e| anyhow::anyhow!("camera: {e:?}"))?;
+    let mut comp = Companion::new(
+        CompanionConfig {
+            camera: k,
+            measure: MeasureConfig { noise: cam_json.noise(), ..MeasureConfig::default() },
+            material: opts.material.clone(),
+            default_system_id: opts.system_id,
+            signing: opts.signing.clone(),
+        },
+        opts.params.clone(),
+    );
+    comp.dry_run = opts.dry_run;
+    let t0 = clock.now_us().div_ceil(TICK_US) * TICK_US;
+    let recorder = match &opts.record {
+        Some(dir) => {
+            let meta = FlightMeta {
+                format: 1,
+                tick_us: TICK_US,
+                t0_us: t0,
+                t_end_us: t0,
+                material: opts.material.clone(),
+                default_system_id: opts.system_id,
+                signed: opts.signing.is_some(),
+                accept_unsigned: opts.signing.as_ref().is_some_and(|s| s.accept_unsigned),
+                params: DEFS.iter().map(|d| (d.name.to_string(), opts.params.get(d.name))).collect(),
+                link: opts.link_label.clone(),
+                source: label.clone(),
+            };
+            Some(Recorder::create(dir, cam_json.clone(), meta)?)
+        }
+        None => None,
+    };
+    let mut runner = Runner::new(comp, feed, rate_hz, t0, recorder);
+    let mut log = Vec::new();
+    let (json, quiet) = (opts.log_json, opts.quiet);
+    emit(json, quiet, &format!("talus fly: link {}, source {label}", opts.link_label), &mut log);
+    // One flight, one local frame: named by when it started.
+    let flight_name = format!("fly-{}", talus_measure::site::utc(t0).replace(['-', ':'], "").replace(' ', "-"));
+    let mut reports = Vec::new();
+    let mut setpoints = 0usize;
+    let mut t = t0;
+    let end = opts.duration_us.map(|d| t0.saturating_add(d));
+    let mut last_t = t0;
+    let mut reports_done_at: Option<u64> = None;
+    loop {
+        clock.sleep_until(t);
+        if opts.stop.load(Ordering::Relaxed) || end.is_some_and(|e| t > e) || port.finished(t) {
+            break;
+        }
+        let events = runner.tick(t, port)?;
+        for l in runner.take_log() {
+            emit(json, quiet, &l, &mut log);
+        }
+        for ev in events {
+            match ev {
+                Event::Log(l) => emit(json, quiet, &l, &mut log),
+                Event::Report(r) => {
+                    if let Some(path) = &opts.site {
+                        // A full card must not end the flight: say so and fly on.
+                        if let Err(e) = file_report(path, &flight_name, &r) {
+                            emit(json, quiet, &format!("site log {}: {e:#}", path.display()), &mut log);
+                        }
+                    }
+                    reports.push(r);
+                }
+                Event::Setpoint { .. } => setpoints += 1,
+            }
+        }
+        if runner.companion.take_params_changed()
+            && let Some(p) = &opts.config_path
+        {
+            crate::config::save_params(p, &runner.companion.params)?;
+        }
+        // This tick is complete (its outputs recorded): the replay must run up to it.
+        last_t = t;
+        if let Some(s) = opts.stop_after_reports
+            && reports.len() >= s.reports
+        {
+            let done_at = *reports_done_at.get_or_insert(t);
+            if t > done_at + (s.linger_s * 1e6) as u64 {
+                break;
+            }
+        }
+        t += TICK_US;
+    }
+    let vehicle = runner.companion.vehicle.clone();
+    runner.finish(last_t)?;
+    Ok(FlySummary { reports, log, vehicle, setpoints, last_tick_us: last_t })
+}

@@ -1,0 +1,98 @@
+//! Heap detection: the `Detector` seam (image + depth in, instances out) and its implementations:
+//! the weight-free geometric segmenter and, with feature `onnx`, instance-segmentation models
+//! through ONNX Runtime (torchvision Mask R-CNN and YOLOv8/YOLO11-seg layouts).
+
+pub mod layout;
+#[cfg(feature = "onnx")]
+pub mod onnx;
+pub mod sidecar;
+
+use crate::segment::{self, SegmentConfig};
+use anyhow::Result;
+use talus_core::{Observation, StereoNoise};
+
+/// One detected heap.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Instance {
+    /// Full-image mask, one byte per pixel (1 = heap).
+    pub mask: Vec<u8>,
+    /// Box in image pixels: x1, y1, x2, y2.
+    pub bbox: [f32; 4],
+    /// Confidence 0..1.
+    pub score: f32,
+    /// Class name (the sidecar maps it to a material).
+    pub label: String,
+}
+
+/// What a detector sees of one frame.
+pub struct Frame<'a> {
+    pub width: u32,
+    pub height: u32,
+    /// 8-bit RGB, row-major, when the source has it.
+    pub rgb: Option<&'a [u8]>,
+    /// The validated depth frame (and an empty mask).
+    pub obs: &'a Observation<'a>,
+}
+
+/// Anything that turns a frame into heap instances.
+pub trait Detector {
+    /// Instances found in the frame, most confident first.
+    fn detect(&mut self, frame: &Frame<'_>) -> Result<Vec<Instance>>;
+    /// A short name for reports.
+    fn name(&self) -> &str;
+}
+
+/// The weight-free segmenter as a detector: heaps rising above the fitted ground, score 1.
+pub struct Geometric {
+    pub noise: StereoNoise,
+    pub config: SegmentConfig,
+}
+
+impl Detector for Geometric {
+    fn detect(&mut self, frame: &Frame<'_>) -> Result<Vec<Instance>> {
+        let Some(ids) = segment::segment(frame.obs, &self.noise, &self.config) else {
+            return Err(talus_data::InputError("no ground plane found to segment heaps against".into()).into());
+        };
+        let n = ids.iter().copied().max().unwrap_or(0);
+        let w = frame.width as usize;
+        Ok((1..=n)
+            .map(|id| {
+                let mask: Vec<u8> = ids.iter().map(|&m| u8::from(m == id)).collect();
+                Instance { bbox: bbox(&mask, w), mask, score: 1.0, label: "heap".into() }
+            })
+            .collect())
+    }
+    fn name(&self) -> &str {
+        "geometric"
+    }
+}
+
+/// Bounding box of a 0/1 mask, image pixels (x2, y2 exclusive).
+pub fn bbox(mask: &[u8], width: usize) -> [f32; 4] {
+    let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
+    for (i, _) in mask.iter().enumerate().filter(|(_, m)| **m != 0) {
+        let (x, y) = (i % width, i / width);
+        x0 = x0.min(x);
+        y0 = y0.min(y);
+        x1 = x1.max(x + 1);
+        y1 = y1.max(y + 1);
+    }
+    if x1 == 0 { [0.0; 4] } else { [x0 as f32, y0 as f32, x1 as f32, y1 as f32] }
+}
+
+/// Keeps instances scoring at least `min_score` and paints them into one id mask (1 = most
+/// confident); where masks overlap, the more confident instance keeps the pixel.
+pub fn to_id_mask(instances: &[Instance], min_score: f32, pixels: usize) -> (Vec<u16>, Vec<&Instance>) {
+    let mut kept: Vec<&Instance> =
+        instances.iter().filter(|i| i.score >= min_score && i.mask.len() == pixels).collect();
+    kept.sort_by(|a, b| b.score.total_cmp(&a.score));
+    let mut ids = vec![0u16; pixels];
+    for (k, inst) in kept.iter().enumerate().rev() {
+        for (o, &m) in ids.iter_mut().zip(&inst.mask) {
+            if m != 0 {
+                *o = (k + 1) as u16;
+            }
+        }
+    }
+    (ids, kept)
+}

@@ -1,0 +1,18 @@
+//! talus-measure: depth frames to volumes. Drives talus-core over one or many frames, finds heaps and
+//! pits where a dataset has no masks, and writes what a user reads: tables, JSON, report pictures and
+//! the site log with each object's history.
+//!
+//! - [`pipeline`]: frames -> validated observations -> per-object fusion through talus-core.
+//! - [`segment`]: the weight-free geometric segmenter.
+//! - [`detect`]: the `Detector` seam, the geometric detector and (feature `onnx`) ONNX models.
+//! - [`measure`]: command-line options -> `MeasureConfig`, a dataset measured, the report.
+//! - [`report`]: the report picture.
+//! - [`site`]: site logs, identity across flights, histories, plots.
+#![allow(missing_docs)]
+
+pub mod detect;
+pub mod measure;
+pub mod pipeline;
+pub mod report;
+pub mod segment;
+pub mod site;

@@ -1,0 +1,352 @@
+//! `talus measure`: a dataset folder in, per-heap volumes out (table or JSON), optionally a picture.
+
+use crate::pipeline::{self, Depth, FrameRef};
+use crate::segment::SegmentConfig;
+use anyhow::Result;
+use serde::Serialize;
+use talus_core::{GroundSpec, HeapMeasurement, Material, MeasureConfig, Plane, Repose};
+use talus_data::dataset::{Dataset, InputError};
+
+/// What the user asked for on the command line.
+#[derive(Debug, Clone, Default)]
+pub struct Options {
+    pub material: Option<String>,
+    pub repose_deg: Option<f32>,
+    pub camera_height_m: Option<f32>,
+    pub grid_mm: Option<f32>,
+    pub sigma_disparity_px: Option<f32>,
+    pub baseline_m: Option<f32>,
+    /// `geometric` (default) or `onnx:<model.onnx>`; dataset masks replace detection.
+    pub detector: Option<String>,
+    /// Execution provider for ONNX models: cpu, cuda, tensorrt.
+    pub provider: Option<String>,
+    /// Confidence gate for detections (default: the model sidecar's, else 0.9).
+    pub min_score: Option<f32>,
+}
+
+impl Options {
+    /// The core configuration, or a clear error for out-of-range values.
+    pub fn config(&self) -> Result<(MeasureConfig, String)> {
+        let mut cfg = MeasureConfig::default();
+        let mut label = "heap".to_string();
+        if let Some(name) = &self.material {
+            let m = Material::from_name(name).ok_or_else(|| {
+                let known: Vec<_> = talus_core::material::ALL.iter().map(|m| m.name()).collect();
+                InputError(format!("--material: unknown material {name:?}; known: {}", known.join(", ")))
+            })?;
+            cfg.repose = Repose::Material(m);
+            label = m.name().to_string();
+        }
+        if let Some(d) = self.repose_deg {
+            if !(d > 0.0 && d < 89.0) {
+                return Err(InputError(format!("--repose-deg: {d} is not an angle between 0 and 89 degrees")).into());
+            }
+            cfg.repose = Repose::Deg(d);
+        }
+        if let Some(h) = self.camera_height_m {
+            let plane = Plane::from_camera_height(h, 0.0, 0.0)
+                .ok_or_else(|| InputError(format!("--camera-height: {h} m is not a positive height")))?;
+            // A hand-measured height is good to about a centimetre: say so in the sigma.
+            cfg.ground = GroundSpec::FitElse { plane, sigma_m: 0.01 };
+        }
+        if let Some(mm) = self.grid_mm {
+            if !(0.1..=10_000.0).contains(&mm) {
+                return Err(InputError(format!("--grid-mm: {mm} mm is outside 0.1 .. 10000")).into());
+            }
+            cfg.grid.cell_m = Some(mm * 1e-3);
+        }
+        if let Some(s) = self.sigma_disparity_px {
+            cfg.noise.sigma_disparity_px = s;
+        }
+        if let Some(b) = self.baseline_m {
+            cfg.noise.baseline_m = b;
+        }
+        if !cfg.noise.is_valid() {
+            return Err(InputError("stereo noise: --sigma-disparity must be >= 0 and --baseline-m > 0".into()).into());
+        }
+        Ok((cfg, label))
+    }
+}
+
+/// The plane as JSON.
+#[derive(Debug, Clone, Serialize)]
+pub struct GroundJson {
+    pub mode: &'static str,
+    pub normal: [f32; 3],
+    pub distance_m: f32,
+    pub tilt_deg: f32,
+    pub rms_m: f32,
+    pub inliers: u32,
+}
+
+impl From<&talus_core::GroundFit> for GroundJson {
+    fn from(g: &talus_core::GroundFit) -> Self {
+        Self {
+            mode: g.mode.name(),
+            normal: g.plane.normal(),
+            distance_m: g.plane.distance_m(),
+            tilt_deg: g.plane.tilt_deg(),
+            rms_m: g.rms_m,
+            inliers: g.inliers,
+        }
+    }
+}
+
+/// One heap as JSON.
+#[derive(Debug, Clone, Serialize)]
+pub struct HeapJson {
+    pub id: u16,
+    /// `heap` or `pit`.
+    pub kind: &'static str,
+    pub label: String,
+    /// The object's volume: above the ground for a heap, below it for a pit.
+    pub volume_m3: f64,
+    pub volume_l: f64,
+    /// Survey split of the integrated cells: above the ground (fill) and below it (cut).
+    pub fill_m3: f64,
+    pub cut_m3: f64,
+    pub sigma_m3: f64,
+    pub footprint_m2: f64,
+    pub max_height_m: f32,
+    pub mean_height_m: f32,
+    pub centroid_px: [f32; 2],
+    pub centroid_cam_m: [f32; 3],
+    pub infilled_fraction: f64,
+    pub cells_measured: u32,
+    pub cells_infilled: u32,
+    pub cell_mm: f32,
+    pub repose_deg: f32,
+    pub repose_source: &'static str,
+    pub frames: u16,
+    pub ground: GroundJson,
+}
+
+/// The whole result.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    pub dataset: String,
+    pub frames_used: usize,
+    /// "mask" (the dataset's masks), "geometric" (the segmenter) or "onnx:<model>".
+    pub segmentation: String,
+    pub ground: Option<GroundJson>,
+    /// What `telemetry.tlog` gave, when the dataset has one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub telemetry: Option<TelemetryJson>,
+    pub heaps: Vec<HeapJson>,
+}
+
+/// The tlog summary in the report.
+#[derive(Debug, Clone, Serialize)]
+pub struct TelemetryJson {
+    pub decoded: usize,
+    pub skipped: usize,
+    pub range_m: Option<f32>,
+    pub roll_deg: f32,
+    pub pitch_deg: f32,
+}
+
+fn heap_json(m: &HeapMeasurement, label: &str) -> HeapJson {
+    HeapJson {
+        id: m.id,
+        kind: m.kind.name(),
+        label: if m.kind == talus_core::ObjectKind::Pit { "pit".to_string() } else { label.to_string() },
+        volume_m3: m.volume_m3,
+        volume_l: m.volume_m3 * 1e3,
+        fill_m3: m.fill_m3,
+        cut_m3: m.cut_m3,
+        sigma_m3: m.sigma_m3,
+        footprint_m2: m.footprint_m2,
+        max_height_m: m.max_height_m,
+        mean_height_m: m.mean_height_m,
+        centroid_px: m.centroid_px,
+        centroid_cam_m: m.centroid_cam_m,
+        infilled_fraction: m.infilled_fraction(),
+        cells_measured: m.cells_measured,
+        cells_infilled: m.cells_infilled,
+        cell_mm: m.cell_m * 1e3,
+        repose_deg: m.repose_deg,
+        repose_source: m.repose_source.name(),
+        frames: m.frames,
+        ground: GroundJson::from(&m.ground),
+    }
+}
+
+/// Measures a dataset: its masks where it has them, else the geometric segmenter's on the first frame
+/// (a hover: the same mask serves every frame). Returns the report, the measurements and the mask used.
+pub fn measure(
+    ds: &Dataset,
+    opts: &Options,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<(Report, Vec<HeapMeasurement>, Vec<u16>)> {
+    let (mut cfg, label) = opts.config()?;
+    if let Some(b) = ds.camera.stereo_baseline_m
+        && opts.baseline_m.is_none()
+    {
+        cfg.noise.baseline_m = b as f32;
+    }
+    if let Some(s) = ds.camera.sigma_disparity_px
+        && opts.sigma_disparity_px.is_none()
+    {
+        cfg.noise.sigma_disparity_px = s as f32;
+    }
+    // A rangefinder in the telemetry is the fallback when no height was given (declared, never silent:
+    // the heap's ground mode then reads "camera-height").
+    if opts.camera_height_m.is_none()
+        && let Some(plane) = ds.telemetry.as_ref().and_then(|t| t.ground_plane())
+    {
+        cfg.ground = GroundSpec::FitElse { plane, sigma_m: (0.01 * plane.distance_m()).max(0.01) };
+    }
+    let k = ds.intrinsics;
+    let scale = ds.camera.depth_scale as f32;
+    let first = &ds.frames[0];
+    let (mask, segmentation, labels) = match &first.mask {
+        Some(m) => (m.clone(), "mask".to_string(), Vec::new()),
+        None => detect(ds, opts, &cfg)?,
+    };
+    let masks: Vec<&[u16]> = ds.frames.iter().map(|f| f.mask.as_deref().unwrap_or(&mask)).collect();
+    let refs: Vec<FrameRef<'_>> = ds
+        .frames
+        .iter()
+        .zip(&masks)
+        .map(|(f, m)| FrameRef { depth: Depth::U16 { data: &f.depth, units_per_m: scale }, mask: m })
+        .collect();
+    let n = refs.len();
+    progress(0, n);
+    // A detected class that maps to a material picks that heap's angle of repose.
+    let label_of = |id: u16| labels.get(usize::from(id).wrapping_sub(1)).cloned();
+    let cfg_for = |id: u16| {
+        let mut c = cfg;
+        if let Some((_, Some(m))) = label_of(id) {
+            c.repose = talus_core::Repose::Material(m);
+        }
+        c
+    };
+    let measured = if mask.iter().all(|&m| m == 0) {
+        Vec::new()
+    } else {
+        pipeline::measure_frames_each(k, &refs, cfg_for, |i| progress(i, n)).map_err(|e| {
+            if format!("{e:#}").contains("TooFewGroundPixels") {
+                InputError(format!(
+                    "{}: the ground is not visible around a heap; give --camera-height M or a telemetry.tlog with a downward rangefinder",
+                    ds.root.display()
+                ))
+                .into()
+            } else {
+                e
+            }
+        })?
+    };
+    let heaps: Vec<HeapJson> = measured
+        .iter()
+        .map(|m| heap_json(m, &label_of(m.id).map_or_else(|| label.clone(), |(name, _)| name)))
+        .collect();
+    let report = Report {
+        dataset: ds.root.display().to_string(),
+        frames_used: n,
+        segmentation,
+        ground: heaps.first().map(|h| h.ground.clone()),
+        telemetry: ds.telemetry.as_ref().map(|t| TelemetryJson {
+            decoded: t.decoded,
+            skipped: t.skipped,
+            range_m: t.range_m,
+            roll_deg: t.roll_deg,
+            pitch_deg: t.pitch_deg,
+        }),
+        heaps,
+    };
+    Ok((report, measured, mask))
+}
+
+/// Runs the requested detector on the first frame: the id mask, the detector's name, and per id
+/// (1-based) its class name and material.
+type Labels = Vec<(String, Option<Material>)>;
+fn detect(ds: &Dataset, opts: &Options, cfg: &MeasureConfig) -> Result<(Vec<u16>, String, Labels)> {
+    let k = ds.intrinsics;
+    let first = &ds.frames[0];
+    let empty = vec![0u16; first.depth.len()];
+    let f =
+        FrameRef { depth: Depth::U16 { data: &first.depth, units_per_m: ds.camera.depth_scale as f32 }, mask: &empty };
+    let obs = pipeline::observation(k, &f)
+        .map_err(|e| InputError(format!("{}: frame {:06}: {e:#}", ds.root.display(), first.index)))?;
+    let frame = crate::detect::Frame { width: k.width(), height: k.height(), rgb: first.rgb.as_deref(), obs: &obs };
+    let spec = opts.detector.as_deref().unwrap_or("geometric");
+    let pixels = first.depth.len();
+    if spec == "geometric" {
+        use crate::detect::Detector;
+        let mut g = crate::detect::Geometric { noise: cfg.noise, config: SegmentConfig::default() };
+        let inst = g
+            .detect(&frame)
+            .map_err(|e| InputError(format!("{}: frame {:06}: {e}", ds.root.display(), first.index)))?;
+        let (ids, _) = crate::detect::to_id_mask(&inst, opts.min_score.unwrap_or(0.0), pixels);
+        return Ok((ids, "geometric".into(), Vec::new()));
+    }
+    let Some(model) = spec.strip_prefix("onnx:") else {
+        return Err(InputError(format!("--detector: {spec:?} is not geometric or onnx:<model.onnx>")).into());
+    };
+    onnx_detect(std::path::Path::new(model), &frame, opts, pixels)
+}
+
+#[cfg(feature = "onnx")]
+fn onnx_detect(
+    model: &std::path::Path,
+    frame: &crate::detect::Frame<'_>,
+    opts: &Options,
+    pixels: usize,
+) -> Result<(Vec<u16>, String, Labels)> {
+    use crate::detect::Detector;
+    use crate::detect::onnx::{OnnxDetector, Provider};
+    let provider = Provider::parse(opts.provider.as_deref().unwrap_or("cpu"))?;
+    let mut d = OnnxDetector::load(model, provider)?;
+    let inst = d.detect(frame)?;
+    let gate = opts.min_score.unwrap_or(d.sidecar().score_threshold);
+    let (ids, kept) = crate::detect::to_id_mask(&inst, gate, pixels);
+    let labels = kept.iter().map(|i| (i.label.clone(), d.sidecar().material(&i.label))).collect();
+    Ok((ids, d.name().to_string(), labels))
+}
+
+#[cfg(not(feature = "onnx"))]
+fn onnx_detect(
+    model: &std::path::Path,
+    _: &crate::detect::Frame<'_>,
+    _: &Options,
+    _: usize,
+) -> Result<(Vec<u16>, String, Labels)> {
+    Err(InputError(format!(
+        "--detector onnx:{}: this talus was built without ONNX support; build with `cargo build --release -p talus-companion --features onnx`",
+        model.display()
+    ))
+    .into())
+}
+
+/// The human-readable table.
+pub fn table(r: &Report) -> String {
+    let mut s = format!("{}: {} frame(s), heaps from {}\n", r.dataset, r.frames_used, r.segmentation);
+    s += &format!(
+        "{:>4} {:>5} {:>12} {:>10} {:>10} {:>12} {:>10} {:>9} {:>14}\n",
+        "id", "kind", "volume m3", "volume L", "+-sigma L", "footprint m2", "max h m", "infill %", "ground"
+    );
+    for h in &r.heaps {
+        s += &format!(
+            "{:>4} {:>5} {:>12.6} {:>10.3} {:>10.3} {:>12.4} {:>10.3} {:>9.2} {:>14}\n",
+            h.id,
+            h.kind,
+            h.volume_m3,
+            h.volume_l,
+            h.sigma_m3 * 1e3,
+            h.footprint_m2,
+            h.max_height_m,
+            100.0 * h.infilled_fraction,
+            h.ground.mode
+        );
+    }
+    if r.heaps.is_empty() {
+        s += "no heaps found\n";
+    } else {
+        let (fill, cut) = r.heaps.iter().fold((0.0, 0.0), |(f, c), h| (f + h.fill_m3, c + h.cut_m3));
+        s += &format!(
+            "fill {fill:.6} m3, cut {cut:.6} m3, net {:+.6} m3 (above the ground minus below it)\n",
+            fill - cut
+        );
+    }
+    s
+}

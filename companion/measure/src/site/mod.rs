@@ -1,0 +1,335 @@
+//! Dynamic sites: every measurement of a site's heaps and pits in one append-only log, the same object
+//! recognised across hovers, flights and days (GPS-free, in the flight controller's local frame), and
+//! each object's volume over time with its change rate.
+//!
+//! - [`log`]: the file (JSON lines, a CRC per record, crash-safe appends).
+//! - [`identity`]: registers a flight's local frame to the site's and matches sightings to objects.
+//! - [`history`]: per-object series, change rates with their uncertainty, significant changes.
+//! - [`plot`]: volume over time as a PNG.
+
+pub mod history;
+pub mod identity;
+pub mod log;
+pub mod plot;
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use talus_data::{Dataset, InputError};
+
+/// One line of the site log.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum Record {
+    /// A hover over the site: where this flight's local frame sits in the site frame, and what the
+    /// camera saw (so an object in view but not found can be closed).
+    Survey(Survey),
+    /// One object measured once.
+    Measurement(Measurement),
+    /// An object that was in full view and not there: removed, filled in, washed away.
+    Closed(Closed),
+}
+
+/// See [`Record::Survey`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Survey {
+    /// When, microseconds since the Unix epoch (UTC).
+    pub t_us: u64,
+    /// The flight (one local frame): a flight controller's flight UUID, or what the user named it.
+    pub flight: String,
+    /// Where the measurement came from (dataset folder, recording).
+    pub source: String,
+    /// Site frame = this flight's local NED (north, east) + offset, metres.
+    pub offset_m: [f64; 2],
+    /// How well the flight's objects matched the site's when the offset was found (0..1; 1 for the
+    /// flight that defines the site frame, or a flight already registered).
+    pub registration: f64,
+    /// The camera's view on the ground, site frame (north, east), metres: a polygon.
+    pub view_m: Vec<[f64; 2]>,
+}
+
+/// See [`Record::Measurement`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Measurement {
+    pub t_us: u64,
+    pub flight: String,
+    pub source: String,
+    /// The object's site id: the same heap or pit keeps it from its first sighting.
+    pub id: u32,
+    /// `heap` or `pit`.
+    pub kind: String,
+    /// Above the ground for a heap, below it for a pit, m^3, and its 1-sigma.
+    pub volume_m3: f64,
+    pub sigma_m3: f64,
+    pub footprint_m2: f64,
+    /// Highest above (pit: deepest below) the ground, m.
+    pub max_height_m: f64,
+    /// Centroid in the site frame (north, east), metres.
+    pub centroid_m: [f64; 2],
+    /// The same in this flight's local frame.
+    pub local_m: [f64; 2],
+    /// How sure the id is, 0..1: for a match, how close in place and size; for a new object, how far
+    /// it is from every object already known.
+    pub confidence: f64,
+    /// First sighting of this object.
+    pub new: bool,
+}
+
+/// See [`Record::Closed`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Closed {
+    pub t_us: u64,
+    pub flight: String,
+    pub id: u32,
+    pub reason: String,
+}
+
+impl Record {
+    pub fn t_us(&self) -> u64 {
+        match self {
+            Record::Survey(s) => s.t_us,
+            Record::Measurement(m) => m.t_us,
+            Record::Closed(c) => c.t_us,
+        }
+    }
+}
+
+/// A UTC time as `YYYY-MM-DD HH:MM:SS` (civil-from-days, proleptic Gregorian).
+pub fn utc(t_us: u64) -> String {
+    let secs = t_us / 1_000_000;
+    let (days, rem) = ((secs / 86_400) as i64, secs % 86_400);
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!("{y:04}-{m:02}-{d:02} {:02}:{:02}:{:02}", rem / 3600, rem % 3600 / 60, rem % 60)
+}
+
+/// Parses a time given on the command line: Unix seconds, or `YYYY-MM-DDTHH:MM:SSZ` (UTC).
+pub fn parse_time_us(s: &str) -> Option<u64> {
+    if let Ok(v) = s.parse::<f64>() {
+        return (v >= 0.0 && v.is_finite()).then_some((v * 1e6) as u64);
+    }
+    let s = s.trim_end_matches('Z');
+    let (date, time) = s.split_once(['T', ' '])?;
+    let mut d = date.split('-').map(|x| x.parse::<i64>().ok());
+    let (y, m, dd) = (d.next()??, d.next()??, d.next()??);
+    let mut t = time.split(':').map(|x| x.parse::<f64>().ok());
+    let (hh, mm, ss) = (t.next()??, t.next()??, t.next().flatten().unwrap_or(0.0));
+    if !(1..=12).contains(&m) || !(1..=31).contains(&dd) {
+        return None;
+    }
+    // days-from-civil.
+    let y2 = if m <= 2 { y - 1 } else { y };
+    let era = y2.div_euclid(400);
+    let yoe = y2.rem_euclid(400);
+    let mp = (m + 9) % 12;
+    let doy = (153 * mp + 2) / 5 + dd - 1;
+    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+    let days = era * 146_097 + doe - 719_468;
+    let secs = days as f64 * 86_400.0 + hh * 3600.0 + mm * 60.0 + ss;
+    (secs >= 0.0).then_some((secs * 1e6) as u64)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn times_round_trip() {
+        let t = super::parse_time_us("2026-12-15T07:30:05Z").unwrap();
+        assert_eq!(super::utc(t), "2026-12-15 07:30:05");
+        assert_eq!(super::utc(0), "1970-01-01 00:00:00");
+        assert_eq!(super::parse_time_us("951782400"), Some(951_782_400_000_000));
+        assert_eq!(super::utc(951_782_400_000_000), "2000-02-29 00:00:00");
+    }
+}
+
+/// Where and when a dataset's hover was, for the site log.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Placement {
+    pub t_us: u64,
+    /// Vehicle local NED position (north, east, down), m.
+    pub position_ned_m: [f64; 3],
+    /// Roll, pitch, yaw, radians.
+    pub attitude_rad: [f64; 3],
+}
+
+impl Placement {
+    /// A camera-frame point on the ground in local NED (north, east).
+    pub fn to_local(&self, cam_m: [f32; 3]) -> [f64; 2] {
+        use talus_data::geometry::{cam_to_heading, heading_to_ned};
+        let c = cam_m.map(f64::from);
+        let hd = cam_to_heading(c, self.attitude_rad[0], self.attitude_rad[1]);
+        let d = heading_to_ned([hd[0], hd[1]], self.attitude_rad[2]);
+        [self.position_ned_m[0] + d[0], self.position_ned_m[1] + d[1]]
+    }
+}
+
+/// The hover a measured dataset describes: its objects placed in the flight's local frame and the
+/// camera's view on the ground (the plane of the first object, else of the whole frame).
+pub fn hover_from_dataset(
+    ds: &Dataset,
+    measured: &[talus_core::HeapMeasurement],
+    noise: &talus_core::StereoNoise,
+    place: &Placement,
+    flight: &str,
+) -> anyhow::Result<identity::Hover> {
+    use talus_core::{PixelRect, ground};
+    let k = ds.intrinsics;
+    let plane = match measured.first() {
+        Some(m) => m.ground.plane,
+        None => {
+            let empty = vec![0u16; ds.frames[0].depth.len()];
+            let f = crate::pipeline::FrameRef {
+                depth: crate::pipeline::Depth::U16 {
+                    data: &ds.frames[0].depth,
+                    units_per_m: ds.camera.depth_scale as f32,
+                },
+                mask: &empty,
+            };
+            let obs = crate::pipeline::observation(k, &f)?;
+            let full = PixelRect { u0: 0, v0: 0, u1: k.width(), v1: k.height() };
+            ground::fit_window(&obs, full, noise, &ground::FitConfig::default())
+                .map_err(|e| talus_data::InputError(format!("{}: no ground in view ({e:?})", ds.root.display())))?
+                .plane
+        }
+    };
+    let (w, h) = (k.width() as f32 - 0.5, k.height() as f32 - 0.5);
+    let view_local_m = [(-0.5, -0.5), (w, -0.5), (w, h), (-0.5, h)]
+        .iter()
+        .filter_map(|&(u, v)| plane.intersect(&k, u, v))
+        .map(|p| place.to_local(p))
+        .collect();
+    let sightings = measured
+        .iter()
+        .map(|m| identity::Sighting {
+            kind: m.kind.name().to_string(),
+            volume_m3: m.volume_m3,
+            sigma_m3: m.sigma_m3,
+            footprint_m2: m.footprint_m2,
+            max_height_m: f64::from(m.max_height_m),
+            local_m: place.to_local(m.centroid_cam_m),
+        })
+        .collect();
+    Ok(identity::Hover {
+        t_us: place.t_us,
+        flight: flight.to_string(),
+        source: ds.root.display().to_string(),
+        sightings,
+        view_local_m,
+    })
+}
+
+/// Files one hover in the site log at `path`: reads the log, matches, appends. Returns what it added.
+pub fn file_hover(path: &std::path::Path, hover: &identity::Hover) -> anyhow::Result<Vec<Record>> {
+    let contents = log::read(path)?;
+    let site = identity::Site::from_records(&contents.records);
+    let added = identity::assign(&site, hover);
+    log::append(path, &added)?;
+    Ok(added)
+}
+
+/// What the command line says of where and when a hover was (each `None` comes from the dataset's
+/// `telemetry.tlog`).
+#[derive(Debug, Clone, Default)]
+pub struct PlaceOverrides {
+    /// The flight (one local frame); default: the tlog's flight UUID, else the dataset folder.
+    pub flight: Option<String>,
+    /// Unix seconds or `YYYY-MM-DDTHH:MM:SSZ`.
+    pub time: Option<String>,
+    /// Local position north, east, down, m.
+    pub position: Option<Vec<f64>>,
+    pub yaw_deg: Option<f64>,
+}
+
+/// Places a measured dataset in its site log (`talus measure --site`): where and when from the
+/// overrides or the dataset's telemetry, then matched and appended. Returns what was added.
+pub fn file_dataset(
+    log: &Path,
+    ds: &Dataset,
+    measured: &[talus_core::HeapMeasurement],
+    noise: &talus_core::StereoNoise,
+    o: PlaceOverrides,
+) -> anyhow::Result<Vec<Record>> {
+    let PlaceOverrides { flight, time, position, yaw_deg } = o;
+    let tel = ds.telemetry.clone().unwrap_or_default();
+    let where_ = || format!("{} (--site)", ds.root.display());
+    let t_us = match time {
+        Some(t) => parse_time_us(&t)
+            .ok_or_else(|| InputError(format!("--time: {t:?} is not Unix seconds or YYYY-MM-DDTHH:MM:SSZ")))?,
+        None => tel.start_us.filter(|&t| t > 0).ok_or_else(|| {
+            InputError(format!("{}: no time; give --time (the dataset has no telemetry.tlog timestamps)", where_()))
+        })?,
+    };
+    let position_ned_m = match position.as_deref() {
+        Some([n, e, d]) => [*n, *e, *d],
+        Some(_) => return Err(InputError("--position: give north,east,down in metres".into()).into()),
+        None => tel.position_ned_m.map(|p| p.map(f64::from)).ok_or_else(|| {
+            InputError(format!(
+                "{}: no local position; give --position N,E,D (the dataset's telemetry.tlog has no LOCAL_POSITION_NED)",
+                where_()
+            ))
+        })?,
+    };
+    let yaw = match yaw_deg.or(tel.yaw_deg.map(f64::from)) {
+        Some(y) if y.is_finite() => y.to_radians(),
+        _ => {
+            return Err(InputError(format!(
+                "{}: no heading; give --yaw-deg (no ATTITUDE in telemetry.tlog)",
+                where_()
+            ))
+            .into());
+        }
+    };
+    let place = Placement {
+        t_us,
+        position_ned_m,
+        attitude_rad: [f64::from(tel.roll_deg).to_radians(), f64::from(tel.pitch_deg).to_radians(), yaw],
+    };
+    let flight = flight
+        .or_else(|| tel.flight_uuid.map(|u| format!("uuid-{u:016x}")))
+        .unwrap_or_else(|| ds.root.display().to_string());
+    let hover = hover_from_dataset(ds, measured, noise, &place, &flight)?;
+    file_hover(log, &hover)
+}
+
+/// One line per record `talus measure --site` added.
+pub fn summary(log: &Path, added: &[Record]) -> String {
+    let mut s = String::new();
+    for r in added {
+        match r {
+            Record::Survey(v) => {
+                s += &format!(
+                    "site {}: flight {} at offset ({:+.2}, {:+.2}) m, registration {:.2}{}\n",
+                    log.display(),
+                    v.flight,
+                    v.offset_m[0],
+                    v.offset_m[1],
+                    v.registration,
+                    if v.registration < 0.5 {
+                        " (weak: few of the site's objects matched this hover's; check the ids below)"
+                    } else {
+                        ""
+                    }
+                )
+            }
+            Record::Measurement(m) => {
+                s += &format!(
+                    "  {} {} at ({:+.2}, {:+.2}) m: {:.6} m3 ({}, confidence {:.2})\n",
+                    m.kind,
+                    m.id,
+                    m.centroid_m[0],
+                    m.centroid_m[1],
+                    m.volume_m3,
+                    if m.new { "new" } else { "matched" },
+                    m.confidence
+                )
+            }
+            Record::Closed(c) => s += &format!("  object {} closed: {}\n", c.id, c.reason),
+        }
+    }
+    s
+}

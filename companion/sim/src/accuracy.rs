@@ -1,0 +1,217 @@
+//! The accuracy harness: synthesized datasets measured against their exact volumes, with the seed
+//! paper's method beside (the table of `cargo xtask accuracy`, and `talus demo --test-bed`).
+
+use crate::{seed, synth};
+use anyhow::{Context, Result};
+use std::io::Write;
+use std::path::Path;
+use talus_data::Dataset;
+use talus_measure::{measure, report};
+
+#[derive(serde::Deserialize)]
+struct TruthHeap {
+    pub id: u16,
+    volume_m3: f64,
+}
+#[derive(serde::Deserialize)]
+struct Truth {
+    heaps: Vec<TruthHeap>,
+}
+
+fn truth(dir: &Path) -> Result<Truth> {
+    let p = dir.join("truth.json");
+    serde_json::from_str(&std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?)
+        .with_context(|| format!("parsing {}", p.display()))
+}
+
+/// One heap of a synthesized dataset: exact, measured, 1-sigma and the seed method's volume, m^3.
+pub struct Row {
+    id: u16,
+    pub truth: f64,
+    pub measured: f64,
+    pub sigma: f64,
+    pub seed: f64,
+}
+
+/// A synthesized dataset measured against its truth.
+pub struct Evaluation {
+    pub rows: Vec<Row>,
+    pub report: measure::Report,
+    pub dataset: Dataset,
+    pub mask: Vec<u16>,
+}
+
+pub fn evaluate(dir: &Path, opts: &measure::Options, camera_height_m: f64) -> Result<Evaluation> {
+    let ds = Dataset::open(dir)?;
+    let t = truth(dir)?;
+    let (r, _, mask) = measure::measure(&ds, opts, |_, _| {})?;
+    let m = ds.camera.intrinsic_matrix;
+    let rows = t
+        .heaps
+        .iter()
+        .map(|th| {
+            let got = r.heaps.iter().find(|h| h.id == th.id);
+            Row {
+                id: th.id,
+                truth: th.volume_m3,
+                measured: got.map_or(0.0, |h| h.volume_m3),
+                sigma: got.map_or(0.0, |h| h.sigma_m3),
+                seed: seed::volume_m3(
+                    &ds.frames[0].depth,
+                    ds.camera.depth_scale,
+                    &mask,
+                    th.id,
+                    m[0],
+                    m[4],
+                    camera_height_m,
+                ),
+            }
+        })
+        .collect();
+    Ok(Evaluation { rows, report: r, dataset: ds, mask })
+}
+
+/// `talus demo --test-bed`: the seed paper's test bed synthesized under `dir`, measured, each heap
+/// against its exact volume and the seed method; report pictures beside the datasets.
+pub fn test_bed(dir: &Path, out: &mut dyn Write) -> Result<()> {
+    writeln!(
+        out,
+        "Test bed: mason sand cones at their 34 deg repose, ZED Mini 1280x720 from 1.0 m, 3 hover frames each"
+    )?;
+    writeln!(out, "datasets and pictures: {}", dir.display())?;
+    writeln!(
+        out,
+        "{:>8} {:>10} {:>11} {:>9} {:>9} {:>10} {:>9}",
+        "heap", "truth L", "measured L", "error %", "sigma L", "seed L", "seed err"
+    )?;
+    let (mut sum, mut worst, mut inside, mut n) = (0.0, 0.0f64, 0, 0);
+    let opts = measure::Options { material: Some("sand".into()), ..Default::default() };
+    for litres in [4, 5, 10, 15, 20, 25] {
+        let name = format!("test-bed-{litres}l");
+        let dir = dir.join(&name);
+        let p = synth::preset(&name, 1)?;
+        synth::write(&p, 1, &dir)?;
+        let ev = evaluate(&dir, &opts, p.scene.camera_height_m)?;
+        let ds = &ev.dataset;
+        report::write(
+            &dir.join("report.png"),
+            &ds.intrinsics,
+            &ds.frames[0].depth,
+            ds.camera.depth_scale as f32,
+            &ev.mask,
+            &ev.report,
+        )?;
+        for Row { truth: t, measured: v, sigma: s, seed: sv, .. } in ev.rows {
+            let e = (v - t) / t;
+            writeln!(
+                out,
+                "{:>6} L {:>10.3} {:>11.3} {:>+9.3} {:>9.3} {:>10.3} {:>+8.2}%",
+                litres,
+                t * 1e3,
+                v * 1e3,
+                100.0 * e,
+                s * 1e3,
+                sv * 1e3,
+                100.0 * (sv - t) / t
+            )?;
+            sum += e.abs();
+            worst = worst.max(e.abs());
+            inside += usize::from((v - t).abs() <= 2.0 * s);
+            n += 1;
+        }
+    }
+    writeln!(
+        out,
+        "mean |error| {:.3} %, max {:.3} % (seed paper: 4.49 % mean, 9.8 % max); truth within 2 sigma: {inside}/{n}",
+        100.0 * sum / n as f64,
+        100.0 * worst
+    )?;
+    writeln!(out, "report picture: {}", dir.join("test-bed-25l").join("report.png").display())?;
+    Ok(())
+}
+
+/// One preset's line of the summary: mean and worst |relative error|, the seed method's mean, heaps.
+struct PresetSummary {
+    name: &'static str,
+    mean: f64,
+    worst: f64,
+    seed_mean: f64,
+    n: usize,
+}
+
+/// The accuracy table over every preset (`cargo xtask accuracy`), synthesized under `dir`; fails when
+/// a target is missed.
+pub fn table(seeds: u64, dir: &Path, out: &mut dyn Write) -> Result<()> {
+    writeln!(
+        out,
+        "{:<16} {:>4} {:>3} {:>13} {:>13} {:>9} {:>9} {:>10}",
+        "preset", "seed", "id", "truth m3", "measured m3", "error %", "sigma %", "seed err %"
+    )?;
+    // Per heap: truth within 2 sigma.
+    let mut inside_2sigma: Vec<bool> = Vec::new();
+    let mut per_preset: Vec<PresetSummary> = Vec::new();
+    for name in synth::PRESETS {
+        let (mut sum, mut worst, mut seed_sum, mut n) = (0.0, 0.0f64, 0.0, 0usize);
+        for s in 1..=seeds {
+            let dir = dir.join(format!("{name}-{s}"));
+            let p = synth::preset(name, s)?;
+            synth::write(&p, s, &dir)?;
+            let ev = evaluate(&dir, &measure::Options::default(), p.scene.camera_height_m)?;
+            for Row { id, truth: t, measured: v, sigma: sg, seed: sv } in ev.rows {
+                let e = (v - t) / t;
+                writeln!(
+                    out,
+                    "{name:<16} {s:>4} {id:>3} {t:>13.6} {v:>13.6} {:>+9.3} {:>9.3} {:>+10.2}",
+                    100.0 * e,
+                    100.0 * sg / t,
+                    100.0 * (sv - t) / t
+                )?;
+                sum += e.abs();
+                worst = worst.max(e.abs());
+                seed_sum += ((sv - t) / t).abs();
+                n += 1;
+                inside_2sigma.push((v - t).abs() <= 2.0 * sg);
+            }
+        }
+        per_preset.push(PresetSummary { name, mean: sum / n as f64, worst, seed_mean: seed_sum / n as f64, n });
+    }
+    writeln!(
+        out,
+        "\n{:<16} {:>4} {:>12} {:>11} {:>16} {:>8}",
+        "preset", "n", "mean |err| %", "max |err| %", "seed mean |err| %", "target"
+    )?;
+    let mut ok = true;
+    for PresetSummary { name, mean, worst, seed_mean, n } in &per_preset {
+        let (target_mean, target_max) =
+            if name.starts_with("test-bed") { (0.002, 0.006) } else { (0.007, f64::INFINITY) };
+        let pass = *mean < target_mean && *worst < target_max;
+        ok &= pass;
+        writeln!(
+            out,
+            "{name:<16} {n:>4} {:>12.3} {:>11.3} {:>16.2} {:>8}",
+            100.0 * mean,
+            100.0 * worst,
+            100.0 * seed_mean,
+            if pass { "met" } else { "MISSED" }
+        )?;
+    }
+    let bed = || per_preset.iter().filter(|p| p.name.starts_with("test-bed"));
+    let bed_sum: f64 = bed().map(|p| p.mean * p.n as f64).sum();
+    let bed_n: usize = bed().map(|p| p.n).sum();
+    let bed_max = bed().map(|p| p.worst).fold(0.0, f64::max);
+    let inside = inside_2sigma.iter().filter(|&&x| x).count();
+    let share = inside as f64 / inside_2sigma.len() as f64;
+    writeln!(
+        out,
+        "\ntest bed: mean |error| {:.3} % (target < 0.2), max {:.3} % (target < 0.6); truth within 2 sigma: {inside}/{} = {:.0} % (target >= 90 %)",
+        100.0 * bed_sum / bed_n as f64,
+        100.0 * bed_max,
+        inside_2sigma.len(),
+        100.0 * share
+    )?;
+    ok &= share >= 0.9;
+    if !ok {
+        anyhow::bail!("accuracy targets missed");
+    }
+    Ok(())
+}

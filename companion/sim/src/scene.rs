@@ -1,0 +1,505 @@
+//! Synthetic scenes with exact ground truth: heaps of analytic shape on a (possibly sloped) ground,
+//! seen by a pinhole depth camera (possibly tilted) with stereo noise and holes.
+//!
+//! Rendering intersects each pixel's ray with the height field by safe stepping (the step never
+//! exceeds the vertical gap divided by the largest slope) and then bisection, so depth is exact to
+//! micrometres whatever the shape.
+
+use serde::{Deserialize, Serialize};
+use std::f64::consts::PI;
+
+/// A heap's shape; all lengths in metres. Heights are vertical above the ground under the heap.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "shape", rename_all = "snake_case")]
+pub enum Shape {
+    /// Circular cone.
+    Cone { radius_m: f64, height_m: f64 },
+    /// Cone with a flat top.
+    Frustum { radius_m: f64, top_radius_m: f64, height_m: f64 },
+    /// Spherical cap on a circle of `radius_m`.
+    Cap { radius_m: f64, height_m: f64 },
+    /// Paraboloid of revolution.
+    Paraboloid { radius_m: f64, height_m: f64 },
+    /// A ridge of length `length_m` along x with cone halves at its ends.
+    Windrow { radius_m: f64, height_m: f64, length_m: f64 },
+    /// Any polygon footprint, height = tan(repose) * distance to the boundary.
+    Irregular { vertices_m: Vec<[f64; 2]>, repose_deg: f64 },
+}
+
+impl Shape {
+    /// Height at offset (dx, dy) from the heap's centre.
+    pub fn height(&self, dx: f64, dy: f64) -> f64 {
+        let r = (dx * dx + dy * dy).sqrt();
+        match *self {
+            Shape::Cone { radius_m, height_m } => (height_m * (1.0 - r / radius_m)).max(0.0),
+            Shape::Frustum { radius_m, top_radius_m, height_m } => {
+                if r <= top_radius_m {
+                    height_m
+                } else {
+                    (height_m * (radius_m - r) / (radius_m - top_radius_m)).max(0.0)
+                }
+            }
+            Shape::Cap { radius_m, height_m } => {
+                let rho = (radius_m * radius_m + height_m * height_m) / (2.0 * height_m);
+                if r >= radius_m { 0.0 } else { ((rho * rho - r * r).sqrt() - (rho - height_m)).max(0.0) }
+            }
+            Shape::Paraboloid { radius_m, height_m } => (height_m * (1.0 - r * r / (radius_m * radius_m))).max(0.0),
+            Shape::Windrow { radius_m, height_m, length_m } => {
+                let ex = (dx.abs() - 0.5 * length_m).max(0.0);
+                let d = (ex * ex + dy * dy).sqrt();
+                (height_m * (1.0 - d / radius_m)).max(0.0)
+            }
+            Shape::Irregular { ref vertices_m, repose_deg } => {
+                if !inside(vertices_m, dx, dy) {
+                    return 0.0;
+                }
+                repose_deg.to_radians().tan() * boundary_distance(vertices_m, dx, dy)
+            }
+        }
+    }
+
+    /// Exact volume (numerical quadrature on a 0.5 mm grid for the irregular footprint).
+    pub fn volume_m3(&self) -> f64 {
+        match *self {
+            Shape::Cone { radius_m: r, height_m: h } => PI * r * r * h / 3.0,
+            Shape::Frustum { radius_m: r1, top_radius_m: r2, height_m: h } => {
+                PI * h * (r1 * r1 + r1 * r2 + r2 * r2) / 3.0
+            }
+            Shape::Cap { radius_m: c, height_m: h } => PI * h * (3.0 * c * c + h * h) / 6.0,
+            Shape::Paraboloid { radius_m: r, height_m: h } => PI * r * r * h / 2.0,
+            Shape::Windrow { radius_m: r, height_m: h, length_m: l } => PI * r * r * h / 3.0 + r * h * l,
+            Shape::Irregular { ref vertices_m, .. } => {
+                let (x0, x1, y0, y1) = bounds(vertices_m);
+                let step = 0.0005;
+                let mut v = 0.0;
+                let mut y = y0 + 0.5 * step;
+                while y < y1 {
+                    let mut x = x0 + 0.5 * step;
+                    while x < x1 {
+                        v += self.height(x, y);
+                        x += step;
+                    }
+                    y += step;
+                }
+                v * step * step
+            }
+        }
+    }
+
+    /// Largest slope (rise over run) anywhere on the shape.
+    pub fn max_slope(&self) -> f64 {
+        match *self {
+            Shape::Cone { radius_m, height_m } | Shape::Windrow { radius_m, height_m, .. } => height_m / radius_m,
+            Shape::Frustum { radius_m, top_radius_m, height_m } => height_m / (radius_m - top_radius_m),
+            Shape::Cap { radius_m, height_m } => {
+                let rho = (radius_m * radius_m + height_m * height_m) / (2.0 * height_m);
+                radius_m / (rho - height_m).max(1e-3)
+            }
+            Shape::Paraboloid { radius_m, height_m } => 2.0 * height_m / radius_m,
+            Shape::Irregular { repose_deg, .. } => repose_deg.to_radians().tan(),
+        }
+    }
+
+    /// Radius of a circle around the centre that holds the whole footprint.
+    pub fn reach_m(&self) -> f64 {
+        match *self {
+            Shape::Cone { radius_m, .. }
+            | Shape::Frustum { radius_m, .. }
+            | Shape::Cap { radius_m, .. }
+            | Shape::Paraboloid { radius_m, .. } => radius_m,
+            Shape::Windrow { radius_m, length_m, .. } => radius_m + 0.5 * length_m,
+            Shape::Irregular { ref vertices_m, .. } => {
+                vertices_m.iter().map(|v| (v[0] * v[0] + v[1] * v[1]).sqrt()).fold(0.0, f64::max)
+            }
+        }
+    }
+}
+
+fn bounds(v: &[[f64; 2]]) -> (f64, f64, f64, f64) {
+    v.iter().fold((f64::MAX, f64::MIN, f64::MAX, f64::MIN), |(a, b, c, d), p| {
+        (a.min(p[0]), b.max(p[0]), c.min(p[1]), d.max(p[1]))
+    })
+}
+
+fn inside(v: &[[f64; 2]], x: f64, y: f64) -> bool {
+    let mut c = false;
+    let n = v.len();
+    for i in 0..n {
+        let (a, b) = (v[i], v[(i + 1) % n]);
+        if (a[1] > y) != (b[1] > y) && x < (b[0] - a[0]) * (y - a[1]) / (b[1] - a[1]) + a[0] {
+            c = !c;
+        }
+    }
+    c
+}
+
+fn boundary_distance(v: &[[f64; 2]], x: f64, y: f64) -> f64 {
+    let n = v.len();
+    (0..n)
+        .map(|i| {
+            let (a, b) = (v[i], v[(i + 1) % n]);
+            let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
+            let t = (((x - a[0]) * ex + (y - a[1]) * ey) / (ex * ex + ey * ey)).clamp(0.0, 1.0);
+            let (px, py) = (a[0] + t * ex - x, a[1] + t * ey - y);
+            (px * px + py * py).sqrt()
+        })
+        .fold(f64::MAX, f64::min)
+}
+
+/// One heap in a scene.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Heap {
+    /// Mask id written for it.
+    pub id: u16,
+    /// Centre on the ground plane, world metres (x east, y north).
+    pub centre_m: [f64; 2],
+    /// Its shape.
+    #[serde(flatten)]
+    pub shape: Shape,
+    /// Material name (see talus-core's table).
+    pub material: String,
+    /// A heap stands on the ground; a pit is the same shape dug into it (its height is the depth).
+    #[serde(default, skip_serializing_if = "is_heap")]
+    pub kind: Kind,
+}
+
+/// Heap or pit, in a scene.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Kind {
+    #[default]
+    Heap,
+    Pit,
+}
+
+fn is_heap(k: &Kind) -> bool {
+    *k == Kind::Heap
+}
+
+/// Pinhole camera: size and intrinsics in pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CameraSpec {
+    pub width: u32,
+    pub height: u32,
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+}
+
+impl CameraSpec {
+    /// Principal point at the centre, square pixels, horizontal field of view `hfov_deg`.
+    pub fn centred(width: u32, height: u32, hfov_deg: f64) -> Self {
+        let f = 0.5 * f64::from(width) / (0.5 * hfov_deg).to_radians().tan();
+        Self { width, height, fx: f, fy: f, cx: 0.5 * (f64::from(width) - 1.0), cy: 0.5 * (f64::from(height) - 1.0) }
+    }
+
+    /// The validated talus-core intrinsics.
+    pub fn intrinsics(&self) -> anyhow::Result<talus_core::Intrinsics> {
+        talus_core::Intrinsics::new(
+            self.width,
+            self.height,
+            self.fx as f32,
+            self.fy as f32,
+            self.cx as f32,
+            self.cy as f32,
+        )
+        .map_err(|e| anyhow::anyhow!("camera: {e:?}"))
+    }
+
+    /// This camera's `camera.json`, depth in `depth_scale` units per metre, with its stereo noise.
+    pub fn camera_json(&self, depth_scale: f64, noise: Option<StereoSpec>) -> talus_data::CameraJson {
+        talus_data::CameraJson::pinhole(
+            self.width,
+            self.height,
+            [self.fx, self.fy, self.cx, self.cy],
+            depth_scale,
+            noise,
+        )
+    }
+}
+
+/// Stereo noise applied in disparity, as a stereo matcher makes it.
+pub use talus_data::StereoSpec;
+
+/// A circular hole of missing depth in pixels (specular sand, invalid stereo).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct HoleSpec {
+    pub u: f64,
+    pub v: f64,
+    pub radius_px: f64,
+}
+
+/// Everything needed to render frames and know the truth.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Scene {
+    pub camera: CameraSpec,
+    /// Camera height above the ground at the origin, metres (camera is above the origin).
+    pub camera_height_m: f64,
+    /// Camera tilt: the down direction in the camera frame is (tan(tilt_y), tan(tilt_x), 1).
+    pub tilt_x_deg: f64,
+    pub tilt_y_deg: f64,
+    /// Ground slope: z = slope_x * x + slope_y * y.
+    pub ground_slope: [f64; 2],
+    pub heaps: Vec<Heap>,
+    pub noise: Option<StereoSpec>,
+    #[serde(default)]
+    pub holes: Vec<HoleSpec>,
+    /// Depth units per metre written to PNGs.
+    pub depth_scale: f64,
+    /// Depth beyond this is not reported (the camera's range), metres.
+    pub max_range_m: f64,
+}
+
+/// One rendered frame.
+pub struct Frame {
+    pub depth_m: Vec<f32>,
+    pub mask: Vec<u16>,
+}
+
+impl Scene {
+    /// The `camera.json` of a dataset rendered from this scene.
+    pub fn camera_json(&self) -> talus_data::CameraJson {
+        self.camera.camera_json(self.depth_scale, self.noise)
+    }
+
+    fn ground(&self, x: f64, y: f64) -> f64 {
+        self.ground_slope[0] * x + self.ground_slope[1] * y
+    }
+
+    /// Height of the surface (ground plus heaps) at a world position, metres.
+    pub fn surface_height_m(&self, x: f64, y: f64) -> f64 {
+        self.surface(x, y).0
+    }
+
+    /// Surface height and the id of the heap on top there (0 = ground).
+    fn surface(&self, x: f64, y: f64) -> (f64, u16) {
+        let mut best = (0.0, 0u16);
+        let mut sum = 0.0;
+        for h in &self.heaps {
+            let s = h.shape.height(x - h.centre_m[0], y - h.centre_m[1]);
+            sum += if h.kind == Kind::Pit { -s } else { s };
+            if s > best.0 {
+                best = (s, h.id);
+            }
+        }
+        (self.ground(x, y) + sum, best.1)
+    }
+
+    /// World -> camera rotation (rows are camera axes in world coordinates) and camera centre.
+    pub fn pose(&self) -> ([[f64; 3]; 3], [f64; 3]) {
+        let d = [self.tilt_y_deg.to_radians().tan(), self.tilt_x_deg.to_radians().tan(), 1.0];
+        let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        let d = [d[0] / l, d[1] / l, d[2] / l];
+        // Columns of M: images of world X, Y, Z in the camera frame. World down (-Z) maps to d.
+        let mz = [-d[0], -d[1], -d[2]];
+        let dot = d[0];
+        let mut mx = [1.0 - dot * d[0], -dot * d[1], -dot * d[2]];
+        let lx = (mx[0] * mx[0] + mx[1] * mx[1] + mx[2] * mx[2]).sqrt();
+        mx = [mx[0] / lx, mx[1] / lx, mx[2] / lx];
+        let my = [mz[1] * mx[2] - mz[2] * mx[1], mz[2] * mx[0] - mz[0] * mx[2], mz[0] * mx[1] - mz[1] * mx[0]];
+        // Rows of M^T are the world vectors of camera axes: camera axis i in world = (mx[i], my[i], mz[i]).
+        let rows = [[mx[0], my[0], mz[0]], [mx[1], my[1], mz[1]], [mx[2], my[2], mz[2]]];
+        (rows, [0.0, 0.0, self.ground(0.0, 0.0) + self.camera_height_m])
+    }
+
+    /// Where the optical axis meets level ground at the origin's height, world metres: put a heap
+    /// here to have it in the middle of a tilted view.
+    pub fn look_point_m(&self) -> [f64; 2] {
+        let (rows, c) = self.pose();
+        let axis = rows[2];
+        let t = (c[2] - self.ground(0.0, 0.0)) / -axis[2].min(-1e-9);
+        [c[0] + t * axis[0], c[1] + t * axis[1]]
+    }
+
+    /// Renders one frame; `seed` picks the noise realisation (frames of a hover differ only in noise).
+    pub fn render(&self, seed: u64) -> Frame {
+        let k = self.camera;
+        let (rows, c) = self.pose();
+        let (max_h, lipschitz) = self.trace_bounds();
+        let n = (k.width * k.height) as usize;
+        let mut depth_m = vec![0.0f32; n];
+        let mut mask = vec![0u16; n];
+        let w = k.width as usize;
+        // Rows are independent and each has its own noise stream, so any split across threads gives
+        // the same frame.
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(16);
+        let rows_per = (k.height as usize).div_ceil(threads).max(1);
+        std::thread::scope(|sc| {
+            for (chunk, (d_rows, m_rows)) in
+                depth_m.chunks_mut(rows_per * w).zip(mask.chunks_mut(rows_per * w)).enumerate()
+            {
+                sc.spawn(move || {
+                    for (r, (d_row, m_row)) in d_rows.chunks_mut(w).zip(m_rows.chunks_mut(w)).enumerate() {
+                        let v = (chunk * rows_per + r) as u32;
+                        self.render_row(v, seed, rows, c, max_h, lipschitz, d_row, m_row);
+                    }
+                });
+            }
+        });
+        Frame { depth_m, mask }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn render_row(
+        &self,
+        v: u32,
+        seed: u64,
+        rows: [[f64; 3]; 3],
+        c: [f64; 3],
+        max_h: f64,
+        lipschitz: f64,
+        depth: &mut [f32],
+        mask: &mut [u16],
+    ) {
+        let k = self.camera;
+        let mut rng = Rng::new(seed ^ 0x7a15_d00d ^ (u64::from(v) << 32).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        for u in 0..k.width {
+            let i = u as usize;
+            let r = [(f64::from(u) - k.cx) / k.fx, (f64::from(v) - k.cy) / k.fy, 1.0];
+            // World direction for unit Z-depth.
+            let dir = [
+                rows[0][0] * r[0] + rows[1][0] * r[1] + rows[2][0] * r[2],
+                rows[0][1] * r[0] + rows[1][1] * r[1] + rows[2][1] * r[2],
+                rows[0][2] * r[0] + rows[1][2] * r[1] + rows[2][2] * r[2],
+            ];
+            let Some((t, id)) = self.trace(c, dir, max_h, lipschitz) else { continue };
+            if t > self.max_range_m {
+                continue;
+            }
+            let mut z = t;
+            if let Some(nz) = self.noise {
+                let fb = k.fx * nz.baseline_m;
+                let d = fb / z + nz.sigma_disparity_px * rng.gauss();
+                if d <= 0.0 {
+                    continue;
+                }
+                z = fb / d;
+            }
+            let in_hole = self
+                .holes
+                .iter()
+                .any(|h| (f64::from(u) - h.u).powi(2) + (f64::from(v) - h.v).powi(2) <= h.radius_px * h.radius_px);
+            mask[i] = id;
+            if !in_hole {
+                depth[i] = z as f32;
+            }
+        }
+    }
+
+    /// The highest any heap reaches and the surface's largest slope (with margin): what safe stepping
+    /// along a ray needs.
+    fn trace_bounds(&self) -> (f64, f64) {
+        let max_h = self.heaps.iter().map(|h| h.shape.height(0.0, 0.0).max(shape_peak(&h.shape))).fold(0.0, f64::max);
+        let slope = self.heaps.iter().map(|h| h.shape.max_slope()).fold(0.0, f64::max)
+            + self.ground_slope[0].abs()
+            + self.ground_slope[1].abs();
+        (max_h, slope * 1.05 + 1e-6)
+    }
+
+    /// Where the ray `origin + t * dir` (world metres) first meets the surface: `t`, and the id of the
+    /// heap there (0 = ground). For cameras other than the scene's own (a stereo pair's right eye).
+    pub fn cast(&self, origin: [f64; 3], dir: [f64; 3]) -> Option<(f64, u16)> {
+        let (max_h, lipschitz) = self.trace_bounds();
+        self.trace(origin, dir, max_h, lipschitz)
+    }
+
+    /// Z-depth where the ray c + t * dir meets the surface, and the heap id there.
+    fn trace(&self, c: [f64; 3], dir: [f64; 3], max_h: f64, lipschitz: f64) -> Option<(f64, u16)> {
+        if dir[2] >= 0.0 {
+            return None;
+        }
+        let horiz = (dir[0] * dir[0] + dir[1] * dir[1]).sqrt();
+        let rate = -dir[2] + lipschitz * horiz;
+        let gap = |t: f64| {
+            let p = [c[0] + t * dir[0], c[1] + t * dir[1], c[2] + t * dir[2]];
+            p[2] - self.surface(p[0], p[1]).0
+        };
+        // Start where the ray descends to the highest point anything could reach.
+        let ground_hi = self.ground(c[0], c[1]) + max_h;
+        let mut t = ((c[2] - ground_hi - 1.0) / -dir[2]).max(0.0);
+        let mut g = gap(t);
+        let mut steps = 0;
+        while g > 1e-7 && steps < 10_000 {
+            let dt = (g / rate).max(1e-6);
+            let g_next = gap(t + dt);
+            if g_next <= 0.0 {
+                // Bisect the crossing.
+                let (mut lo, mut hi) = (t, t + dt);
+                for _ in 0..40 {
+                    let mid = 0.5 * (lo + hi);
+                    if gap(mid) > 0.0 { lo = mid } else { hi = mid }
+                }
+                t = hi;
+                break;
+            }
+            t += dt;
+            g = g_next;
+            steps += 1;
+        }
+        let p = [c[0] + t * dir[0], c[1] + t * dir[1]];
+        Some((t, self.surface(p[0], p[1]).1))
+    }
+
+    /// Exact volume of each heap (and pit) by id.
+    pub fn truth(&self) -> Vec<(u16, f64)> {
+        self.heaps.iter().map(|h| (h.id, h.shape.volume_m3())).collect()
+    }
+}
+
+fn shape_peak(s: &Shape) -> f64 {
+    match s {
+        Shape::Irregular { vertices_m, repose_deg } => {
+            let (x0, x1, y0, y1) = bounds(vertices_m);
+            0.5 * (x1 - x0).max(y1 - y0) * repose_deg.to_radians().tan()
+        }
+        _ => s.height(0.0, 0.0),
+    }
+}
+
+/// Small deterministic generator (SplitMix64) with Gaussian samples: the same seed, the same frames.
+pub struct Rng(u64);
+impl Rng {
+    pub fn new(seed: u64) -> Self {
+        Self(seed)
+    }
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in (0, 1).
+    pub fn uniform(&mut self) -> f64 {
+        ((self.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+    /// Standard normal (Box-Muller).
+    pub fn gauss(&mut self) -> f64 {
+        let (a, b) = (self.uniform(), self.uniform());
+        (-2.0 * a.ln()).sqrt() * (2.0 * PI * b).cos()
+    }
+}
+
+/// Simulated clock origin: 2026-01-01 UTC (signing timestamps need a plausible date).
+pub const EPOCH_US: u64 = 1_767_225_600_000_000;
+
+/// `scene` at `now_us` with its first heap grown by `q` m^3/h since [`EPOCH_US`].
+pub fn scene_grown(scene: &Scene, q: Option<f64>, now_us: u64) -> std::borrow::Cow<'_, Scene> {
+    let Some(q) = q else { return std::borrow::Cow::Borrowed(scene) };
+    let mut s = scene.clone();
+    if let Some(h) = s.heaps.first_mut() {
+        h.shape = grown(&h.shape, q, now_us);
+    }
+    std::borrow::Cow::Owned(s)
+}
+
+/// A cone grown by `q` m^3/h since the epoch, at the same slope.
+fn grown(shape: &Shape, q: f64, now_us: u64) -> Shape {
+    let Shape::Cone { radius_m, height_m } = *shape else { return shape.clone() };
+    let hours = now_us.saturating_sub(EPOCH_US) as f64 / 3.6e9;
+    let v = shape.volume_m3() + q * hours;
+    let t = height_m / radius_m;
+    let h = (3.0 * v * t * t / std::f64::consts::PI).cbrt();
+    Shape::Cone { radius_m: h / t, height_m: h }
+}

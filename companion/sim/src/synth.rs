@@ -1,0 +1,291 @@
+//! Scene presets and writing a synthesized scene as a dataset folder with `truth.json`.
+
+use crate::scene::{CameraSpec, Heap, HoleSpec, Kind, Scene, Shape, StereoSpec};
+use anyhow::{Context, Result};
+use serde::Serialize;
+use std::path::Path;
+use talus_core::Material;
+use talus_data::dataset::{self, InputError};
+
+/// A scene plus how to record it.
+pub struct Preset {
+    pub name: String,
+    pub scene: Scene,
+    /// Hover frames to write.
+    pub frames: u32,
+    /// Erode (negative: dilate) each heap's written mask by this many pixels: an imperfect detector.
+    pub mask_erode_px: i32,
+}
+
+/// Names `talus synth --preset` accepts.
+pub const PRESETS: [&str; 13] = [
+    "test-bed-4l",
+    "test-bed-5l",
+    "test-bed-10l",
+    "test-bed-15l",
+    "test-bed-20l",
+    "test-bed-25l",
+    "irregular-masks",
+    "holes",
+    "tilt-slope",
+    "two-heaps",
+    "windrow-vga",
+    "yard",
+    "pits",
+];
+
+fn repose_cone(litres: f64, deg: f64) -> Shape {
+    let t = deg.to_radians().tan();
+    let h = (3.0 * litres * 1e-3 * t * t / std::f64::consts::PI).cbrt();
+    Shape::Cone { radius_m: h / t, height_m: h }
+}
+
+fn zed_720p_scene(heaps: Vec<Heap>) -> Scene {
+    Scene {
+        camera: CameraSpec::centred(1280, 720, 85.0),
+        camera_height_m: 1.0,
+        tilt_x_deg: 0.0,
+        tilt_y_deg: 0.0,
+        ground_slope: [0.0, 0.0],
+        heaps,
+        noise: Some(StereoSpec { sigma_disparity_px: 0.2, baseline_m: 0.063 }),
+        holes: vec![],
+        depth_scale: 1000.0,
+        max_range_m: 15.0,
+    }
+}
+
+fn heap(id: u16, centre_m: [f64; 2], shape: Shape) -> Heap {
+    Heap { id, centre_m, shape, material: Material::MasonSand.name().into(), kind: Kind::Heap }
+}
+
+/// Builds a preset by name; `seed` varies placement slightly (and the noise, at render time).
+pub fn preset(name: &str, seed: u64) -> Result<Preset> {
+    let mut rng = crate::scene::Rng::new(seed.wrapping_mul(0x9E37_79B9).wrapping_add(17));
+    let mut jitter = |s: f64| (rng.uniform() - 0.5) * 2.0 * s;
+    let mason = f64::from(Material::MasonSand.repose_deg());
+    let p = |scene, frames, erode| Preset { name: name.to_string(), scene, frames, mask_erode_px: erode };
+    if let Some(l) =
+        name.strip_prefix("test-bed-").and_then(|s| s.strip_suffix('l')).and_then(|s| s.parse::<f64>().ok())
+    {
+        let s = zed_720p_scene(vec![heap(1, [jitter(0.03), jitter(0.03)], repose_cone(l, mason))]);
+        return Ok(p(s, 3, 0));
+    }
+    Ok(match name {
+        "irregular-masks" => {
+            let shape = Shape::Irregular {
+                vertices_m: vec![[-0.32, -0.18], [0.1, -0.3], [0.34, -0.05], [0.2, 0.27], [-0.12, 0.3], [-0.3, 0.12]],
+                repose_deg: mason,
+            };
+            p(zed_720p_scene(vec![heap(1, [jitter(0.02), jitter(0.02)], shape)]), 3, 3)
+        }
+        "holes" => {
+            let mut s = zed_720p_scene(vec![heap(1, [0.0, 0.0], repose_cone(15.0, mason))]);
+            let k = s.camera;
+            // Specular patches on the flanks (no depth, mask still set).
+            s.holes = vec![
+                HoleSpec { u: k.cx + 90.0 + jitter(10.0), v: k.cy - 40.0, radius_px: 22.0 },
+                HoleSpec { u: k.cx - 120.0, v: k.cy + 60.0 + jitter(10.0), radius_px: 16.0 },
+                HoleSpec { u: k.cx + 20.0, v: k.cy + 150.0, radius_px: 12.0 },
+            ];
+            p(s, 3, 0)
+        }
+        "tilt-slope" => {
+            let mut s = zed_720p_scene(vec![heap(1, [0.0, 0.0], repose_cone(12.0, mason))]);
+            s.tilt_x_deg = 12.0;
+            s.tilt_y_deg = -5.0;
+            s.ground_slope = [0.06, -0.04];
+            let c = s.look_point_m();
+            s.heaps[0].centre_m = [c[0] + jitter(0.03), c[1] + jitter(0.03)];
+            p(s, 3, 0)
+        }
+        "two-heaps" => {
+            let a = repose_cone(8.0, mason);
+            let b = repose_cone(5.0, mason);
+            let (ra, rb) = (a.reach_m(), b.reach_m());
+            // Toes nearly touching: 1 cm apart.
+            let s =
+                zed_720p_scene(vec![heap(1, [-rb - 0.005, jitter(0.02)], a), heap(2, [ra + 0.005, jitter(0.02)], b)]);
+            p(s, 3, 0)
+        }
+        "windrow-vga" => {
+            let t = mason.to_radians().tan();
+            let mut s = zed_720p_scene(vec![heap(
+                1,
+                [jitter(0.02), jitter(0.02)],
+                Shape::Windrow { radius_m: 0.2, height_m: 0.2 * t, length_m: 0.45 },
+            )]);
+            s.camera = CameraSpec::centred(672, 376, 85.0);
+            p(s, 3, 0)
+        }
+        "yard" => {
+            let mut s = zed_720p_scene(vec![Heap {
+                id: 1,
+                centre_m: [jitter(0.2), jitter(0.2)],
+                shape: repose_cone(20_000.0, f64::from(Material::Gravel.repose_deg())),
+                material: Material::Gravel.name().into(),
+                kind: Kind::Heap,
+            }]);
+            s.camera_height_m = 8.0;
+            s.noise = Some(StereoSpec { sigma_disparity_px: 0.2, baseline_m: 0.12 });
+            s.max_range_m = 20.0;
+            p(s, 3, 0)
+        }
+        "pits" => {
+            // A dug pit with a flat floor whose middle holds water (no depth there), a cone-shaped
+            // washout, and a heap beside them.
+            let t = mason.to_radians().tan();
+            let floor = Shape::Frustum { radius_m: 0.26, top_radius_m: 0.13, height_m: 0.13 * t * 0.9 };
+            let washout = Shape::Cone { radius_m: 0.16, height_m: 0.16 * t * 0.8 };
+            let mut pit = heap(1, [-0.42 + jitter(0.02), 0.05 + jitter(0.02)], floor);
+            pit.kind = Kind::Pit;
+            let mut cone = heap(2, [0.05 + jitter(0.02), -0.2 + jitter(0.02)], washout);
+            cone.kind = Kind::Pit;
+            let mut s = zed_720p_scene(vec![pit, cone, heap(3, [0.45, 0.12 + jitter(0.02)], repose_cone(8.0, mason))]);
+            let k = s.camera;
+            // The water: the floor's middle, as the camera sees it (depth 1 m + the pit's depth).
+            let [x, y] = s.heaps[0].centre_m;
+            let z = s.camera_height_m + 0.13 * t * 0.9;
+            s.holes = vec![HoleSpec { u: k.cx + k.fx * x / z, v: k.cy - k.fy * y / z, radius_px: k.fx * 0.08 / z }];
+            p(s, 3, 0)
+        }
+        _ => return Err(InputError(format!("unknown preset {name:?}; presets: {}", PRESETS.join(", "))).into()),
+    })
+}
+
+#[derive(Serialize)]
+struct TruthHeap<'a> {
+    id: u16,
+    kind: crate::scene::Kind,
+    volume_m3: f64,
+    material: &'a str,
+    #[serde(flatten)]
+    shape: &'a Shape,
+}
+
+#[derive(Serialize)]
+struct Truth<'a> {
+    preset: &'a str,
+    seed: u64,
+    heaps: Vec<TruthHeap<'a>>,
+}
+
+fn erode(mask: &[u16], w: usize, h: usize, r: i32) -> Vec<u16> {
+    if r == 0 {
+        return mask.to_vec();
+    }
+    let rr = r.unsigned_abs() as i64;
+    let mut out = mask.to_vec();
+    for v in 0..h as i64 {
+        for u in 0..w as i64 {
+            let i = (v as usize) * w + u as usize;
+            let probe = |f: &mut dyn FnMut(u16)| {
+                for dv in -rr..=rr {
+                    for du in -rr..=rr {
+                        let (x, y) = (u + du, v + dv);
+                        if x >= 0 && y >= 0 && x < w as i64 && y < h as i64 {
+                            f(mask[(y as usize) * w + x as usize]);
+                        }
+                    }
+                }
+            };
+            if r > 0 && mask[i] != 0 {
+                let mut keep = true;
+                probe(&mut |m| keep &= m == mask[i]);
+                if !keep {
+                    out[i] = 0;
+                }
+            } else if r < 0 && mask[i] == 0 {
+                let mut found = 0;
+                probe(&mut |m| {
+                    if m != 0 {
+                        found = m;
+                    }
+                });
+                out[i] = found;
+            }
+        }
+    }
+    out
+}
+
+/// Renders the preset's frames into `out` as a dataset, with `scene.json` and `truth.json`.
+pub fn write(preset: &Preset, seed: u64, out: &Path) -> Result<()> {
+    let s = &preset.scene;
+    let frames_dir = out.join("frames");
+    std::fs::create_dir_all(&frames_dir).with_context(|| format!("creating {}", frames_dir.display()))?;
+    let k = s.camera;
+    dataset::write_camera(out, &s.camera_json())?;
+    for f in 0..preset.frames {
+        let frame = s.render(seed.wrapping_mul(1000).wrapping_add(u64::from(f)));
+        let depth: Vec<u16> =
+            frame.depth_m.iter().map(|&z| (f64::from(z) * s.depth_scale).round().clamp(0.0, 65535.0) as u16).collect();
+        dataset::write_gray_png(&frames_dir.join(format!("{f:06}.depth.png")), k.width, k.height, &depth, true)?;
+        let mask = erode(&frame.mask, k.width as usize, k.height as usize, preset.mask_erode_px);
+        let wide = mask.iter().any(|&m| m > 255);
+        dataset::write_gray_png(&frames_dir.join(format!("{f:06}.mask.png")), k.width, k.height, &mask, wide)?;
+    }
+    std::fs::write(out.join("scene.json"), serde_json::to_string_pretty(s)? + "\n")?;
+    let truth = Truth {
+        preset: &preset.name,
+        seed,
+        heaps: s
+            .heaps
+            .iter()
+            .map(|h| TruthHeap {
+                id: h.id,
+                kind: h.kind,
+                volume_m3: h.shape.volume_m3(),
+                material: &h.material,
+                shape: &h.shape,
+            })
+            .collect(),
+    };
+    std::fs::write(out.join("truth.json"), serde_json::to_string_pretty(&truth)? + "\n")?;
+    Ok(())
+}
+
+/// Writes what a side-by-side stereo camera would have recorded over the preset's hover into
+/// `out/stereo/`: the rig's ZED factory file `SN<serial>.conf` and `sbs.avi` (both eyes side by side,
+/// MJPG, `frames` frames at `res`). Needs the `opencv` feature. Returns the two paths.
+pub fn write_stereo(
+    preset: &Preset,
+    seed: u64,
+    out: &Path,
+    res: talus_stereo::calib::Resolution,
+    frames: u32,
+) -> Result<(std::path::PathBuf, std::path::PathBuf)> {
+    #[cfg(feature = "opencv")]
+    {
+        let rig = crate::render::SyntheticRig::default();
+        let dir = out.join("stereo");
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let conf = dir.join(format!("SN{}.conf", rig.serial));
+        std::fs::write(&conf, rig.conf_text()).with_context(|| format!("writing {}", conf.display()))?;
+        let video = dir.join("sbs.avi");
+        let calib = rig.calib(res)?;
+        let pairs: Vec<_> = (0..frames)
+            .map(|f| {
+                crate::render::render_pair(
+                    &preset.scene,
+                    &calib,
+                    STEREO_TEXTURE_M,
+                    STEREO_SENSOR_NOISE_GREY,
+                    seed.wrapping_mul(1000).wrapping_add(u64::from(f)),
+                )
+            })
+            .collect();
+        talus_stereo::live::write_side_by_side(&video, &pairs, 15.0)?;
+        Ok((conf, video))
+    }
+    #[cfg(not(feature = "opencv"))]
+    {
+        let _ = (preset, seed, out, res, frames);
+        Err(InputError("--stereo writes its video through OpenCV: build talus with --features opencv".into()).into())
+    }
+}
+
+/// Finest texture on synthetic stereo scenes: a few pixels' footprint at survey heights, like sand.
+pub const STEREO_TEXTURE_M: f64 = 0.006;
+/// Sensor noise of synthetic stereo images, grey levels (1 sigma).
+pub const STEREO_SENSOR_NOISE_GREY: f64 = 2.0;

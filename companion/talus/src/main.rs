@@ -1,0 +1,387 @@
+//! `talus`: the command line. Arguments are parsed in `args`; here each subcommand becomes calls of
+//! the library crates. Exit codes: 0 success, 2 bad input (one line on stderr naming the file and the
+//! problem), 1 other failures.
+
+mod args;
+
+use anyhow::Result;
+use args::{Cli, Command, FlyArgs, LiveArgs};
+use clap::Parser;
+use std::io::{IsTerminal, Write};
+use std::path::Path;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use talus_data::{Dataset, DepthSource, InputError};
+use talus_fly::clock::{Clock, WallClock};
+use talus_fly::codec::Signing;
+use talus_fly::config::{Overrides, Settings};
+use talus_fly::link::{Link, LinkSpec};
+use talus_fly::vehicle::Autopilot;
+use talus_measure::{measure, report, site};
+use talus_sim::{accuracy, demo, hil, scenario, sequence, server, synth};
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            if let Some(input) = e.downcast_ref::<InputError>() {
+                eprintln!("talus: {input}");
+                ExitCode::from(2)
+            } else {
+                eprintln!("talus: {e:#}");
+                ExitCode::from(1)
+            }
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    let mut stdout = std::io::stdout();
+    match cli.command {
+        Command::Measure {
+            dataset,
+            live,
+            frames,
+            json,
+            material,
+            repose_deg,
+            camera_height,
+            grid_mm,
+            sigma_disparity,
+            baseline_m,
+            report: picture,
+            detector,
+            provider,
+            min_score,
+            site: log,
+            flight,
+            time,
+            position,
+            yaw_deg,
+        } => {
+            let opts = measure::Options {
+                material,
+                repose_deg,
+                camera_height_m: camera_height,
+                grid_mm,
+                sigma_disparity_px: sigma_disparity,
+                baseline_m,
+                detector,
+                provider,
+                min_score,
+            };
+            let (cfg, _) = opts.config()?;
+            let ds = match &dataset {
+                Some(d) => Dataset::open(d)?,
+                None => capture(&live, frames)?,
+            };
+            let (r, measured, mask) = measure::measure(&ds, &opts, progress_bar)?;
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                print!("{}", measure::table(&r));
+            }
+            if let Some(log) = log {
+                let place = site::PlaceOverrides { flight, time, position, yaw_deg };
+                let added = site::file_dataset(&log, &ds, &measured, &cfg.noise, place)?;
+                if !json {
+                    print!("{}", site::summary(&log, &added));
+                }
+            }
+            if let Some(p) = picture {
+                report::write(&p, &ds.intrinsics, &ds.frames[0].depth, ds.camera.depth_scale as f32, &mask, &r)?;
+                if !json {
+                    println!("report: {}", p.display());
+                }
+            }
+            Ok(())
+        }
+        Command::History { site: path, json, plot } => {
+            let c = site::log::read(&path)?;
+            if c.records.is_empty() && c.corrupt == 0 && !c.torn {
+                return Err(InputError(format!("{}: no site log here (or it is empty)", path.display())).into());
+            }
+            let h = site::history::build(&c.records, c.corrupt, c.torn);
+            if json {
+                println!("{}", serde_json::to_string(&h)?);
+            } else {
+                print!("{}", site::history::table(&path.display().to_string(), &h));
+            }
+            if let Some(p) = plot {
+                site::plot::write(&p, &h)?;
+                if !json {
+                    println!("plot: {}", p.display());
+                }
+            }
+            Ok(())
+        }
+        Command::Record { out, live, frames } => {
+            let ds = capture(&live, frames)?;
+            ds.write(&out)?;
+            println!("wrote {} ({} frames from {})", out.display(), ds.frames.len(), ds.root.display());
+            Ok(())
+        }
+        Command::Synth { out, preset, seed, stereo } => {
+            let res = stereo.as_deref().map(talus_stereo::calib::Resolution::parse).transpose().map_err(InputError)?;
+            if preset == "changing-site" {
+                let dirs = sequence::write(&out, seed, 2)?;
+                println!(
+                    "wrote {} hovers of a changing site under {} (sequence.json has the truth):",
+                    dirs.len(),
+                    out.display()
+                );
+                for d in &dirs {
+                    println!("  {}", d.display());
+                }
+                return Ok(());
+            }
+            let p = synth::preset(&preset, seed)?;
+            synth::write(&p, seed, &out)?;
+            println!("wrote {} ({} frames, truth.json)", out.display(), p.frames);
+            if let Some(res) = res {
+                let (conf, video) = synth::write_stereo(&p, seed, &out, res, p.frames)?;
+                println!("stereo: {} and {}", video.display(), conf.display());
+            }
+            Ok(())
+        }
+        Command::Demo { autopilot, scenario, speed, gcs, record, site, test_bed, out } => {
+            if test_bed {
+                let dir = out.unwrap_or_else(|| std::env::temp_dir().join("talus-demo"));
+                return accuracy::test_bed(&dir, &mut stdout);
+            }
+            let kind = autopilot_of(&autopilot)?;
+            let s = scenario_of(&scenario, kind)?;
+            if !(speed.is_finite() && speed > 0.0 && speed <= 20.0) {
+                return Err(InputError(format!("--speed {speed}: expected 0 < speed <= 20")).into());
+            }
+            println!(
+                "Survey demo: simulated {} flight controller + simulated 424x240 stereo camera + the Talus companion,",
+                kind.name()
+            );
+            println!("over loopback UDP at {speed}x real time; scenario {scenario}. The flight:");
+            let r = demo::run(demo::DemoOptions {
+                kind,
+                scenario: scenario.clone(),
+                speed,
+                gcs: gcs_addr(&gcs)?,
+                record: record.clone(),
+                site: site.clone(),
+                quiet: false,
+            })?;
+            let (table, missing) = r.table(s.growth_m3_per_h);
+            print!("{table}");
+            if let Some(d) = record {
+                println!("recorded: {} (replay: cargo xtask replay {})", d.display(), d.display());
+            }
+            if let Some(p) = site {
+                println!("site log: {} (talus history {})", p.display(), p.display());
+            }
+            if missing > 0 {
+                anyhow::bail!("{missing} heap(s) not reported");
+            }
+            Ok(())
+        }
+        Command::Fly(a) => fly(a),
+        Command::Hil { rig, send_setpoints, bench_only } => {
+            hil::run_rig(&hil::Rig::load(&rig)?, send_setpoints, bench_only, &mut stdout)
+        }
+        Command::Replay { dir, out, key } => {
+            let key = key.map(|p| Signing::load(&p, 0, false)).transpose()?.map(|s| s.key);
+            let check = talus_fly::replay::check_replay(&dir, key, out.as_deref())?;
+            print!("{}", check.summary(&dir));
+            if !(check.same_bytes && check.same_reports) {
+                anyhow::bail!("the replay does not reproduce the recording");
+            }
+            Ok(())
+        }
+        Command::SimFc { autopilot, scenario, listen, gcs, speed, signing_key } => {
+            sim_fc(&autopilot, &scenario, &listen, &gcs, speed, signing_key.as_deref())
+        }
+        Command::Sitl { scenario: only, autopilot, verbose } => {
+            let kinds = match autopilot {
+                None => vec![Autopilot::ArduPilot, Autopilot::Px4],
+                Some(a) => vec![autopilot_of(&a)?],
+            };
+            let names: Vec<&str> = match only.as_deref() {
+                None => scenario::SCENARIOS.to_vec(),
+                Some(n) => vec![scenario_of(n, kinds[0])?.name],
+            };
+            scenario::run_table(&names, &kinds, verbose, &mut stdout)?;
+            writeln!(stdout, "all scenarios passed")?;
+            Ok(())
+        }
+        Command::Accuracy { seeds, out } => {
+            let dir = out.unwrap_or_else(|| std::env::temp_dir().join("talus-accuracy"));
+            accuracy::table(seeds, &dir, &mut stdout)
+        }
+    }
+}
+
+fn progress_bar(done: usize, total: usize) {
+    let mut err = std::io::stderr();
+    if total < 2 || !err.is_terminal() {
+        return;
+    }
+    let width = 30;
+    let filled = done * width / total.max(1);
+    let _ = write!(err, "\r[{}{}] frame {done}/{total}", "=".repeat(filled), " ".repeat(width - filled));
+    if done == total {
+        let _ = writeln!(err);
+    }
+}
+
+fn autopilot_of(s: &str) -> Result<Autopilot> {
+    Autopilot::parse(s).ok_or_else(|| InputError(format!("--autopilot {s}: expected ardupilot or px4")).into())
+}
+
+fn scenario_of(name: &str, kind: Autopilot) -> Result<scenario::Scenario> {
+    scenario::scenario(name, kind).ok_or_else(|| {
+        InputError(format!("--scenario {name}: expected one of {}", scenario::SCENARIOS.join(", "))).into()
+    })
+}
+
+fn gcs_addr(s: &str) -> Result<Option<std::net::SocketAddr>> {
+    if s == "none" {
+        return Ok(None);
+    }
+    s.parse().map(Some).map_err(|_| InputError(format!("--gcs {s}: expected ADDR:PORT or none")).into())
+}
+
+/// Set by Ctrl-C / SIGTERM, so a loop ends cleanly and a recording is finished.
+fn stop_flag() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    let _ = ctrlc::set_handler(move || s.store(true, Ordering::Relaxed));
+    stop
+}
+
+/// The stereo rig `--source`, `--calib` and `--resolution` name (checked before any camera opens).
+fn stereo_rig(
+    source: &str,
+    calib: Option<&Path>,
+    resolution: &str,
+) -> Result<(talus_stereo::SourceSpec, talus_stereo::calib::StereoCalib)> {
+    let spec = talus_stereo::SourceSpec::parse(source)?;
+    let res = talus_stereo::calib::Resolution::parse(resolution).map_err(InputError)?;
+    let calib = calib.ok_or_else(|| InputError("a stereo --source needs --calib <SN*.conf | stereo.yaml>".into()))?;
+    Ok((spec, talus_stereo::load_calib(calib, res)?))
+}
+
+#[cfg_attr(feature = "opencv", allow(dead_code))]
+fn without_opencv() -> anyhow::Error {
+    InputError("stereo sources need talus built with --features opencv (and libopencv-dev)".into()).into()
+}
+
+/// A stereo camera as the flight's depth source (feature `opencv`).
+fn stereo_source(source: &str, calib: Option<&Path>, resolution: &str) -> Result<Box<dyn DepthSource>> {
+    let (spec, calib) = stereo_rig(source, calib, resolution)?;
+    #[cfg(feature = "opencv")]
+    {
+        Ok(Box::new(talus_stereo::live::StereoSource::open(spec, &calib)?))
+    }
+    #[cfg(not(feature = "opencv"))]
+    {
+        let _ = (spec, calib);
+        Err(without_opencv())
+    }
+}
+
+/// `frames` frames of a live stereo source as an in-memory dataset.
+fn capture(live: &LiveArgs, frames: usize) -> Result<Dataset> {
+    let Some(source) = &live.source else { anyhow::bail!(InputError("--source is required".into())) };
+    let (spec, calib) = stereo_rig(source, live.calib.as_deref(), &live.resolution)?;
+    #[cfg(feature = "opencv")]
+    {
+        talus_stereo::live::capture_dataset(&spec, &calib, frames)
+    }
+    #[cfg(not(feature = "opencv"))]
+    {
+        let _ = (spec, calib, frames);
+        Err(without_opencv())
+    }
+}
+
+fn fly(a: FlyArgs) -> Result<()> {
+    let settings = Settings::resolve(Overrides {
+        config: a.config,
+        link: a.link,
+        source: a.source,
+        calib: a.calib,
+        resolution: a.resolution,
+        material: a.material,
+        signing_key: a.signing_key,
+        accept_unsigned: a.accept_unsigned,
+        system_id: a.system_id,
+        site: a.site,
+        monitor: a.monitor,
+    })?;
+    if a.detector != "geometric" {
+        return Err(InputError(format!(
+            "--detector {}: in flight only the geometric segmenter runs so far (ONNX models need RGB frames, which the flight sources do not deliver yet)",
+            a.detector
+        ))
+        .into());
+    }
+    let camera: Box<dyn DepthSource> = match settings.source.strip_prefix("sim:") {
+        Some(name) => Box::new(talus_sim::scenario::sim_source(name)?),
+        None => stereo_source(&settings.source, settings.calib.as_deref(), &settings.resolution)?,
+    };
+    let clock: Arc<dyn Clock> = Arc::new(WallClock::unix());
+    let mut opts =
+        talus_fly::run::FlyOptions::new(settings.link.to_string(), talus_fly::run::Frames::Camera(camera), clock);
+    opts.site = settings.site;
+    opts.config_path = settings.config_path;
+    opts.record = a.record;
+    opts.signing = settings.signing;
+    opts.material = settings.material;
+    opts.params = settings.params;
+    opts.system_id = settings.system_id;
+    opts.log_json = a.log_json;
+    opts.duration_us = a.duration.map(|d| (d * 1e6) as u64);
+    opts.stop = stop_flag();
+    opts.quiet = false;
+    let mut link = Link::open(settings.link);
+    let summary = talus_fly::run::fly(opts, &mut link)?;
+    println!("{} heap(s) reported", summary.reports.len());
+    for r in &summary.reports {
+        println!("{}", talus_fly::guidance::report_line(r));
+    }
+    Ok(())
+}
+
+fn sim_fc(autopilot: &str, scenario: &str, listen: &str, gcs: &str, speed: f64, key: Option<&Path>) -> Result<()> {
+    let signing = key.map(|p| Signing::load(p, 1, false)).transpose()?;
+    let kind = autopilot_of(autopilot)?;
+    let s = scenario_of(scenario, kind)?;
+    // ADDR:PORT (UDP), or a serial device / pty: serial:/dev/ttyUSB0:921600.
+    let listen = if listen.starts_with("serial:") {
+        LinkSpec::parse(listen).map_err(InputError)?
+    } else {
+        LinkSpec::UdpIn(
+            listen
+                .parse()
+                .map_err(|_| InputError(format!("--listen {listen}: expected ADDR:PORT or serial:DEV:BAUD")))?,
+        )
+    };
+    println!("simulated {} FC on {listen}; ground station {gcs}; Ctrl-C to stop", kind.key());
+    let clock = WallClock::starting_at(talus_fly::clock::unix_now_us(), speed);
+    let log = server::serve(server::ServerOptions {
+        kind,
+        companion: listen,
+        gcs: gcs_addr(gcs)?,
+        scene: s.scene,
+        start_ned_m: s.start_ned_m,
+        takeoff_alt_m: 6.3,
+        wind: s.wind,
+        clock: Arc::new(clock),
+        stop: stop_flag(),
+        truth: Arc::new(std::sync::Mutex::new(talus_sim::fc::Truth::default())),
+        bound: None,
+        signing,
+    })?;
+    for l in log {
+        println!("{l}");
+    }
+    Ok(())
+}
