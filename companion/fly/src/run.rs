@@ -87,6 +87,21 @@ impl FlyOptions {
     }
 }
 
+impl FlyOptions {
+    /// A real flight (`talus fly`) with checked settings: real time, the settings' link label,
+    /// parameters, signing, material, system id, site log and config file.
+    pub fn from_settings(s: crate::config::Settings, frames: Frames) -> Self {
+        let mut o = FlyOptions::new(s.link.to_string(), frames, Arc::new(crate::clock::WallClock::unix()));
+        o.site = s.site;
+        o.config_path = s.config_path;
+        o.signing = s.signing;
+        o.material = s.material;
+        o.params = s.params;
+        o.system_id = s.system_id;
+        o
+    }
+}
+
 /// What a flight produced.
 pub struct FlySummary {
     pub reports: Vec<Report>,

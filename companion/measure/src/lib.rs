@@ -10,6 +10,7 @@
 //! - [`site`]: site logs, identity across flights, histories, plots.
 #![allow(missing_docs)]
 
+pub mod cli;
 pub mod detect;
 pub mod measure;
 pub mod pipeline;

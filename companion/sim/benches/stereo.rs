@@ -17,7 +17,7 @@ fn median(mut v: Vec<Duration>) -> f64 {
 
 fn main() {
     // One core: OpenCV's pool off, the refinement on one thread.
-    opencv::core::set_num_threads(0).expect("opencv threads");
+    talus_stereo::live::set_opencv_threads(0).expect("opencv threads");
     let p = synth::preset("test-bed-10l", 1).expect("preset");
     let rig = SyntheticRig::default();
     println!("stereo path on one core, median of 15 runs (test-bed-10l, ZED Mini-like rig at 1 m)");

@@ -165,3 +165,29 @@ impl DemoResult {
         (s, missing)
     }
 }
+
+/// `talus demo`: flies the survey, printing the flight as it goes, then the table; fails when a heap
+/// went unreported.
+pub fn fly_and_print(o: DemoOptions, out: &mut dyn std::io::Write) -> Result<()> {
+    let growth = scenario::scenario(&o.scenario, o.kind).and_then(|s| s.growth_m3_per_h);
+    writeln!(
+        out,
+        "Survey demo: simulated {} flight controller + simulated 424x240 stereo camera + the Talus companion,",
+        o.kind.name()
+    )?;
+    writeln!(out, "over loopback UDP at {}x real time; scenario {}. The flight:", o.speed, o.scenario)?;
+    let (record, site) = (o.record.clone(), o.site.clone());
+    let r = run(o)?;
+    let (table, missing) = r.table(growth);
+    write!(out, "{table}")?;
+    if let Some(d) = record {
+        writeln!(out, "recorded: {} (replay: cargo xtask replay {})", d.display(), d.display())?;
+    }
+    if let Some(p) = site {
+        writeln!(out, "site log: {} (talus history {})", p.display(), p.display())?;
+    }
+    if missing > 0 {
+        anyhow::bail!("{missing} heap(s) not reported");
+    }
+    Ok(())
+}

@@ -98,3 +98,30 @@ pub fn serve(o: ServerOptions) -> Result<Vec<String>> {
     }
     Ok(fc.log)
 }
+
+impl ServerOptions {
+    /// The simulated FC of a SITL scenario (its scene, start and wind) as a peer on `companion`.
+    pub fn for_scenario(
+        s: &crate::scenario::Scenario,
+        companion: LinkSpec,
+        gcs: Option<SocketAddr>,
+        clock: Arc<dyn Clock>,
+        stop: Arc<AtomicBool>,
+        signing: Option<talus_fly::codec::Signing>,
+    ) -> Self {
+        ServerOptions {
+            kind: s.kind,
+            companion,
+            gcs,
+            scene: s.scene.clone(),
+            start_ned_m: s.start_ned_m,
+            takeoff_alt_m: 6.3,
+            wind: s.wind,
+            clock,
+            stop,
+            truth: Arc::new(Mutex::new(Truth::default())),
+            bound: None,
+            signing,
+        }
+    }
+}

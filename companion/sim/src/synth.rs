@@ -289,3 +289,35 @@ pub fn write_stereo(
 pub const STEREO_TEXTURE_M: f64 = 0.006;
 /// Sensor noise of synthetic stereo images, grey levels (1 sigma).
 pub const STEREO_SENSOR_NOISE_GREY: f64 = 2.0;
+
+/// `talus synth OUT --preset NAME`: writes the preset (or the changing site's hovers) under `out`, with
+/// the stereo camera's video and calibration at `stereo` resolution when asked; says what it wrote.
+pub fn write_preset(
+    out: &Path,
+    preset: &str,
+    seed: u64,
+    stereo: Option<talus_stereo::calib::Resolution>,
+    say: &mut dyn std::io::Write,
+) -> Result<()> {
+    if preset == "changing-site" {
+        let dirs = crate::sequence::write(out, seed, 2)?;
+        writeln!(
+            say,
+            "wrote {} hovers of a changing site under {} (sequence.json has the truth):",
+            dirs.len(),
+            out.display()
+        )?;
+        for d in &dirs {
+            writeln!(say, "  {}", d.display())?;
+        }
+        return Ok(());
+    }
+    let p = self::preset(preset, seed)?;
+    write(&p, seed, out)?;
+    writeln!(say, "wrote {} ({} frames, truth.json)", out.display(), p.frames)?;
+    if let Some(res) = stereo {
+        let (conf, video) = write_stereo(&p, seed, out, res, p.frames)?;
+        writeln!(say, "stereo: {} and {}", video.display(), conf.display())?;
+    }
+    Ok(())
+}

@@ -543,3 +543,9 @@ impl talus_data::DepthSource for StereoSource {
         Ok(Some(talus_data::CapturedFrame { captured_us, depth_m, rgb: Some(rgb) }))
     }
 }
+
+/// OpenCV's worker threads (0: one core, for benchmarks that compare single-core timings).
+pub fn set_opencv_threads(n: i32) -> Result<()> {
+    opencv::core::set_num_threads(n)?;
+    Ok(())
+}

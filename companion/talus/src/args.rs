@@ -14,68 +14,7 @@ pub struct Cli {
 #[derive(Subcommand)]
 pub enum Command {
     /// Measure the heaps in an RGB-D dataset folder (camera.json + frames/NNNNNN.depth.png ...).
-    Measure {
-        /// The dataset folder (or give --source).
-        #[arg(required_unless_present = "source", conflicts_with = "source")]
-        dataset: Option<PathBuf>,
-        #[command(flatten)]
-        live: LiveArgs,
-        /// Frames to capture from --source and fuse.
-        #[arg(long, default_value_t = 5, requires = "source")]
-        frames: usize,
-        /// Print exactly one JSON object on stdout instead of the table.
-        #[arg(long)]
-        json: bool,
-        /// Material, for its angle of repose (sand, gravel, crushed-stone, iron-ore, ...).
-        #[arg(long, conflicts_with = "repose_deg")]
-        material: Option<String>,
-        /// Angle of repose for the infill, degrees (default: mimicked from the heap's own slopes).
-        #[arg(long)]
-        repose_deg: Option<f32>,
-        /// Camera height above the ground, m: used only when the ground is not visible (and said so).
-        #[arg(long)]
-        camera_height: Option<f32>,
-        /// Grid cell side, mm (default: derived from the ground sample distance).
-        #[arg(long)]
-        grid_mm: Option<f32>,
-        /// Disparity noise of the stereo camera, pixels (default 0.2, or camera.json's).
-        #[arg(long)]
-        sigma_disparity: Option<f32>,
-        /// Stereo baseline, m (default 0.063 (ZED Mini), or camera.json's).
-        #[arg(long)]
-        baseline_m: Option<f32>,
-        /// Write a picture: height colour map, heap outlines, ids and volumes.
-        #[arg(long)]
-        report: Option<PathBuf>,
-        /// Heap detector where the dataset has no masks: `geometric` or `onnx:<model.onnx>` (a sidecar
-        /// `<model>.json` gives classes -> materials and thresholds).
-        #[arg(long)]
-        detector: Option<String>,
-        /// ONNX execution provider: cpu, cuda or tensorrt (no silent fallback to the CPU).
-        #[arg(long)]
-        provider: Option<String>,
-        /// Measure only detections at least this confident (default: the sidecar's, else 0.9).
-        #[arg(long)]
-        min_score: Option<f32>,
-        /// Append the results to this site log (one file per site; `talus history` reads it): each
-        /// heap and pit gets its site id, matched by place and size in the flight controller's local
-        /// frame (from the dataset's telemetry.tlog, or --position and --yaw-deg).
-        #[arg(long)]
-        site: Option<PathBuf>,
-        /// The flight this hover belongs to (one local frame); default: the tlog's FLIGHT_INFORMATION
-        /// UUID, else the dataset folder (registered to the site on its own).
-        #[arg(long, requires = "site")]
-        flight: Option<String>,
-        /// When the hover was: Unix seconds or YYYY-MM-DDTHH:MM:SSZ; default: the tlog's first timestamp.
-        #[arg(long, requires = "site")]
-        time: Option<String>,
-        /// The vehicle's local position north,east,down in metres; default: the tlog's LOCAL_POSITION_NED.
-        #[arg(long, requires = "site", allow_hyphen_values = true, value_delimiter = ',')]
-        position: Option<Vec<f64>>,
-        /// The vehicle's heading, degrees; default: the tlog's ATTITUDE.
-        #[arg(long, requires = "site", allow_hyphen_values = true)]
-        yaw_deg: Option<f64>,
-    },
+    Measure(MeasureArgs),
     /// A site's history from its log: each heap's and pit's volume over time, change rate (m3/h) with
     /// its 1-sigma, changes beyond 2 sigma flagged, removed objects closed; optionally a PNG plot.
     History {
@@ -279,4 +218,103 @@ pub struct FlyArgs {
     /// Append every report to this site log (one file per site; `talus history` reads it).
     #[arg(long)]
     pub site: Option<PathBuf>,
+}
+
+/// `talus measure` arguments.
+#[derive(clap::Args)]
+pub struct MeasureArgs {
+    /// The dataset folder (or give --source).
+    #[arg(required_unless_present = "source", conflicts_with = "source")]
+    pub dataset: Option<PathBuf>,
+    #[command(flatten)]
+    pub live: LiveArgs,
+    /// Frames to capture from --source and fuse.
+    #[arg(long, default_value_t = 5, requires = "source")]
+    pub frames: usize,
+    /// Print exactly one JSON object on stdout instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Material, for its angle of repose (sand, gravel, crushed-stone, iron-ore, ...).
+    #[arg(long, conflicts_with = "repose_deg")]
+    pub material: Option<String>,
+    /// Angle of repose for the infill, degrees (default: mimicked from the heap's own slopes).
+    #[arg(long)]
+    pub repose_deg: Option<f32>,
+    /// Camera height above the ground, m: used only when the ground is not visible (and said so).
+    #[arg(long)]
+    pub camera_height: Option<f32>,
+    /// Grid cell side, mm (default: derived from the ground sample distance).
+    #[arg(long)]
+    pub grid_mm: Option<f32>,
+    /// Disparity noise of the stereo camera, pixels (default 0.2, or camera.json's).
+    #[arg(long)]
+    pub sigma_disparity: Option<f32>,
+    /// Stereo baseline, m (default 0.063 (ZED Mini), or camera.json's).
+    #[arg(long)]
+    pub baseline_m: Option<f32>,
+    /// Write a picture: height colour map, heap outlines, ids and volumes.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Heap detector where the dataset has no masks: `geometric` or `onnx:<model.onnx>` (a sidecar
+    /// `<model>.json` gives classes -> materials and thresholds).
+    #[arg(long)]
+    pub detector: Option<String>,
+    /// ONNX execution provider: cpu, cuda or tensorrt (no silent fallback to the CPU).
+    #[arg(long)]
+    pub provider: Option<String>,
+    /// Measure only detections at least this confident (default: the sidecar's, else 0.9).
+    #[arg(long)]
+    pub min_score: Option<f32>,
+    /// Append the results to this site log (one file per site; `talus history` reads it): each
+    /// heap and pit gets its site id, matched by place and size in the flight controller's local
+    /// frame (from the dataset's telemetry.tlog, or --position and --yaw-deg).
+    #[arg(long)]
+    pub site: Option<PathBuf>,
+    /// The flight this hover belongs to (one local frame); default: the tlog's FLIGHT_INFORMATION
+    /// UUID, else the dataset folder (registered to the site on its own).
+    #[arg(long, requires = "site")]
+    pub flight: Option<String>,
+    /// When the hover was: Unix seconds or YYYY-MM-DDTHH:MM:SSZ; default: the tlog's first timestamp.
+    #[arg(long, requires = "site")]
+    pub time: Option<String>,
+    /// The vehicle's local position north,east,down in metres; default: the tlog's LOCAL_POSITION_NED.
+    #[arg(long, requires = "site", allow_hyphen_values = true, value_delimiter = ',')]
+    pub position: Option<Vec<f64>>,
+    /// The vehicle's heading, degrees; default: the tlog's ATTITUDE.
+    #[arg(long, requires = "site", allow_hyphen_values = true)]
+    pub yaw_deg: Option<f64>,
+}
+
+impl MeasureArgs {
+    /// What the measurement is asked for.
+    pub fn options(&self) -> talus_measure::measure::Options {
+        talus_measure::measure::Options {
+            material: self.material.clone(),
+            repose_deg: self.repose_deg,
+            camera_height_m: self.camera_height,
+            grid_mm: self.grid_mm,
+            sigma_disparity_px: self.sigma_disparity,
+            baseline_m: self.baseline_m,
+            detector: self.detector.clone(),
+            provider: self.provider.clone(),
+            min_score: self.min_score,
+        }
+    }
+
+    /// What to do with the result.
+    pub fn outputs(&self) -> talus_measure::cli::Outputs {
+        talus_measure::cli::Outputs {
+            json: self.json,
+            picture: self.report.clone(),
+            site: self.site.clone().map(|log| {
+                let place = talus_measure::site::PlaceOverrides {
+                    flight: self.flight.clone(),
+                    time: self.time.clone(),
+                    position: self.position.clone(),
+                    yaw_deg: self.yaw_deg,
+                };
+                (log, place)
+            }),
+        }
+    }
 }

@@ -13,13 +13,12 @@ use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use talus_data::{Dataset, DepthSource, InputError};
-use talus_fly::clock::{Clock, WallClock};
+use talus_fly::clock::WallClock;
 use talus_fly::codec::Signing;
 use talus_fly::config::{Overrides, Settings};
 use talus_fly::link::{Link, LinkSpec};
 use talus_fly::vehicle::Autopilot;
-use talus_measure::{measure, report, site};
-use talus_sim::{accuracy, demo, hil, scenario, sequence, server, synth};
+use talus_sim::{accuracy, demo, hil, scenario, server, synth};
 
 fn main() -> ExitCode {
     match run(Cli::parse()) {
@@ -39,83 +38,16 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<()> {
     let mut stdout = std::io::stdout();
     match cli.command {
-        Command::Measure {
-            dataset,
-            live,
-            frames,
-            json,
-            material,
-            repose_deg,
-            camera_height,
-            grid_mm,
-            sigma_disparity,
-            baseline_m,
-            report: picture,
-            detector,
-            provider,
-            min_score,
-            site: log,
-            flight,
-            time,
-            position,
-            yaw_deg,
-        } => {
-            let opts = measure::Options {
-                material,
-                repose_deg,
-                camera_height_m: camera_height,
-                grid_mm,
-                sigma_disparity_px: sigma_disparity,
-                baseline_m,
-                detector,
-                provider,
-                min_score,
-            };
-            let (cfg, _) = opts.config()?;
-            let ds = match &dataset {
+        Command::Measure(a) => {
+            let opts = a.options();
+            opts.config()?;
+            let ds = match &a.dataset {
                 Some(d) => Dataset::open(d)?,
-                None => capture(&live, frames)?,
+                None => capture(&a.live, a.frames)?,
             };
-            let (r, measured, mask) = measure::measure(&ds, &opts, progress_bar)?;
-            if json {
-                println!("{}", serde_json::to_string(&r)?);
-            } else {
-                print!("{}", measure::table(&r));
-            }
-            if let Some(log) = log {
-                let place = site::PlaceOverrides { flight, time, position, yaw_deg };
-                let added = site::file_dataset(&log, &ds, &measured, &cfg.noise, place)?;
-                if !json {
-                    print!("{}", site::summary(&log, &added));
-                }
-            }
-            if let Some(p) = picture {
-                report::write(&p, &ds.intrinsics, &ds.frames[0].depth, ds.camera.depth_scale as f32, &mask, &r)?;
-                if !json {
-                    println!("report: {}", p.display());
-                }
-            }
-            Ok(())
+            talus_measure::cli::measure(&ds, &opts, &a.outputs(), progress_bar, &mut stdout)
         }
-        Command::History { site: path, json, plot } => {
-            let c = site::log::read(&path)?;
-            if c.records.is_empty() && c.corrupt == 0 && !c.torn {
-                return Err(InputError(format!("{}: no site log here (or it is empty)", path.display())).into());
-            }
-            let h = site::history::build(&c.records, c.corrupt, c.torn);
-            if json {
-                println!("{}", serde_json::to_string(&h)?);
-            } else {
-                print!("{}", site::history::table(&path.display().to_string(), &h));
-            }
-            if let Some(p) = plot {
-                site::plot::write(&p, &h)?;
-                if !json {
-                    println!("plot: {}", p.display());
-                }
-            }
-            Ok(())
-        }
+        Command::History { site, json, plot } => talus_measure::cli::history(&site, json, plot.as_deref(), &mut stdout),
         Command::Record { out, live, frames } => {
             let ds = capture(&live, frames)?;
             ds.write(&out)?;
@@ -124,26 +56,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Synth { out, preset, seed, stereo } => {
             let res = stereo.as_deref().map(talus_stereo::calib::Resolution::parse).transpose().map_err(InputError)?;
-            if preset == "changing-site" {
-                let dirs = sequence::write(&out, seed, 2)?;
-                println!(
-                    "wrote {} hovers of a changing site under {} (sequence.json has the truth):",
-                    dirs.len(),
-                    out.display()
-                );
-                for d in &dirs {
-                    println!("  {}", d.display());
-                }
-                return Ok(());
-            }
-            let p = synth::preset(&preset, seed)?;
-            synth::write(&p, seed, &out)?;
-            println!("wrote {} ({} frames, truth.json)", out.display(), p.frames);
-            if let Some(res) = res {
-                let (conf, video) = synth::write_stereo(&p, seed, &out, res, p.frames)?;
-                println!("stereo: {} and {}", video.display(), conf.display());
-            }
-            Ok(())
+            synth::write_preset(&out, &preset, seed, res, &mut stdout)
         }
         Command::Demo { autopilot, scenario, speed, gcs, record, site, test_bed, out } => {
             if test_bed {
@@ -151,36 +64,12 @@ fn run(cli: Cli) -> Result<()> {
                 return accuracy::test_bed(&dir, &mut stdout);
             }
             let kind = autopilot_of(&autopilot)?;
-            let s = scenario_of(&scenario, kind)?;
+            scenario_of(&scenario, kind)?;
             if !(speed.is_finite() && speed > 0.0 && speed <= 20.0) {
                 return Err(InputError(format!("--speed {speed}: expected 0 < speed <= 20")).into());
             }
-            println!(
-                "Survey demo: simulated {} flight controller + simulated 424x240 stereo camera + the Talus companion,",
-                kind.name()
-            );
-            println!("over loopback UDP at {speed}x real time; scenario {scenario}. The flight:");
-            let r = demo::run(demo::DemoOptions {
-                kind,
-                scenario: scenario.clone(),
-                speed,
-                gcs: gcs_addr(&gcs)?,
-                record: record.clone(),
-                site: site.clone(),
-                quiet: false,
-            })?;
-            let (table, missing) = r.table(s.growth_m3_per_h);
-            print!("{table}");
-            if let Some(d) = record {
-                println!("recorded: {} (replay: cargo xtask replay {})", d.display(), d.display());
-            }
-            if let Some(p) = site {
-                println!("site log: {} (talus history {})", p.display(), p.display());
-            }
-            if missing > 0 {
-                anyhow::bail!("{missing} heap(s) not reported");
-            }
-            Ok(())
+            let o = demo::DemoOptions { kind, scenario, speed, gcs: gcs_addr(&gcs)?, record, site, quiet: false };
+            demo::fly_and_print(o, &mut stdout)
         }
         Command::Fly(a) => fly(a),
         Command::Hil { rig, send_setpoints, bench_only } => {
@@ -327,21 +216,14 @@ fn fly(a: FlyArgs) -> Result<()> {
         Some(name) => Box::new(talus_sim::scenario::sim_source(name)?),
         None => stereo_source(&settings.source, settings.calib.as_deref(), &settings.resolution)?,
     };
-    let clock: Arc<dyn Clock> = Arc::new(WallClock::unix());
-    let mut opts =
-        talus_fly::run::FlyOptions::new(settings.link.to_string(), talus_fly::run::Frames::Camera(camera), clock);
-    opts.site = settings.site;
-    opts.config_path = settings.config_path;
+    let link = settings.link.clone();
+    let mut opts = talus_fly::run::FlyOptions::from_settings(settings, talus_fly::run::Frames::Camera(camera));
     opts.record = a.record;
-    opts.signing = settings.signing;
-    opts.material = settings.material;
-    opts.params = settings.params;
-    opts.system_id = settings.system_id;
     opts.log_json = a.log_json;
     opts.duration_us = a.duration.map(|d| (d * 1e6) as u64);
     opts.stop = stop_flag();
     opts.quiet = false;
-    let mut link = Link::open(settings.link);
+    let mut link = Link::open(link);
     let summary = talus_fly::run::fly(opts, &mut link)?;
     println!("{} heap(s) reported", summary.reports.len());
     for r in &summary.reports {
@@ -365,21 +247,9 @@ fn sim_fc(autopilot: &str, scenario: &str, listen: &str, gcs: &str, speed: f64, 
         )
     };
     println!("simulated {} FC on {listen}; ground station {gcs}; Ctrl-C to stop", kind.key());
-    let clock = WallClock::starting_at(talus_fly::clock::unix_now_us(), speed);
-    let log = server::serve(server::ServerOptions {
-        kind,
-        companion: listen,
-        gcs: gcs_addr(gcs)?,
-        scene: s.scene,
-        start_ned_m: s.start_ned_m,
-        takeoff_alt_m: 6.3,
-        wind: s.wind,
-        clock: Arc::new(clock),
-        stop: stop_flag(),
-        truth: Arc::new(std::sync::Mutex::new(talus_sim::fc::Truth::default())),
-        bound: None,
-        signing,
-    })?;
+    let clock = Arc::new(WallClock::starting_at(talus_fly::clock::unix_now_us(), speed));
+    let log =
+        server::serve(server::ServerOptions::for_scenario(&s, listen, gcs_addr(gcs)?, clock, stop_flag(), signing))?;
     for l in log {
         println!("{l}");
     }
