@@ -11,7 +11,9 @@
 //! survey switches itself off and waits for the operator to start it again. A mode change during a
 //! link outage (an FC failsafe) pauses the survey instead.
 
-use super::vehicle::{Autopilot, LocalPosition};
+use crate::perception::{Perception, SeenHeap};
+use crate::vehicle::{Autopilot, LocalPosition};
+use talus_core::ObjectKind;
 
 /// Tunables (the MAVLink parameters of `params`).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -165,8 +167,8 @@ pub struct Report {
     /// Monitoring: the change rate over the window and its 1-sigma, m^3/h (from the second
     /// measurement of the heap on).
     /// `heap` or `pit`, its footprint (m^2) and highest point above (pit: deepest below) the ground (m).
-    #[serde(default = "heap_kind")]
-    pub kind: String,
+    #[serde(default)]
+    pub kind: ObjectKind,
     #[serde(default)]
     pub footprint_m2: f64,
     #[serde(default)]
@@ -175,10 +177,6 @@ pub struct Report {
     pub rate_m3_per_h: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub rate_sigma_m3_per_h: Option<f64>,
-}
-
-fn heap_kind() -> String {
-    "heap".into()
 }
 
 /// What a step asks of the companion.
@@ -195,6 +193,7 @@ pub struct Output {
     pub discard: bool,
 }
 
+/// The heap being centred over, measured, or looked for again.
 #[derive(Debug, Clone)]
 struct Target {
     heap: u32,
@@ -203,29 +202,129 @@ struct Target {
     footprint_m2: f64,
     seen_us: u64,
     in_view: bool,
-    /// Monitoring: (time, volume, sigma) of each measurement, and the trend last announced with its
-    /// rate, sigma and time.
-    series: Vec<(u64, f64, f64)>,
-    announced: Option<(&'static str, f64, f64, u64)>,
+    /// Monitoring: each measurement in the window, and the trend last announced.
+    series: Vec<Sample>,
+    announced: Option<Trend>,
+}
+
+/// One measurement of a monitored heap.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Sample {
+    at_us: u64,
+    volume_m3: f64,
+    sigma_m3: f64,
+}
+
+/// A trend said on the ground station: its word, the rate and sigma (m^3/h) and when.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Trend {
+    word: &'static str,
+    rate: f64,
+    sigma: f64,
+    at_us: u64,
+}
+
+/// Where the survey is, with what each step needs.
+#[derive(Debug, Clone)]
+enum State {
+    Off,
+    Wait,
+    /// Flying by local position toward a heap seen earlier, now out of view.
+    Transit {
+        goal_ned_m: [f64; 2],
+        since_us: u64,
+    },
+    Centre {
+        target: Target,
+    },
+    Measure {
+        target: Target,
+        collected: usize,
+    },
+    Lost {
+        target: Target,
+    },
+}
+
+impl State {
+    fn phase(&self) -> Phase {
+        match self {
+            State::Off => Phase::Off,
+            State::Wait => Phase::Wait,
+            State::Transit { .. } => Phase::Transit,
+            State::Centre { .. } => Phase::Centre,
+            State::Measure { .. } => Phase::Measure,
+            State::Lost { .. } => Phase::Lost,
+        }
+    }
+
+    fn target(&self) -> Option<&Target> {
+        match self {
+            State::Centre { target } | State::Measure { target, .. } | State::Lost { target } => Some(target),
+            _ => None,
+        }
+    }
+
+    fn target_mut(&mut self) -> Option<&mut Target> {
+        match self {
+            State::Centre { target } | State::Measure { target, .. } | State::Lost { target } => Some(target),
+            _ => None,
+        }
+    }
+
+    /// The target, taken out (the state becomes `Wait`).
+    fn take_target(&mut self) -> Option<Target> {
+        match std::mem::replace(self, State::Wait) {
+            State::Centre { target } | State::Measure { target, .. } | State::Lost { target } => Some(target),
+            other => {
+                *self = other;
+                None
+            }
+        }
+    }
+
+    /// Back to centring (the hover broke): the frames collected so far are no good.
+    fn back_to_centre(&mut self) {
+        if let State::Measure { target, .. } = std::mem::replace(self, State::Wait) {
+            *self = State::Centre { target };
+        }
+    }
+}
+
+/// A heap seen and not yet measured: where, how big, whether wholly in view when last placed, and
+/// the number it keeps from its first sighting to its report.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct KnownHeap {
+    ned_m: [f64; 2],
+    footprint_m2: f64,
+    in_view: bool,
+    number: u32,
+}
+
+/// A heap measured or given up: never picked again.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct DoneHeap {
+    ned_m: [f64; 2],
+    footprint_m2: f64,
+}
+
+/// What the gate last said about why setpoints stopped, and since when.
+#[derive(Debug, Clone, Copy, Default)]
+struct GateNews {
+    last_block: Option<Block>,
+    block_since: Option<(Block, u64)>,
 }
 
 /// The survey state machine.
 #[derive(Debug, Clone)]
 pub struct Guidance {
     pub cfg: GuidanceConfig,
-    phase: Phase,
-    target: Option<Target>,
-    /// Heaps measured or given up: local position and footprint.
-    done: Vec<([f64; 2], f64)>,
-    /// Heaps seen (local position, footprint, wholly in view when last placed, heap number), not yet
-    /// done. A heap keeps its number from its first sighting to its report.
-    known: Vec<([f64; 2], f64, bool, u32)>,
-    /// Transit goal and when the transit began.
-    transit: Option<([f64; 2], u64)>,
+    state: State,
+    done: Vec<DoneHeap>,
+    known: Vec<KnownHeap>,
     next_heap: u32,
-    collected: usize,
     start_ned: Option<[f64; 2]>,
-    /// Latest perception: time, camera height.
+    /// Latest perception: when, and the camera height it gave.
     seen_at_us: Option<u64>,
     height_m: Option<f64>,
     /// We sent a setpoint in the steering mode recently, with the link up (for takeover detection).
@@ -233,8 +332,7 @@ pub struct Guidance {
     link_was_down: bool,
     was_enabled: bool,
     announced_idle: bool,
-    last_block: Option<Block>,
-    block_since: Option<(Block, u64)>,
+    news: GateNews,
     announced_measuring: Option<u32>,
 }
 
@@ -242,13 +340,10 @@ impl Guidance {
     pub fn new(cfg: GuidanceConfig) -> Self {
         Self {
             cfg,
-            phase: Phase::Off,
-            target: None,
+            state: State::Off,
             done: Vec::new(),
             known: Vec::new(),
-            transit: None,
             next_heap: 1,
-            collected: 0,
             start_ned: None,
             seen_at_us: None,
             height_m: None,
@@ -256,18 +351,20 @@ impl Guidance {
             link_was_down: false,
             was_enabled: false,
             announced_idle: false,
-            last_block: None,
-            block_since: None,
+            news: GateNews::default(),
             announced_measuring: None,
         }
     }
 
     pub fn phase(&self) -> Phase {
-        self.phase
+        self.state.phase()
     }
 
     pub fn frames_collected(&self) -> usize {
-        self.collected
+        match self.state {
+            State::Measure { collected, .. } => collected,
+            _ => 0,
+        }
     }
 
     fn perception_fresh(&self, now_us: u64) -> bool {
@@ -311,112 +408,122 @@ impl Guidance {
     }
 
     /// A new perception (already converted by `perception::perceive`).
-    pub fn on_perception(&mut self, i: &Inputs, p: &super::perception::Perception) -> Output {
+    pub fn on_perception(&mut self, i: &Inputs, p: &Perception) -> Output {
         let mut out = Output::default();
         self.seen_at_us = Some(p.at_us);
         self.height_m = p.height_m;
-        if self.phase == Phase::Off {
+        if matches!(self.state, State::Off) {
             return out;
         }
-        let now = i.now_us;
         self.remember(p);
-        match self.phase {
-            Phase::Wait | Phase::Transit => {
-                if let Some(t) = self.pick(i, p) {
-                    out.texts.push(format!("talus: centring on heap {} ({:.1} m away)", t.heap, norm(t.offset_m)));
-                    self.target = Some(t);
-                    self.phase = Phase::Centre;
-                    self.transit = None;
-                    self.announced_idle = false;
-                } else if self.phase == Phase::Transit {
-                    let arrived = self.transit.zip(i.position).is_some_and(|((g, _), pos)| {
-                        norm([g[0] - f64::from(pos.ned_m[0]), g[1] - f64::from(pos.ned_m[1])]) < 1.0
-                    });
-                    let since = self.transit.map_or(now, |t| t.1);
-                    if arrived && now.saturating_sub(since) as f64 * 1e-6 > self.cfg.lost_giveup_s {
-                        if let Some((g, _)) = self.transit.take() {
-                            self.known.retain(|k| norm([k.0[0] - g[0], k.0[1] - g[1]]) > 1.0);
-                        }
-                        out.texts.push("talus: no heap where one was seen; dropped it".into());
-                        self.phase = Phase::Wait;
-                    }
-                } else if let Some(goal) = self.nearest_known(i) {
-                    let d = i.position.map_or(0.0, |pos| {
-                        norm([goal[0] - f64::from(pos.ned_m[0]), goal[1] - f64::from(pos.ned_m[1])])
-                    });
-                    out.texts.push(format!("talus: heading to a heap seen earlier ({d:.1} m)"));
-                    self.transit = Some((goal, now));
-                    self.phase = Phase::Transit;
-                } else if !self.announced_idle && !p.heaps.is_empty() {
-                    self.announced_idle = true;
-                    out.texts.push(format!("talus: every heap seen is measured ({}); holding", self.done.len()));
-                }
-            }
-            Phase::Centre | Phase::Measure | Phase::Lost => {
-                let found = self.find_target(p);
-                if let (Some(seen), Some(t)) = (found, self.target.as_mut()) {
-                    t.offset_m = seen.offset_m;
-                    t.ned_m = seen.ned_m.or(t.ned_m);
-                    t.footprint_m2 = seen.footprint_m2;
-                    t.seen_us = p.at_us;
-                    t.in_view = seen.in_view;
-                    if self.phase == Phase::Lost {
-                        out.texts.push(format!("talus: heap {} found again", t.heap));
-                        self.phase = Phase::Centre;
-                    }
-                    let steady = self.steady(i, self.phase == Phase::Measure);
-                    match (self.phase, steady) {
-                        (Phase::Centre, true) => {
-                            self.phase = Phase::Measure;
-                            self.collected = 1;
-                            out.collect = Some(seen.mask_id);
-                            let heap = self.target.as_ref().map_or(0, |t| t.heap);
-                            // Once per heap: a hover that breaks and restarts is no news.
-                            if self.announced_measuring != Some(heap) {
-                                self.announced_measuring = Some(heap);
-                                out.texts.push(format!("talus: measuring heap {heap} ({} frames)", self.cfg.frames));
-                            }
-                        }
-                        (Phase::Measure, true) if self.collected < self.cfg.frames => {
-                            self.collected += 1;
-                            out.collect = Some(seen.mask_id);
-                        }
-                        (Phase::Measure, false) => {
-                            self.phase = Phase::Centre;
-                            self.collected = 0;
-                            out.discard = true;
-                        }
-                        _ => {}
-                    }
-                } else if let Some(t) = &self.target {
-                    let unseen_s = now.saturating_sub(t.seen_us) as f64 * 1e-6;
-                    if self.phase == Phase::Measure {
-                        self.collected = 0;
-                        out.discard = true;
-                        self.phase = Phase::Centre;
-                    }
-                    if unseen_s > self.cfg.lost_giveup_s {
-                        out.texts.push(format!("talus: heap {} lost for {unseen_s:.0} s; giving up on it", t.heap));
-                        if let Some(ned) = t.ned_m {
-                            let fp = t.footprint_m2;
-                            self.mark_done(ned, fp);
-                        }
-                        self.target = None;
-                        self.phase = Phase::Wait;
-                    } else if unseen_s > self.cfg.lost_hold_s && self.phase != Phase::Lost {
-                        out.texts.push(format!("talus: heap {} out of sight; holding", t.heap));
-                        self.phase = Phase::Lost;
-                    }
-                }
-            }
-            Phase::Off => {}
+        match self.state {
+            State::Wait | State::Transit { .. } => self.look_for_heap(i, p, &mut out),
+            State::Centre { .. } | State::Measure { .. } | State::Lost { .. } => self.follow_target(i, p, &mut out),
+            State::Off => {}
         }
         out
     }
 
+    /// Waiting or in transit: a heap in view becomes the target; else fly to one seen earlier.
+    fn look_for_heap(&mut self, i: &Inputs, p: &Perception, out: &mut Output) {
+        let now = i.now_us;
+        if let Some(t) = self.pick(p) {
+            out.texts.push(format!("talus: centring on heap {} ({:.1} m away)", t.heap, norm(t.offset_m)));
+            self.state = State::Centre { target: t };
+            self.announced_idle = false;
+            return;
+        }
+        if let State::Transit { goal_ned_m: g, since_us } = self.state {
+            let arrived = i.position.is_some_and(|pos| norm(sub(g, ned2(pos.ned_m))) < 1.0);
+            if arrived && now.saturating_sub(since_us) as f64 * 1e-6 > self.cfg.lost_giveup_s {
+                self.known.retain(|k| norm([k.ned_m[0] - g[0], k.ned_m[1] - g[1]]) > 1.0);
+                out.texts.push("talus: no heap where one was seen; dropped it".into());
+                self.state = State::Wait;
+            }
+            return;
+        }
+        if let Some(goal) = self.nearest_known(i) {
+            let d = i.position.map_or(0.0, |pos| norm(sub(goal, ned2(pos.ned_m))));
+            out.texts.push(format!("talus: heading to a heap seen earlier ({d:.1} m)"));
+            self.state = State::Transit { goal_ned_m: goal, since_us: now };
+        } else if !self.announced_idle && !p.heaps.is_empty() {
+            self.announced_idle = true;
+            out.texts.push(format!("talus: every heap seen is measured ({}); holding", self.done.len()));
+        }
+    }
+
+    /// Centring, measuring or lost: follow the target in this frame, or count how long it is unseen.
+    fn follow_target(&mut self, i: &Inputs, p: &Perception, out: &mut Output) {
+        let Some(seen) = self.state.target().and_then(|t| find_target(t, p)) else {
+            self.target_unseen(i.now_us, out);
+            return;
+        };
+        let Some(t) = self.state.target_mut() else { return };
+        t.offset_m = seen.offset_m;
+        t.ned_m = seen.ned_m.or(t.ned_m);
+        t.footprint_m2 = seen.footprint_m2;
+        t.seen_us = p.at_us;
+        t.in_view = seen.in_view;
+        let heap = t.heap;
+        if matches!(self.state, State::Lost { .. })
+            && let Some(target) = self.state.take_target()
+        {
+            out.texts.push(format!("talus: heap {heap} found again"));
+            self.state = State::Centre { target };
+        }
+        let measuring = matches!(self.state, State::Measure { .. });
+        let steady = self.state.target().is_some_and(|t| self.steady(i, t, measuring));
+        match (&mut self.state, steady) {
+            (State::Centre { .. }, true) => {
+                if let State::Centre { target } = std::mem::replace(&mut self.state, State::Wait) {
+                    self.state = State::Measure { target, collected: 1 };
+                }
+                out.collect = Some(seen.mask_id);
+                // Once per heap: a hover that breaks and restarts is no news.
+                if self.announced_measuring != Some(heap) {
+                    self.announced_measuring = Some(heap);
+                    out.texts.push(format!("talus: measuring heap {heap} ({} frames)", self.cfg.frames));
+                }
+            }
+            (State::Measure { collected, .. }, true) if *collected < self.cfg.frames => {
+                *collected += 1;
+                out.collect = Some(seen.mask_id);
+            }
+            (State::Measure { .. }, false) => {
+                self.state.back_to_centre();
+                out.discard = true;
+            }
+            _ => {}
+        }
+    }
+
+    /// The target is not in this frame: a hover breaks; unseen for long, hold; longer, give up.
+    fn target_unseen(&mut self, now: u64, out: &mut Output) {
+        if matches!(self.state, State::Measure { .. }) {
+            self.state.back_to_centre();
+            out.discard = true;
+        }
+        let Some(t) = self.state.target() else { return };
+        let unseen_s = now.saturating_sub(t.seen_us) as f64 * 1e-6;
+        if unseen_s > self.cfg.lost_giveup_s {
+            out.texts.push(format!("talus: heap {} lost for {unseen_s:.0} s; giving up on it", t.heap));
+            if let Some(t) = self.state.take_target()
+                && let Some(ned) = t.ned_m
+            {
+                self.mark_done(ned, t.footprint_m2);
+            }
+            self.state = State::Wait;
+        } else if unseen_s > self.cfg.lost_hold_s && !matches!(self.state, State::Lost { .. }) {
+            out.texts.push(format!("talus: heap {} out of sight; holding", t.heap));
+            if let Some(target) = self.state.take_target() {
+                self.state = State::Lost { target };
+            }
+        }
+    }
+
     /// True when the collected frames are enough to measure.
     pub fn ready_to_measure(&self) -> bool {
-        self.phase == Phase::Measure && self.collected >= self.cfg.frames
+        matches!(self.state, State::Measure { collected, .. } if collected >= self.cfg.frames)
     }
 
     /// The measurement of the collected frames came back: report it and move on (monitoring: stay and
@@ -424,7 +531,7 @@ impl Guidance {
     pub fn on_measured(
         &mut self,
         now_us: u64,
-        kind: &str,
+        kind: ObjectKind,
         volume_m3: f64,
         sigma_m3: f64,
         material: &str,
@@ -437,7 +544,7 @@ impl Guidance {
             material: material.to_string(),
             ned_m: t.ned_m,
             at_us: now_us,
-            kind: kind.to_string(),
+            kind,
             footprint_m2: t.footprint_m2,
             max_height_m: 0.0,
             rate_m3_per_h: rate.map(|x| x.0),
@@ -445,55 +552,44 @@ impl Guidance {
         };
         if self.cfg.monitor {
             let window_us = (self.cfg.monitor_window_s * 1e6) as u64;
-            let Some(t) = self.target.as_mut() else { return (out, None) };
-            t.series.push((now_us, volume_m3, sigma_m3));
-            t.series.retain(|p| now_us.saturating_sub(p.0) <= window_us);
+            let Some(t) = self.state.target_mut() else { return (out, None) };
+            t.series.push(Sample { at_us: now_us, volume_m3, sigma_m3 });
+            t.series.retain(|p| now_us.saturating_sub(p.at_us) <= window_us);
+            let t0 = t.series[0].at_us;
             let pts: Vec<(f64, f64, f64)> =
-                t.series.iter().map(|&(at, v, s)| (at.saturating_sub(t.series[0].0) as f64 / 3.6e9, v, s)).collect();
+                t.series.iter().map(|p| (p.at_us.saturating_sub(t0) as f64 / 3.6e9, p.volume_m3, p.sigma_m3)).collect();
             let rate = talus_measure::site::history::rate(&pts);
             if t.announced.is_none() {
                 out.texts
                     .push(format!("heap {}: {:.2} m3 +-{:.2} {}; monitoring", t.heap, volume_m3, sigma_m3, material));
-                t.announced = Some(("steady", 0.0, f64::INFINITY, now_us));
+                t.announced = Some(Trend { word: "steady", rate: 0.0, sigma: f64::INFINITY, at_us: now_us });
             }
-            if let (Some((r, rs)), Some((trend0, r0, rs0, at0))) = (rate, t.announced)
+            if let (Some(r), Some(last)) = (rate, t.announced)
                 && pts.len() >= 3
+                && let Some(news) = trend_news(kind, t.heap, r, last, now_us)
             {
-                let trend = if r.abs() <= 2.0 * rs {
-                    "steady"
-                } else if r > 0.0 {
-                    "growing"
-                } else {
-                    "shrinking"
-                };
-                // News: the trend turned, or the rate moved beyond 2 sigma and 20 % (at most every 10 s).
-                let moved = (r - r0).abs() > 2.0 * rs.hypot(rs0.min(1e12)) && (r - r0).abs() > 0.2 * r0.abs();
-                if trend != trend0 || (moved && trend != "steady" && now_us.saturating_sub(at0) >= 10_000_000) {
-                    out.texts.push(format!("{kind} {}: {trend} {r:+.2} m3/h +-{rs:.2}", t.heap));
-                    t.announced = Some((trend, r, rs, now_us));
-                }
+                out.texts.push(news.0);
+                t.announced = Some(news.1);
             }
             let r = report(t, rate);
-            self.collected = 0;
+            if let State::Measure { collected, .. } = &mut self.state {
+                *collected = 0;
+            }
             return (out, Some(r));
         }
-        let Some(t) = self.target.take() else { return (out, None) };
+        let Some(t) = self.state.take_target() else { return (out, None) };
         let r = report(&t, None);
-        out.texts.push(format!("{kind} {}: {:.2} m3 +-{:.2} {}", t.heap, volume_m3, sigma_m3, material));
+        out.texts.push(format!("{} {}: {:.2} m3 +-{:.2} {}", kind.name(), t.heap, volume_m3, sigma_m3, material));
         if let Some(ned) = t.ned_m {
             self.mark_done(ned, t.footprint_m2);
         }
-        self.collected = 0;
-        self.phase = Phase::Wait;
+        self.state = State::Wait;
         (out, Some(r))
     }
 
     /// The measurement failed (no ground, too few frames): drop the frames and try again.
     pub fn on_measure_failed(&mut self, why: &str) -> Output {
-        self.collected = 0;
-        if self.phase == Phase::Measure {
-            self.phase = Phase::Centre;
-        }
+        self.state.back_to_centre();
         Output {
             texts: vec![format!("talus: measurement failed ({why}); retrying")],
             discard: true,
@@ -506,20 +602,15 @@ impl Guidance {
         let mut out = Output::default();
         // Survey switched on or off by the operator.
         if i.survey_enabled && !self.was_enabled {
-            self.phase = Phase::Wait;
-            self.target = None;
-            self.transit = None;
-            self.collected = 0;
-            self.start_ned = i.position.map(|p| [f64::from(p.ned_m[0]), f64::from(p.ned_m[1])]);
+            self.state = State::Wait;
+            self.start_ned = i.position.map(|p| ned2(p.ned_m));
             self.announced_idle = false;
             out.texts.push("talus: survey started".into());
         } else if !i.survey_enabled && self.was_enabled {
-            if self.phase != Phase::Off {
+            if !matches!(self.state, State::Off) {
                 out.texts.push("talus: survey stopped".into());
             }
-            self.phase = Phase::Off;
-            self.target = None;
-            self.collected = 0;
+            self.state = State::Off;
             out.discard = true;
             self.start_ned = None;
         }
@@ -535,52 +626,29 @@ impl Guidance {
             } else {
                 out.texts.push("talus: pilot took over; survey stopped (start it again to resume)".into());
                 out.disable_survey = true;
-                self.phase = Phase::Off;
-                self.target = None;
-                self.collected = 0;
+                self.state = State::Off;
                 out.discard = true;
                 self.was_enabled = false;
                 return out;
             }
         }
         if self.start_ned.is_none() && i.survey_enabled {
-            self.start_ned = i.position.map(|p| [f64::from(p.ned_m[0]), f64::from(p.ned_m[1])]);
+            self.start_ned = i.position.map(|p| ned2(p.ned_m));
         }
         let sp = self.command(i, &mut out);
         let moving = sp.is_some_and(|s| !s.is_zero());
         let gate = if moving { self.permit(i) } else { self.permit_hold(i) };
-        let allowed = gate.is_ok();
-        // Say why setpoints stopped, so a quiet vehicle is explained: once a reason has lasted a
-        // second (a frame that comes late now and then is not worth a message on the ground station).
-        let blocked = if sp.is_some() { gate.err() } else { None };
-        match blocked {
-            Some(b) => {
-                let since = match self.block_since {
-                    Some((prev, t)) if prev == b => t,
-                    _ => i.now_us,
-                };
-                self.block_since = Some((b, since));
-                if i.now_us.saturating_sub(since) >= 1_000_000 && self.last_block != Some(b) {
-                    out.texts.push(format!("talus: setpoints held: {}", b.describe()));
-                    self.last_block = Some(b);
-                }
-            }
-            None => {
-                self.block_since = None;
-                if self.last_block.take().is_some() {
-                    out.texts.push("talus: setpoints resumed".into());
-                }
-            }
-        }
+        // Say why setpoints stopped, so a quiet vehicle is explained.
+        self.explain_gate(i.now_us, if sp.is_some() { gate.err() } else { None }, &mut out);
         if let Some(s) = sp
-            && allowed
+            && gate.is_ok()
         {
             out.setpoint = Some(s);
             if i.steering_mode {
                 self.steering = true;
                 self.link_was_down = false;
             }
-        } else if sp.is_some() && !allowed && self.permit_hold(i).is_ok() {
+        } else if sp.is_some() && gate.is_err() && self.permit_hold(i).is_ok() {
             // The move is not allowed (no position, say) but holding is.
             out.setpoint = Some(Setpoint::HOLD);
         }
@@ -590,24 +658,48 @@ impl Guidance {
         out
     }
 
+    /// A reason for holding is said once it has lasted a second (a frame that comes late now and then
+    /// is not worth a message on the ground station), and the resumption once.
+    fn explain_gate(&mut self, now_us: u64, blocked: Option<Block>, out: &mut Output) {
+        let n = &mut self.news;
+        match blocked {
+            Some(b) => {
+                let since = match n.block_since {
+                    Some((prev, t)) if prev == b => t,
+                    _ => now_us,
+                };
+                n.block_since = Some((b, since));
+                if now_us.saturating_sub(since) >= 1_000_000 && n.last_block != Some(b) {
+                    out.texts.push(format!("talus: setpoints held: {}", b.describe()));
+                    n.last_block = Some(b);
+                }
+            }
+            None => {
+                n.block_since = None;
+                if n.last_block.take().is_some() {
+                    out.texts.push("talus: setpoints resumed".into());
+                }
+            }
+        }
+    }
+
     /// The setpoint guidance wants now (before the gate).
     fn command(&mut self, i: &Inputs, out: &mut Output) -> Option<Setpoint> {
-        if self.phase == Phase::Off || !i.survey_enabled {
+        if matches!(self.state, State::Off) || !i.survey_enabled {
             return None;
         }
         let vz = self.vertical(i);
         let hold = Setpoint { vel_frd_ms: [0.0, 0.0, vz] };
-        if self.phase == Phase::Transit {
-            let (Some((goal, _)), Some(p)) = (self.transit, i.position) else { return Some(hold) };
-            let d_ned = [goal[0] - f64::from(p.ned_m[0]), goal[1] - f64::from(p.ned_m[1])];
-            let off = talus_data::geometry::ned_to_heading(d_ned, i.yaw_rad);
-            let v = self.bounded(i, self.approach(off));
-            return Some(Setpoint { vel_frd_ms: [v[0], v[1], vz] });
-        }
-        let Some(t) = &self.target else { return Some(hold) };
-        if matches!(self.phase, Phase::Lost | Phase::Wait) {
-            return Some(hold);
-        }
+        let t = match &self.state {
+            State::Transit { goal_ned_m, .. } => {
+                let Some(p) = i.position else { return Some(hold) };
+                let off = talus_data::geometry::ned_to_heading(sub(*goal_ned_m, ned2(p.ned_m)), i.yaw_rad);
+                let v = self.bounded(i, self.approach(off));
+                return Some(Setpoint { vel_frd_ms: [v[0], v[1], vz] });
+            }
+            State::Centre { target } | State::Measure { target, .. } => target,
+            State::Off | State::Wait | State::Lost { .. } => return Some(hold),
+        };
         // Heading-frame offset, advanced by how far we moved since the frame.
         let mut off = t.offset_m;
         if let Some(p) = i.position {
@@ -617,19 +709,14 @@ impl Guidance {
         }
         let mut v = self.approach(off);
         if let (Some(_), Some(start)) = (i.position, self.start_ned) {
-            let target_ned = t.ned_m;
-            if target_ned.is_some_and(|tn| norm([tn[0] - start[0], tn[1] - start[1]]) > self.cfg.max_dist_m) {
-                let heap = t.heap;
+            if let Some(tn) = t.ned_m.filter(|tn| norm(sub(*tn, start)) > self.cfg.max_dist_m) {
                 out.texts.push(format!(
-                    "talus: heap {heap} lies beyond {:.0} m from the start; skipped",
-                    self.cfg.max_dist_m
+                    "talus: heap {} lies beyond {:.0} m from the start; skipped",
+                    t.heap, self.cfg.max_dist_m
                 ));
-                if let Some(tn) = target_ned {
-                    let fp = t.footprint_m2;
-                    self.mark_done(tn, fp);
-                }
-                self.target = None;
-                self.phase = Phase::Wait;
+                let fp = t.footprint_m2;
+                self.mark_done(tn, fp);
+                self.state = State::Wait;
                 return Some(hold);
             }
             v = self.bounded(i, v);
@@ -672,8 +759,7 @@ impl Guidance {
         (self.cfg.gain_z * e).clamp(-self.cfg.max_vz_ms, self.cfg.max_vz_ms)
     }
 
-    fn steady(&self, i: &Inputs, already: bool) -> bool {
-        let Some(t) = &self.target else { return false };
+    fn steady(&self, i: &Inputs, t: &Target, already: bool) -> bool {
         let tol = if already { 1.5 * self.cfg.centre_tol_m } else { self.cfg.centre_tol_m };
         let centred = norm(t.offset_m) < tol;
         let height_ok = self.height_m.is_some_and(|h| (h - self.cfg.target_height_m).abs() < self.cfg.height_tol_m);
@@ -684,7 +770,7 @@ impl Guidance {
 
     /// Adds this frame's heaps to the map of heaps seen; a sighting wholly in view replaces one that
     /// was not (a half-seen heap's centroid sits off its centre).
-    fn remember(&mut self, p: &super::perception::Perception) {
+    fn remember(&mut self, p: &Perception) {
         for h in &p.heaps {
             let Some(n) = h.ned_m else { continue };
             if self.is_done(Some(n), h.footprint_m2) {
@@ -693,19 +779,17 @@ impl Guidance {
             let r = match_radius(h.footprint_m2);
             // A half-seen heap's centroid can sit far off: match generously while either sighting was
             // partial.
-            let partial = |k: &([f64; 2], f64, bool, u32)| if h.in_view && k.2 { 1.0 } else { 2.0 };
+            let partial = |k: &KnownHeap| if h.in_view && k.in_view { 1.0 } else { 2.0 };
+            let sighting = KnownHeap { ned_m: n, footprint_m2: h.footprint_m2, in_view: h.in_view, number: 0 };
             match self
                 .known
                 .iter_mut()
-                .find(|k| norm([k.0[0] - n[0], k.0[1] - n[1]]) < partial(k) * r.max(match_radius(k.1)))
+                .find(|k| norm(sub(k.ned_m, n)) < partial(k) * r.max(match_radius(k.footprint_m2)))
             {
-                Some(k) => {
-                    if h.in_view || !k.2 {
-                        *k = (n, h.footprint_m2, h.in_view, k.3);
-                    }
-                }
+                Some(k) if h.in_view || !k.in_view => *k = KnownHeap { number: k.number, ..sighting },
+                Some(_) => {}
                 None => {
-                    self.known.push((n, h.footprint_m2, h.in_view, self.next_heap));
+                    self.known.push(KnownHeap { number: self.next_heap, ..sighting });
                     self.next_heap += 1;
                 }
             }
@@ -714,30 +798,29 @@ impl Guidance {
 
     /// The nearest heap seen earlier and not yet done, within the distance bound.
     fn nearest_known(&self, i: &Inputs) -> Option<[f64; 2]> {
-        let pos = i.position?;
-        let here = [f64::from(pos.ned_m[0]), f64::from(pos.ned_m[1])];
+        let here = ned2(i.position?.ned_m);
         self.known
             .iter()
-            .filter(|k| !self.is_done(Some(k.0), k.1))
-            .filter(|k| self.start_ned.is_none_or(|s| norm([k.0[0] - s[0], k.0[1] - s[1]]) <= self.cfg.max_dist_m))
-            .map(|k| k.0)
-            .min_by(|a, b| norm([a[0] - here[0], a[1] - here[1]]).total_cmp(&norm([b[0] - here[0], b[1] - here[1]])))
+            .filter(|k| !self.is_done(Some(k.ned_m), k.footprint_m2))
+            .filter(|k| self.start_ned.is_none_or(|s| norm(sub(k.ned_m, s)) <= self.cfg.max_dist_m))
+            .map(|k| k.ned_m)
+            .min_by(|a, b| norm(sub(*a, here)).total_cmp(&norm(sub(*b, here))))
     }
 
     /// A heap measured (or given up): never picked again, and the map forgets it.
     fn mark_done(&mut self, ned: [f64; 2], footprint_m2: f64) {
-        self.done.push((ned, footprint_m2));
+        self.done.push(DoneHeap { ned_m: ned, footprint_m2 });
         let r = 1.5 * match_radius(footprint_m2);
-        self.known.retain(|k| norm([k.0[0] - ned[0], k.0[1] - ned[1]]) > r.max(match_radius(k.1)));
+        self.known.retain(|k| norm(sub(k.ned_m, ned)) > r.max(match_radius(k.footprint_m2)));
     }
 
     fn is_done(&self, ned: Option<[f64; 2]>, footprint_m2: f64) -> bool {
         let Some(n) = ned else { return false };
-        self.done.iter().any(|(d, fp)| norm([d[0] - n[0], d[1] - n[1]]) < match_radius(fp.max(footprint_m2)))
+        self.done.iter().any(|d| norm(sub(d.ned_m, n)) < match_radius(d.footprint_m2.max(footprint_m2)))
     }
 
     /// The nearest heap in view not yet measured.
-    fn pick(&mut self, i: &Inputs, p: &super::perception::Perception) -> Option<Target> {
+    fn pick(&mut self, p: &Perception) -> Option<Target> {
         let best = p
             .heaps
             .iter()
@@ -746,13 +829,12 @@ impl Guidance {
             // from one already measured: once any is done, wait for the position.
             .filter(|h| h.ned_m.is_some() || self.done.is_empty())
             .min_by(|a, b| norm(a.offset_m).total_cmp(&norm(b.offset_m)))?;
-        let _ = i;
         let known = best.ned_m.and_then(|n| {
             self.known
                 .iter()
-                .filter(|k| norm([k.0[0] - n[0], k.0[1] - n[1]]) < 2.0 * match_radius(k.1.max(best.footprint_m2)))
-                .min_by(|a, b| norm([a.0[0] - n[0], a.0[1] - n[1]]).total_cmp(&norm([b.0[0] - n[0], b.0[1] - n[1]])))
-                .map(|k| k.3)
+                .filter(|k| norm(sub(k.ned_m, n)) < 2.0 * match_radius(k.footprint_m2.max(best.footprint_m2)))
+                .min_by(|a, b| norm(sub(a.ned_m, n)).total_cmp(&norm(sub(b.ned_m, n))))
+                .map(|k| k.number)
         });
         let heap = known.unwrap_or_else(|| {
             self.next_heap += 1;
@@ -769,27 +851,57 @@ impl Guidance {
             announced: None,
         })
     }
+}
 
-    /// The target among this frame's heaps: nearest to where it was (local frame when known, else the
-    /// heading-frame offset), within a radius that grows with its size.
-    fn find_target<'a>(&self, p: &'a super::perception::Perception) -> Option<&'a super::perception::SeenHeap> {
-        let t = self.target.as_ref()?;
-        p.heaps
-            .iter()
-            .map(|h| {
-                let d = match (t.ned_m, h.ned_m) {
-                    (Some(a), Some(b)) => norm([a[0] - b[0], a[1] - b[1]]),
-                    _ => norm([t.offset_m[0] - h.offset_m[0], t.offset_m[1] - h.offset_m[1]]),
-                };
-                // The centroid of a heap cut by the image border moves as more of it comes into view.
-                let partial = if t.in_view && h.in_view { 1.0 } else { 2.0 };
-                (d, h, partial * match_radius(t.footprint_m2.max(h.footprint_m2)))
-            })
-            .filter(|(d, _, r)| d < r)
-            .map(|(d, h, _)| (d, h))
-            .min_by(|a, b| a.0.total_cmp(&b.0))
-            .map(|(_, h)| h)
-    }
+/// The target among a frame's heaps: nearest to where it was (local frame when known, else the
+/// heading-frame offset), within a radius that grows with its size.
+fn find_target<'a>(t: &Target, p: &'a Perception) -> Option<&'a SeenHeap> {
+    p.heaps
+        .iter()
+        .map(|h| {
+            let d = match (t.ned_m, h.ned_m) {
+                (Some(a), Some(b)) => norm(sub(a, b)),
+                _ => norm(sub(t.offset_m, h.offset_m)),
+            };
+            // The centroid of a heap cut by the image border moves as more of it comes into view.
+            let partial = if t.in_view && h.in_view { 1.0 } else { 2.0 };
+            (d, h, partial * match_radius(t.footprint_m2.max(h.footprint_m2)))
+        })
+        .filter(|(d, _, r)| d < r)
+        .map(|(d, h, _)| (d, h))
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, h)| h)
+}
+
+/// The monitor's news, if any: the trend turned, or the rate moved beyond 2 sigma and 20 % (at most
+/// every 10 s). Returns the STATUSTEXT and the trend it announces.
+fn trend_news(kind: ObjectKind, heap: u32, (r, rs): (f64, f64), last: Trend, now_us: u64) -> Option<(String, Trend)> {
+    let word = if r.abs() <= 2.0 * rs {
+        "steady"
+    } else if r > 0.0 {
+        "growing"
+    } else {
+        "shrinking"
+    };
+    let moved =
+        (r - last.rate).abs() > 2.0 * rs.hypot(last.sigma.min(1e12)) && (r - last.rate).abs() > 0.2 * last.rate.abs();
+    let due = now_us.saturating_sub(last.at_us) >= 10_000_000;
+    (word != last.word || (moved && word != "steady" && due)).then(|| {
+        (
+            format!("{} {heap}: {word} {r:+.2} m3/h +-{rs:.2}", kind.name()),
+            Trend { word, rate: r, sigma: rs, at_us: now_us },
+        )
+    })
+}
+
+/// `a - b`, horizontal (north, east or forward, right).
+fn sub(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
+    [a[0] - b[0], a[1] - b[1]]
+}
+
+/// North and east of a local NED position.
+fn ned2(p: [f32; 3]) -> [f64; 2] {
+    [f64::from(p[0]), f64::from(p[1])]
 }
 
 fn norm(v: [f64; 2]) -> f64 {
