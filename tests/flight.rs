@@ -269,7 +269,7 @@ fn measures_only_when_centred_steady_and_wholly_in_view() {
     }
     assert_eq!(n, 3);
     assert!(g.ready_to_measure());
-    let (out, rep) = g.on_measured(2.0 as u64 * S, "heap", 12.41, 0.22, "sand");
+    let (out, rep) = g.on_measured(2.0 as u64 * S, talus_core::ObjectKind::Heap, 12.41, 0.22, "sand");
     assert_eq!(out.texts, vec!["heap 1: 12.41 m3 +-0.22 sand".to_string()]);
     assert!(rep.is_some());
     // The same heap again: never re-measured.

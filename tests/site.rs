@@ -112,7 +112,7 @@ fn a_changing_site_keeps_ids_and_gives_rates_within_5_percent() {
                     .as_array()
                     .unwrap()
                     .iter()
-                    .filter(|o| o["kind"] == m.kind.as_str())
+                    .filter(|o| o["kind"] == m.kind.name())
                     .map(|o| o["volume_m3"].as_f64().unwrap())
                     .min_by(|a, b| (a - m.volume_m3).abs().total_cmp(&(b - m.volume_m3).abs()))
                     .unwrap();
@@ -131,7 +131,7 @@ fn measurement(id: u32, t_us: u64, v: f64) -> Record {
         flight: "f".into(),
         source: "test".into(),
         id,
-        kind: "heap".into(),
+        kind: talus_core::ObjectKind::Heap,
         volume_m3: v,
         sigma_m3: 0.01,
         footprint_m2: 4.0,
@@ -193,7 +193,7 @@ fn hover(flight: &str, t_s: u64, objs: &[([f64; 2], f64)], view: [[f64; 2]; 2]) 
         sightings: objs
             .iter()
             .map(|&(p, fp)| Sighting {
-                kind: "heap".into(),
+                kind: talus_core::ObjectKind::Heap,
                 volume_m3: fp,
                 sigma_m3: 0.01,
                 footprint_m2: fp,
@@ -248,7 +248,7 @@ fn a_new_flight_is_registered_by_its_objects_and_a_gone_object_closed() {
     assert!(!added.iter().any(|r| matches!(r, Record::Closed(_))), "{added:?}");
     // A pit where heap 1 stands is not heap 1.
     let mut pit = hover("b", 3800, &seen[..1], view);
-    pit.sightings[0].kind = "pit".into();
+    pit.sightings[0].kind = talus_core::ObjectKind::Pit;
     let added = apply(&mut log, &pit);
     assert_eq!(ids(&added), vec![(5, true)]);
 }

@@ -30,6 +30,7 @@ pub enum Aggregate {
 /// What a measured object is: material standing above the base plane, or a hole dug or washed out below it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize), serde(rename_all = "lowercase"))]
 pub enum ObjectKind {
     /// A heap: volume above the base plane (fill).
     #[default]
@@ -40,12 +41,28 @@ pub enum ObjectKind {
     Pit,
 }
 
+impl core::fmt::Display for ObjectKind {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.pad(self.name())
+    }
+}
+
 impl ObjectKind {
     /// `heap` or `pit`, for reports.
     pub fn name(self) -> &'static str {
         match self {
             ObjectKind::Heap => "heap",
             ObjectKind::Pit => "pit",
+        }
+    }
+
+    /// The kind a report names (`heap`, `pit`).
+    #[allow(clippy::should_implement_trait)]
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "heap" => Some(ObjectKind::Heap),
+            "pit" => Some(ObjectKind::Pit),
+            _ => None,
         }
     }
 }

@@ -400,8 +400,7 @@ impl Companion {
         self.collected.clear();
         match result {
             Some(m) if m.volume_m3.is_finite() => {
-                let (o, mut report) =
-                    self.guidance.on_measured(now_us, m.kind.name(), m.volume_m3, m.sigma_m3, &material);
+                let (o, mut report) = self.guidance.on_measured(now_us, m.kind, m.volume_m3, m.sigma_m3, &material);
                 if let Some(r) = report.as_mut() {
                     r.footprint_m2 = m.footprint_m2;
                     r.max_height_m = f64::from(m.max_height_m);

@@ -135,7 +135,7 @@ fn file_report(path: &std::path::Path, flight: &str, r: &Report) -> Result<()> {
         flight: flight.to_string(),
         source: "talus fly".into(),
         sightings: vec![Sighting {
-            kind: r.kind.clone(),
+            kind: r.kind,
             volume_m3: r.volume_m3,
             sigma_m3: r.sigma_m3,
             footprint_m2: r.footprint_m2,

@@ -7,6 +7,7 @@
 
 use super::{Record, utc};
 use serde::Serialize;
+use talus_core::ObjectKind;
 
 /// One measurement in a series.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -25,7 +26,7 @@ pub struct Point {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ObjectHistory {
     pub id: u32,
-    pub kind: String,
+    pub kind: ObjectKind,
     /// `open`, or `closed` (in view and gone) with when.
     pub status: &'static str,
     pub closed_us: Option<u64>,
@@ -97,7 +98,7 @@ pub fn build(records: &[Record], corrupt_lines: usize, torn_tail: bool) -> Histo
                     None => {
                         objects.push(ObjectHistory {
                             id: m.id,
-                            kind: m.kind.clone(),
+                            kind: m.kind,
                             status: "open",
                             closed_us: None,
                             points: Vec::new(),

@@ -9,11 +9,12 @@
 //! A known object that lay wholly in the camera's view and matched nothing is closed.
 
 use super::{Closed, Measurement, Record, Survey};
+use talus_core::ObjectKind;
 
 /// One object as measured in one hover, in the flight's local frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Sighting {
-    pub kind: String,
+    pub kind: ObjectKind,
     pub volume_m3: f64,
     pub sigma_m3: f64,
     pub footprint_m2: f64,
@@ -37,7 +38,7 @@ pub struct Hover {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Object {
     pub id: u32,
-    pub kind: String,
+    pub kind: ObjectKind,
     pub centroid_m: [f64; 2],
     pub footprint_m2: f64,
     pub open: bool,
@@ -69,7 +70,7 @@ impl Site {
                     }
                     None => s.objects.push(Object {
                         id: m.id,
-                        kind: m.kind.clone(),
+                        kind: m.kind,
                         centroid_m: m.centroid_m,
                         footprint_m2: m.footprint_m2,
                         open: true,
@@ -221,7 +222,7 @@ pub fn assign(site: &Site, hover: &Hover) -> Vec<Record> {
             flight: hover.flight.clone(),
             source: hover.source.clone(),
             id,
-            kind: s.kind.clone(),
+            kind: s.kind,
             volume_m3: s.volume_m3,
             sigma_m3: s.sigma_m3,
             footprint_m2: s.footprint_m2,

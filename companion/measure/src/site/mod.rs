@@ -14,6 +14,7 @@ pub mod plot;
 
 use serde::{Deserialize, Serialize};
 use std::path::Path;
+use talus_core::ObjectKind;
 use talus_data::{Dataset, InputError};
 
 /// One line of the site log.
@@ -56,7 +57,7 @@ pub struct Measurement {
     /// The object's site id: the same heap or pit keeps it from its first sighting.
     pub id: u32,
     /// `heap` or `pit`.
-    pub kind: String,
+    pub kind: ObjectKind,
     /// Above the ground for a heap, below it for a pit, m^3, and its 1-sigma.
     pub volume_m3: f64,
     pub sigma_m3: f64,
@@ -206,7 +207,7 @@ pub fn hover_from_dataset(
     let sightings = measured
         .iter()
         .map(|m| identity::Sighting {
-            kind: m.kind.name().to_string(),
+            kind: m.kind,
             volume_m3: m.volume_m3,
             sigma_m3: m.sigma_m3,
             footprint_m2: m.footprint_m2,
