@@ -6,6 +6,7 @@ pub const MAX_SIDE_PX: u32 = 16_384;
 /// Why a set of intrinsics was refused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum CameraError {
     /// Width or height is zero or above [`MAX_SIDE_PX`].
     BadSize,
@@ -14,6 +15,18 @@ pub enum CameraError {
     /// The principal point is not finite or lies far outside the image.
     BadPrincipalPoint,
 }
+
+impl core::fmt::Display for CameraError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(match self {
+            CameraError::BadSize => "the image size is zero or above 16384 pixels a side",
+            CameraError::BadFocal => "a focal length (fx or fy) is not a positive number of pixels",
+            CameraError::BadPrincipalPoint => "the principal point (cx, cy) lies far outside the image",
+        })
+    }
+}
+
+impl core::error::Error for CameraError {}
 
 /// Pinhole intrinsics in pixels. Camera frame: x right, y down, z along the optical axis.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -8,6 +8,7 @@ use crate::camera::{Intrinsics, MAX_SIDE_PX};
 /// Why a frame, mask or their combination was refused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum FrameError {
     /// Width or height is zero or above the camera module's limit.
     BadSize,
@@ -27,6 +28,23 @@ pub enum FrameError {
     /// Not one pixel carries a usable depth.
     NoDepth,
 }
+
+impl core::fmt::Display for FrameError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            FrameError::BadSize => f.write_str("the frame size is zero or too large"),
+            FrameError::LengthMismatch { expected, found } => {
+                write!(f, "the frame holds {found} samples where its size calls for {expected}")
+            }
+            FrameError::BadDepthScale => f.write_str("the depth scale (units per metre) is not a positive number"),
+            FrameError::BadDepthRange => f.write_str("the usable depth range is empty"),
+            FrameError::SizeMismatch => f.write_str("depth, mask and camera are not the same size"),
+            FrameError::NoDepth => f.write_str("no pixel has depth"),
+        }
+    }
+}
+
+impl core::error::Error for FrameError {}
 
 /// Depth samples as the camera delivered them.
 #[derive(Debug, Clone, Copy)]

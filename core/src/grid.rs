@@ -106,6 +106,7 @@ impl Default for GridConfig {
 /// Why a grid could not be planned or set up.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum PlanError {
     /// The mask has no pixel of this heap.
     NoHeapPixels,
@@ -122,6 +123,23 @@ pub enum PlanError {
     /// The configured cell size or margins are not finite and positive.
     BadConfig,
 }
+
+impl core::fmt::Display for PlanError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            PlanError::NoHeapPixels => f.write_str("the mask has no pixel of this object"),
+            PlanError::TooManyCells { needed } => {
+                write!(f, "the grid would need {needed} cells; ask for a larger cell (--grid-mm)")
+            }
+            PlanError::BufferTooSmall { needed } => {
+                write!(f, "the cell buffer is shorter than the {needed} cells needed")
+            }
+            PlanError::BadConfig => f.write_str("the cell size or margins are not positive numbers"),
+        }
+    }
+}
+
+impl core::error::Error for PlanError {}
 
 pub(crate) const F_HEAP: u8 = 1;
 pub(crate) const F_FOREIGN: u8 = 2;

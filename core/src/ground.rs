@@ -11,7 +11,6 @@ use crate::camera::Intrinsics;
 use crate::frame::{Observation, PixelRect};
 use crate::math;
 use crate::noise::StereoNoise;
-use nalgebra::{Matrix3, Vector3};
 
 /// A plane in the camera frame: points p with `normal . p = distance_m`; `normal` is a unit vector
 /// pointing from the camera towards the ground, so a point's height above the plane is
@@ -91,6 +90,7 @@ impl Plane {
 /// Where the base plane came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum GroundMode {
     /// Fitted to ground pixels in this frame.
     Fitted,
@@ -165,6 +165,7 @@ impl Default for FitConfig {
 /// Why no ground could be found.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum GroundError {
     /// Fewer ground pixels than [`FitConfig::min_points`] agreed on a plane.
     TooFewGroundPixels {
@@ -175,9 +176,23 @@ pub enum GroundError {
     Degenerate,
 }
 
+impl core::fmt::Display for GroundError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            GroundError::TooFewGroundPixels { found } => {
+                write!(f, "too little ground in view to fit a plane ({found} ground pixels agreed)")
+            }
+            GroundError::Degenerate => f.write_str("the ground pixels do not span a plane in front of the camera"),
+        }
+    }
+}
+
+impl core::error::Error for GroundError {}
+
 /// The base plane with how it was obtained and how well it fits.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub struct GroundFit {
     /// The plane.
     pub plane: Plane,
@@ -276,22 +291,62 @@ impl Normal {
         self.rr += w * w;
         self.n += 1;
     }
-    fn matrix(&self) -> Matrix3<f64> {
+    fn matrix(&self) -> Mat3 {
         let m = &self.m;
-        Matrix3::new(m[0], m[1], m[2], m[1], m[3], m[4], m[2], m[4], m[5])
+        Mat3([[m[0], m[1], m[2]], [m[1], m[3], m[4]], [m[2], m[4], m[5]]])
     }
     /// Solves, returning the model, its parameter covariance and the residual standard deviation.
-    fn solve(&self) -> Option<(InvModel, Matrix3<f64>, f64)> {
+    fn solve(&self) -> Option<(InvModel, Mat3, f64)> {
         if self.n < 3 {
             return None;
         }
-        let inv = self.matrix().try_inverse()?;
-        let x = inv * Vector3::new(self.r[0], self.r[1], self.r[2]);
+        let inv = self.matrix().inverse()?;
+        let x = inv.mul_vec(self.r);
         // Residual sum of squares = w.w - x.(A^T w) for the least-squares solution.
-        let rss = (self.rr - (x.x * self.r[0] + x.y * self.r[1] + x.z * self.r[2])).max(0.0);
+        let rss = (self.rr - (x[0] * self.r[0] + x[1] * self.r[1] + x[2] * self.r[2])).max(0.0);
         let dof = f64::from(self.n.saturating_sub(3).max(1));
         let s2 = rss / dof;
-        Some((InvModel { a: x.x, b: x.y, c: x.z }, inv * s2, math::sqrt_f64(s2)))
+        Some((InvModel { a: x[0], b: x[1], c: x[2] }, inv.scale(s2), math::sqrt_f64(s2)))
+    }
+}
+
+/// A 3x3 matrix, row-major: all the normal equations of a plane need. The inverse is the cofactor
+/// formula in the order of operations `nalgebra` used here before (checked bit for bit in the tests),
+/// so dropping that dependency moved no result.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Mat3(pub(crate) [[f64; 3]; 3]);
+
+impl Mat3 {
+    /// The inverse, or `None` for a singular matrix (determinant exactly zero).
+    pub(crate) fn inverse(&self) -> Option<Mat3> {
+        let [[m11, m12, m13], [m21, m22, m23], [m31, m32, m33]] = self.0;
+        let minor_m12_m23 = m22 * m33 - m32 * m23;
+        let minor_m11_m23 = m21 * m33 - m31 * m23;
+        let minor_m11_m22 = m21 * m32 - m31 * m22;
+        let det = m11 * minor_m12_m23 - m12 * minor_m11_m23 + m13 * minor_m11_m22;
+        if det == 0.0 {
+            return None;
+        }
+        Some(Mat3([
+            [minor_m12_m23 / det, (m13 * m32 - m33 * m12) / det, (m12 * m23 - m22 * m13) / det],
+            [-minor_m11_m23 / det, (m11 * m33 - m31 * m13) / det, (m13 * m21 - m23 * m11) / det],
+            [minor_m11_m22 / det, (m12 * m31 - m32 * m11) / det, (m11 * m22 - m21 * m12) / det],
+        ]))
+    }
+
+    /// `self * v`, each row summed left to right.
+    pub(crate) fn mul_vec(&self, v: [f64; 3]) -> [f64; 3] {
+        let m = &self.0;
+        [
+            m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2],
+            m[1][0] * v[0] + m[1][1] * v[1] + m[1][2] * v[2],
+            m[2][0] * v[0] + m[2][1] * v[1] + m[2][2] * v[2],
+        ]
+    }
+
+    /// Every element times `k`.
+    pub(crate) fn scale(&self, k: f64) -> Mat3 {
+        Mat3(self.0.map(|row| row.map(|x| x * k)))
     }
 }
 
@@ -370,9 +425,9 @@ pub fn fit_window(
         for p in pts {
             nrm.add(p.0, p.1, p.2);
         }
-        let Some(inv) = nrm.matrix().try_inverse() else { continue };
-        let x = inv * Vector3::new(nrm.r[0], nrm.r[1], nrm.r[2]);
-        let model = InvModel { a: x.x, b: x.y, c: x.z };
+        let Some(inv) = nrm.matrix().inverse() else { continue };
+        let x = inv.mul_vec(nrm.r);
+        let model = InvModel { a: x[0], b: x[1], c: x[2] };
         let mut score = 0u32;
         lattice(win, coarse, |u, v| {
             if let Some(iz) = ground_inv(u, v)
@@ -420,7 +475,7 @@ pub fn fit_window(
         candidates,
         rms_m,
         // The covariance is that of the lattice actually fitted, not of every pixel: honest for correlated noise.
-        cov: [cov.m11, cov.m12, cov.m13, cov.m22, cov.m23, cov.m33],
+        cov: [cov.0[0][0], cov.0[0][1], cov.0[0][2], cov.0[1][1], cov.0[1][2], cov.0[2][2]],
         centre_px: [u0 as f32, v0 as f32],
         sigma_fixed_m: 0.0,
     })
@@ -504,6 +559,40 @@ pub fn fit_for_box(
 
 #[cfg(test)]
 mod tests {
+    /// The hand-written 3x3 inverse and product give nalgebra's bits (its `try_inverse` and
+    /// matrix-vector product, which this crate used before), over many random normal matrices.
+    #[test]
+    fn mat3_matches_nalgebra_bit_for_bit() {
+        let mut rng = Rng(7);
+        for _ in 0..200_000 {
+            let mut n = Normal::default();
+            let pts = 3 + rng.below(40);
+            for _ in 0..pts {
+                let f = |r: &mut Rng| (f64::from(r.below(2_000_001)) - 1e6) * 1e-3;
+                let (du, dv, w) = (f(&mut rng), f(&mut rng), f(&mut rng) * 1e-3);
+                n.add(du, dv, w);
+            }
+            let m = n.matrix();
+            let na = nalgebra::Matrix3::new(
+                m.0[0][0], m.0[0][1], m.0[0][2], m.0[1][0], m.0[1][1], m.0[1][2], m.0[2][0], m.0[2][1], m.0[2][2],
+            );
+            let (ours, theirs) = (m.inverse(), na.try_inverse());
+            assert_eq!(ours.is_some(), theirs.is_some());
+            let (Some(a), Some(b)) = (ours, theirs) else { continue };
+            for r in 0..3 {
+                for c in 0..3 {
+                    assert_eq!(a.0[r][c].to_bits(), b[(r, c)].to_bits());
+                }
+            }
+            let x = a.mul_vec(n.r);
+            let y = b * nalgebra::Vector3::new(n.r[0], n.r[1], n.r[2]);
+            assert_eq!([x[0].to_bits(), x[1].to_bits(), x[2].to_bits()], [y.x.to_bits(), y.y.to_bits(), y.z.to_bits()]);
+            let k = 0.37;
+            let (sa, sb) = (a.scale(k), b * k);
+            assert_eq!(sa.0[1][2].to_bits(), sb[(1, 2)].to_bits());
+        }
+    }
+
     use super::*;
     use crate::frame::{DepthFrame, Mask};
 

@@ -41,6 +41,7 @@ pub enum Repose {
 /// Which angle the infill actually used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum ReposeSource {
     /// Given by the caller.
     Given,

@@ -49,6 +49,7 @@ impl Default for MeasureConfig {
 /// Why a heap could not be measured.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum MeasureError {
     /// No base plane.
     Ground(GroundError),
@@ -56,6 +57,26 @@ pub enum MeasureError {
     Plan(PlanError),
     /// A configuration value is out of range (noise model, repose angle, sigmas).
     BadConfig,
+}
+
+impl core::fmt::Display for MeasureError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            MeasureError::Ground(e) => write!(f, "no ground: {e}"),
+            MeasureError::Plan(e) => write!(f, "no grid: {e}"),
+            MeasureError::BadConfig => f.write_str("a setting is out of range (noise model, angle of repose, sigmas)"),
+        }
+    }
+}
+
+impl core::error::Error for MeasureError {
+    fn source(&self) -> Option<&(dyn core::error::Error + 'static)> {
+        match self {
+            MeasureError::Ground(e) => Some(e),
+            MeasureError::Plan(e) => Some(e),
+            MeasureError::BadConfig => None,
+        }
+    }
 }
 
 impl From<GroundError> for MeasureError {
@@ -72,6 +93,7 @@ impl From<PlanError> for MeasureError {
 /// One heap's result.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub struct HeapMeasurement {
     /// Mask id.
     pub id: u16,
