@@ -207,7 +207,7 @@ fn impossible_intrinsics() {
             c.intrinsic_matrix[0] = 0.0;
             std::fs::write(&p, serde_json::to_string(&c).unwrap()).unwrap();
         },
-        "camera.json: impossible intrinsics (BadFocal)",
+        "camera.json: impossible intrinsics: a focal length (fx or fy) is not a positive number of pixels",
     );
 }
 

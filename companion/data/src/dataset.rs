@@ -138,7 +138,7 @@ impl Dataset {
             bad(
                 &cam_path,
                 format!(
-                    "impossible intrinsics ({e:?}): {}x{}, fx {} fy {} cx {} cy {}",
+                    "impossible intrinsics: {e} ({}x{}, fx {} fy {} cx {} cy {})",
                     camera.width, camera.height, m[0], m[4], m[6], m[7]
                 ),
             )

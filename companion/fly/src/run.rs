@@ -161,7 +161,7 @@ pub fn fly(opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
         }
         Frames::Feed { feed, camera, rate_hz, label } => (feed, camera, rate_hz, label),
     };
-    let k = cam_json.intrinsics().map_err(|e| anyhow::anyhow!("camera: {e:?}"))?;
+    let k = cam_json.intrinsics().map_err(|e| anyhow::anyhow!("camera: {e}"))?;
     let mut comp = Companion::new(
         CompanionConfig {
             camera: k,

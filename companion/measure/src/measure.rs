@@ -225,7 +225,11 @@ pub fn measure(
         Vec::new()
     } else {
         pipeline::measure_frames_each(k, &refs, cfg_for, |i| progress(i, n)).map_err(|e| {
-            if format!("{e:#}").contains("TooFewGroundPixels") {
+            let no_ground = matches!(
+                e.downcast_ref::<talus_core::MeasureError>(),
+                Some(talus_core::MeasureError::Ground(talus_core::GroundError::TooFewGroundPixels { .. }))
+            );
+            if no_ground {
                 InputError(format!(
                     "{}: the ground is not visible around a heap; give --camera-height M or a telemetry.tlog with a downward rangefinder",
                     ds.root.display()

@@ -26,9 +26,9 @@ pub fn observation<'a>(k: Intrinsics, f: &'a FrameRef<'a>) -> Result<Observation
         Depth::U16 { data, units_per_m } => DepthFrame::from_u16(w, h, data, units_per_m),
         Depth::F32(d) => DepthFrame::from_f32_m(w, h, d),
     }
-    .map_err(|e| anyhow!("depth: {e:?}"))?;
-    let mask = Mask::from_u16(w, h, f.mask).map_err(|e| anyhow!("mask: {e:?}"))?;
-    Observation::new(k, depth, mask).map_err(|e| anyhow!("frame: {e:?}"))
+    .map_err(|e| anyhow!("depth: {e}"))?;
+    let mask = Mask::from_u16(w, h, f.mask).map_err(|e| anyhow!("mask: {e}"))?;
+    Observation::new(k, depth, mask).map_err(|e| anyhow!("{e}"))
 }
 
 /// Measures every heap (or pit) id of the first frame, fusing all frames (a hover: same scene, new noise).
@@ -88,9 +88,9 @@ pub fn measure_frames_each(
 /// One object over every frame that shows it (the first frame plans the grid).
 fn measure_one(observations: &[Observation<'_>], id: u16, cfg: &MeasureConfig) -> Result<HeapMeasurement> {
     let obs0 = &observations[0];
-    let (g0, plan) = talus_core::measure::plan_heap(obs0, id, cfg).map_err(|e| anyhow!("heap {id}: {e:?}"))?;
+    let (g0, plan) = talus_core::measure::plan_heap(obs0, id, cfg).with_context(|| format!("object {id}"))?;
     let mut cells = vec![Cell::default(); plan.cells()];
-    let mut grid = HeapGrid::new(plan, &mut cells).map_err(|e| anyhow!("heap {id}: {e:?}"))?;
+    let mut grid = HeapGrid::new(plan, &mut cells).with_context(|| format!("object {id}"))?;
     grid.accumulate(obs0, &g0, [0.0, 0.0]);
     for obs in &observations[1..] {
         let Ok(g) = ground::fit_for_heap(obs, id, &cfg.ground, &cfg.noise, &cfg.fit) else { continue };

@@ -204,7 +204,7 @@ impl CameraSpec {
             self.cx as f32,
             self.cy as f32,
         )
-        .map_err(|e| anyhow::anyhow!("camera: {e:?}"))
+        .map_err(|e| anyhow::anyhow!("camera: {e}"))
     }
 
     /// This camera's `camera.json`, depth in `depth_scale` units per metre, with its stereo noise.

@@ -495,7 +495,7 @@ pub fn capture_dataset(spec: &SourceSpec, calib: &StereoCalib, frames: usize) ->
     let mut cap = Capture::open(spec, (calib.width, calib.height))?;
     let frames = capture_frames(&mut cap, &mut depth, frames)?;
     let camera = depth.camera_json(SGBM_SIGMA_DISPARITY_PX);
-    let intrinsics = camera.intrinsics().map_err(|e| anyhow::anyhow!("rectified intrinsics: {e:?}"))?;
+    let intrinsics = camera.intrinsics().map_err(|e| anyhow::anyhow!("rectified intrinsics: {e}"))?;
     Ok(talus_data::Dataset { root: spec.label().into(), camera, intrinsics, frames, telemetry: None })
 }
 

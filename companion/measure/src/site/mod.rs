@@ -194,7 +194,7 @@ pub fn hover_from_dataset(
             let obs = crate::pipeline::observation(k, &f)?;
             let full = PixelRect { u0: 0, v0: 0, u1: k.width(), v1: k.height() };
             ground::fit_window(&obs, full, noise, &ground::FitConfig::default())
-                .map_err(|e| talus_data::InputError(format!("{}: no ground in view ({e:?})", ds.root.display())))?
+                .map_err(|e| talus_data::InputError(format!("{}: {e}; the hover cannot be placed (give --camera-height M, or measure a frame that shows ground)", ds.root.display())))?
                 .plane
         }
     };
