@@ -13,8 +13,10 @@
 //! sitl    the closed-loop SITL scenarios (simulated FC + camera + companion), both autopilots
 //! replay  a `talus fly --record` folder replayed twice: both runs and the recording must agree byte
 //!         for byte
+//! tidy    module docs, the code map in ARCHITECTURE.md, no links outside the repo, crate layers
 
 mod elf;
+mod tidy;
 
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
@@ -42,6 +44,7 @@ fn run() -> Result<()> {
             Some(other) => bail!("cross: unknown argument {other} (cross [--target aarch64-unknown-linux-gnu])"),
         },
         Some("qemu") => qemu(),
+        Some("tidy") => tidy::tidy(&root),
         Some("bench") => bench(),
         Some("accuracy") => step(
             "accuracy",
@@ -57,7 +60,7 @@ fn run() -> Result<()> {
         Some("fuzz") => fuzz(args.get(1).map(|s| s.parse()).transpose().context("fuzz seconds")?.unwrap_or(30)),
         _ => {
             eprintln!(
-                "usage: cargo xtask <ci [--quick] | cross | qemu | bench | accuracy [--seeds N] | sitl [--scenario NAME] [--autopilot ardupilot|px4] | replay DIR | hil --rig FILE | fuzz [SECONDS]>"
+                "usage: cargo xtask <ci [--quick] | tidy | cross | qemu | bench | accuracy [--seeds N] | sitl [--scenario NAME] [--autopilot ardupilot|px4] | replay DIR | hil --rig FILE | fuzz [SECONDS]>"
             );
             std::process::exit(2);
         }
@@ -84,6 +87,8 @@ fn step(name: &str, cmd: &mut Command) -> Result<()> {
 fn ci(args: &[String]) -> Result<()> {
     let quick = args.iter().any(|a| a == "--quick");
     step("fmt", cargo().args(["fmt", "--all", "--", "--check"]))?;
+    eprintln!("\n== tidy");
+    tidy::tidy(&root())?;
     step("clippy", cargo().args(["clippy", "--workspace", "--all-targets", "--", "-D", "warnings"]))?;
     step(
         "clippy core no_std",
