@@ -45,9 +45,10 @@ impl SimCamera {
     /// tones, both with the surface texture the stereo renderer uses.
     pub fn render_rgbd(&self, scene: &Scene, pose: &Pose, seed: u64) -> (Vec<f32>, Vec<u8>) {
         let k = self.spec;
+        let caster = scene.caster();
         let px = per_pixel(k.width, k.height, |u, v| {
             let dir = pose.world([(f64::from(u) - k.cx) / k.fx, (f64::from(v) - k.cy) / k.fy, 1.0]);
-            let Some((t, id)) = scene.cast(pose.centre_m, dir) else { return (0.0f32, [135u8, 170, 215]) };
+            let Some((t, id)) = caster.cast(pose.centre_m, dir) else { return (0.0f32, [135u8, 170, 215]) };
             let (x, y) = (pose.centre_m[0] + t * dir[0], pose.centre_m[1] + t * dir[1]);
             let a = crate::render::albedo(x, y, 0.02) / 255.0;
             let tint = if id == 0 { [0.62, 0.55, 0.40] } else { [0.72, 0.70, 0.66] };
@@ -73,9 +74,10 @@ impl SimCamera {
     /// Renders Z-depth in metres (0 = no return) from `pose`; `seed` picks the noise.
     pub fn render(&self, scene: &Scene, pose: &Pose, seed: u64) -> Vec<f32> {
         let k = self.spec;
+        let caster = scene.caster();
         per_pixel(k.width, k.height, |u, v| {
             let dir = pose.world([(f64::from(u) - k.cx) / k.fx, (f64::from(v) - k.cy) / k.fy, 1.0]);
-            match scene.cast(pose.centre_m, dir) {
+            match caster.cast(pose.centre_m, dir) {
                 Some((t, _)) if t <= scene.max_range_m => self.noisy(t, u, v, seed),
                 _ => 0.0,
             }

@@ -145,10 +145,11 @@ fn render_eye(
     texture_m: f64,
     noise: (f64, u64),
 ) -> Vec<u8> {
+    let caster = scene.caster();
     per_pixel(calib.width, calib.height, |u, v| {
         let (x, y) = undistort(lens, f64::from(u), f64::from(v));
         let dir = pose.world([x, y, 1.0]);
-        let g = match scene.cast(pose.centre_m, dir) {
+        let g = match caster.cast(pose.centre_m, dir) {
             Some((t, _)) if t <= scene.max_range_m => {
                 albedo(pose.centre_m[0] + t * dir[0], pose.centre_m[1] + t * dir[1], texture_m)
             }
@@ -172,9 +173,10 @@ pub fn render_pair(scene: &Scene, calib: &StereoCalib, texture_m: f64, noise_gre
 /// Exact Z-depth (metres, 0 = nothing within range) seen by an undistorted pinhole camera at `pose`.
 pub fn true_depth(scene: &Scene, pose: &Pose, k: [f64; 4], width: u32, height: u32) -> Vec<f32> {
     let [fx, fy, cx, cy] = k;
+    let caster = scene.caster();
     per_pixel(width, height, |u, v| {
         let dir = pose.world([(f64::from(u) - cx) / fx, (f64::from(v) - cy) / fy, 1.0]);
-        match scene.cast(pose.centre_m, dir) {
+        match caster.cast(pose.centre_m, dir) {
             Some((t, _)) if t <= scene.max_range_m => t as f32,
             _ => 0.0,
         }

@@ -398,10 +398,18 @@ impl Scene {
     }
 
     /// Where the ray `origin + t * dir` (world metres) first meets the surface: `t`, and the id of the
-    /// heap there (0 = ground). For cameras other than the scene's own (a stereo pair's right eye).
+    /// heap there (0 = ground). For cameras other than the scene's own (a stereo pair's right eye, the
+    /// simulated flight camera); for many rays, [`Scene::caster`] does the per-scene work once.
     pub fn cast(&self, origin: [f64; 3], dir: [f64; 3]) -> Option<(f64, u16)> {
+        self.caster().cast(origin, dir)
+    }
+
+    /// A ray caster for this scene: the bounds of safe stepping computed once, and rays that pass no
+    /// heap met by the ground plane in closed form (most of a yard is bare ground).
+    pub fn caster(&self) -> Caster<'_> {
         let (max_h, lipschitz) = self.trace_bounds();
-        self.trace(origin, dir, max_h, lipschitz)
+        let reach = self.heaps.iter().map(|h| h.shape.reach_m() + 1e-6).collect();
+        Caster { scene: self, max_h, lipschitz, reach }
     }
 
     /// Z-depth where the ray c + t * dir meets the surface, and the heap id there.
@@ -445,6 +453,128 @@ impl Scene {
     pub fn truth(&self) -> Vec<(u16, f64)> {
         self.heaps.iter().map(|h| (h.id, h.shape.volume_m3())).collect()
     }
+}
+
+/// Rays cast into one scene (see [`Scene::caster`]).
+pub struct Caster<'a> {
+    scene: &'a Scene,
+    max_h: f64,
+    lipschitz: f64,
+    /// Each heap's footprint radius: beyond it the heap adds nothing.
+    reach: Vec<f64>,
+}
+
+impl Caster<'_> {
+    /// As [`Scene::cast`].
+    pub fn cast(&self, c: [f64; 3], dir: [f64; 3]) -> Option<(f64, u16)> {
+        let s = self.scene;
+        if dir[2] >= 0.0 {
+            return None;
+        }
+        // The ground plane z = sx x + sy y meets the ray at t_g; if the ray's path from where it comes
+        // below the highest heap top down to t_g passes no heap's footprint, that is where it lands.
+        let [sx, sy] = s.ground_slope;
+        let down = dir[2] - sx * dir[0] - sy * dir[1];
+        if down < 0.0 {
+            let t_g = (sx * c[0] + sy * c[1] - c[2]) / down;
+            let ground_hi = s.ground(c[0], c[1]) + self.max_h;
+            let t0 = ((c[2] - ground_hi - 1.0) / -dir[2]).max(0.0).min(t_g);
+            let (a, b) = ([c[0] + t0 * dir[0], c[1] + t0 * dir[1]], [c[0] + t_g * dir[0], c[1] + t_g * dir[1]]);
+            let clear = s.heaps.iter().zip(&self.reach).all(|(h, r)| segment_distance(h.centre_m, a, b) > *r);
+            if clear && t_g > 0.0 {
+                return Some((t_g, 0));
+            }
+        }
+        self.march(c, dir)
+    }
+
+    /// Surface height and the heap on top, looking only at heaps whose footprint holds the point.
+    fn surface(&self, x: f64, y: f64) -> (f64, u16) {
+        let s = self.scene;
+        let mut best = (0.0, 0u16);
+        let mut sum = 0.0;
+        for (h, r) in s.heaps.iter().zip(&self.reach) {
+            let (dx, dy) = (x - h.centre_m[0], y - h.centre_m[1]);
+            if dx * dx + dy * dy > r * r {
+                continue;
+            }
+            let z = h.shape.height(dx, dy);
+            sum += if h.kind == Kind::Pit { -z } else { z };
+            if z > best.0 {
+                best = (z, h.id);
+            }
+        }
+        (s.ground(x, y) + sum, best.1)
+    }
+
+    /// Safe stepping while far from the surface; close to it, a step three times as long brackets the
+    /// crossing and regula falsi (Illinois) closes in, so a ray grazing a slope takes a few evaluations
+    /// rather than a slow geometric approach.
+    fn march(&self, c: [f64; 3], dir: [f64; 3]) -> Option<(f64, u16)> {
+        let horiz = dir[0].hypot(dir[1]);
+        let rate = -dir[2] + self.lipschitz * horiz;
+        let at = |t: f64| [c[0] + t * dir[0], c[1] + t * dir[1], c[2] + t * dir[2]];
+        let gap = |t: f64| {
+            let p = at(t);
+            p[2] - self.surface(p[0], p[1]).0
+        };
+        let ground_hi = self.scene.ground(c[0], c[1]) + self.max_h;
+        let mut t = ((c[2] - ground_hi - 1.0) / -dir[2]).max(0.0);
+        let mut g = gap(t);
+        let mut bracket = None;
+        for _ in 0..10_000 {
+            if g <= 1e-7 {
+                break;
+            }
+            let dt = (g / rate).max(1e-6);
+            let reach = if g < 1e-3 { 3.0 * dt } else { dt };
+            let g_next = gap(t + reach);
+            if g_next <= 0.0 {
+                bracket = Some(((t, g), (t + reach, g_next)));
+                break;
+            }
+            t += reach;
+            g = g_next;
+        }
+        if let Some(((mut lo, mut g_lo), (mut hi, mut g_hi))) = bracket {
+            let mut side = 0i8;
+            t = hi;
+            for _ in 0..60 {
+                if hi - lo < 1e-9 {
+                    break;
+                }
+                let mid = ((lo * g_hi - hi * g_lo) / (g_hi - g_lo)).clamp(lo, hi);
+                let g_mid = gap(mid);
+                t = mid;
+                if g_mid > 0.0 {
+                    (lo, g_lo) = (mid, g_mid);
+                    if side == 1 {
+                        g_hi *= 0.5;
+                    }
+                    side = 1;
+                } else {
+                    (hi, g_hi) = (mid, g_mid);
+                    if side == -1 {
+                        g_lo *= 0.5;
+                    }
+                    side = -1;
+                }
+                if g_mid.abs() <= 1e-7 {
+                    break;
+                }
+            }
+        }
+        let p = at(t);
+        Some((t, self.surface(p[0], p[1]).1))
+    }
+}
+
+/// Distance from `p` to the segment `a`-`b` (2-D).
+fn segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
+    let len2 = ex * ex + ey * ey;
+    let t = if len2 > 0.0 { (((p[0] - a[0]) * ex + (p[1] - a[1]) * ey) / len2).clamp(0.0, 1.0) } else { 0.0 };
+    (a[0] + t * ex - p[0]).hypot(a[1] + t * ey - p[1])
 }
 
 fn shape_peak(s: &Shape) -> f64 {
@@ -502,4 +632,33 @@ fn grown(shape: &Shape, q: f64, now_us: u64) -> Shape {
     let t = height_m / radius_m;
     let h = (3.0 * v * t * t / std::f64::consts::PI).cbrt();
     Shape::Cone { radius_m: h / t, height_m: h }
+}
+
+#[cfg(test)]
+mod caster_tests {
+    use super::*;
+
+    /// The fast caster lands where the exact marcher does, on heaps, pits and bare ground.
+    #[test]
+    fn caster_agrees_with_the_marcher() {
+        let (scene, _) = crate::sequence::site_at(3.0);
+        let (max_h, l) = scene.trace_bounds();
+        let caster = scene.caster();
+        let mut worst = 0.0f64;
+        let mut rng = Rng::new(3);
+        for _ in 0..200_000 {
+            let c = [rng.uniform() * 2.0 - 1.0, rng.uniform() * 2.0 - 1.0, 1.6];
+            let d = [rng.uniform() - 0.5, rng.uniform() - 0.5, -1.0];
+            let a = scene.trace(c, d, max_h, l);
+            let b = caster.cast(c, d);
+            match (a, b) {
+                (Some((ta, ia)), Some((tb, ib))) => {
+                    worst = worst.max((ta - tb).abs());
+                    assert!((ta - tb).abs() < 1e-5 && (ia == ib || (ta - tb).abs() < 1e-6), "{c:?} {d:?}: {a:?} {b:?}");
+                }
+                _ => assert_eq!(a.is_some(), b.is_some()),
+            }
+        }
+        eprintln!("worst {worst:e}");
+    }
 }

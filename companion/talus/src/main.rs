@@ -97,7 +97,6 @@ fn run(cli: Cli) -> Result<()> {
                 Some(n) => vec![scenario_of(n, kinds[0])?.name],
             };
             scenario::run_table(&names, &kinds, verbose, &mut stdout)?;
-            writeln!(stdout, "all scenarios passed")?;
             Ok(())
         }
         Command::Accuracy { seeds, out } => {
