@@ -57,7 +57,7 @@ fn check(tilt: f64, slope: [f64; 2], noise: bool, frames: u64, limit: f64) {
 }
 
 fn check_kind(kind: Kind, tilt: f64, slope: [f64; 2], noise: bool, frames: u64, limit: f64) {
-    let _one = crate::cli::exclusive();
+    let _one = crate::support::exclusive();
     let mut worst = 0.0f64;
     let mut report = String::new();
     for (name, shape) in shapes() {

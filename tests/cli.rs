@@ -6,76 +6,10 @@
 //! the scene's masks; absent: the geometric segmenter runs) and `expected.json`. `UPDATE_EXPECT=1`
 //! rewrites the expected files.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use crate::support::{golden_scene, run, tmp, write_scene};
+use std::path::Path;
 use talus_data::dataset::{self, CameraJson};
 use talus_sim::scene::Scene;
-
-/// The `talus` binary, brought up to date once per test run: `cargo test -p talus-tests` alone does not
-/// rebuild other packages' binaries, and a stale one would test old code.
-pub fn talus() -> Command {
-    static BIN: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
-    let bin = BIN.get_or_init(|| {
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let mut args = vec!["build", "--quiet", "-p", "talus", "--bin", "talus", "--message-format", "json"];
-        if cfg!(feature = "onnx") {
-            args.extend(["--features", "talus/onnx"]);
-        }
-        if cfg!(feature = "opencv") {
-            args.extend(["--features", "talus/opencv"]);
-        }
-        let out = Command::new(cargo).args(&args).output().unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        String::from_utf8_lossy(&out.stdout)
-            .lines()
-            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-            .filter_map(|v| v["executable"].as_str().map(PathBuf::from))
-            .next_back()
-            .expect("cargo reports the talus executable")
-    });
-    Command::new(bin)
-}
-
-/// One CPU-heavy or real-time test at a time. The real-time ones (a simulated FC and the companion
-/// on wall-clock ticks) starve when the in-process SITL renders on every core beside them, and a
-/// starved companion rightly stops its setpoints: the test would then measure the machine.
-pub fn exclusive() -> std::sync::MutexGuard<'static, ()> {
-    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    LOCK.lock().unwrap_or_else(|p| p.into_inner())
-}
-
-pub fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("talus-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(d.join("frames")).unwrap();
-    d
-}
-
-/// The scene of golden case `case` (tests/data/measure/<case>/scene.json).
-pub fn golden_scene(case: &str) -> Scene {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/measure").join(case).join("scene.json");
-    serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
-}
-
-/// Writes a scene as a dataset (1 frame unless `frames`), with or without masks.
-pub fn write_scene(dir: &Path, scene: &Scene, frames: u32, masks: bool) {
-    std::fs::create_dir_all(dir.join("frames")).unwrap();
-    let k = scene.camera;
-    dataset::write_camera(dir, &scene.camera_json()).unwrap();
-    for f in 0..frames {
-        let fr = scene.render(u64::from(f) + 7);
-        let d: Vec<u16> = fr.depth_m.iter().map(|&z| (f64::from(z) * scene.depth_scale).round() as u16).collect();
-        dataset::write_gray_png(&dir.join(format!("frames/{f:06}.depth.png")), k.width, k.height, &d, true).unwrap();
-        if masks {
-            dataset::write_gray_png(&dir.join(format!("frames/{f:06}.mask.png")), k.width, k.height, &fr.mask, false)
-                .unwrap();
-        }
-    }
-}
-
-pub fn run(args: &[&str]) -> Output {
-    talus().args(args).output().unwrap()
-}
 
 /// Compares `actual` with the file, or rewrites it under UPDATE_EXPECT=1.
 fn check(expected: &Path, actual: &str) {
@@ -88,35 +22,55 @@ fn check(expected: &Path, actual: &str) {
     assert_eq!(want.trim_end(), actual.trim_end(), "{} differs (UPDATE_EXPECT=1 rewrites it)", expected.display());
 }
 
-#[test]
-fn golden_measure_cases() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/measure");
-    let mut cases: Vec<_> =
-        std::fs::read_dir(&root).unwrap().map(|e| e.unwrap().path()).filter(|p| p.is_dir()).collect();
-    cases.sort();
-    assert!(cases.len() >= 3, "golden cases missing in {}", root.display());
-    for case in cases {
-        let scene: Scene = serde_json::from_str(&std::fs::read_to_string(case.join("scene.json")).unwrap()).unwrap();
-        let name = case.file_name().unwrap().to_string_lossy().into_owned();
-        let dir = tmp(&name);
-        write_scene(&dir, &scene, 2, case.join("masks").exists());
-        let extra = std::fs::read_to_string(case.join("args")).unwrap_or_default();
-        let mut args = vec!["measure", dir.to_str().unwrap(), "--json"];
-        args.extend(extra.split_whitespace());
-        let out = run(&args);
-        assert!(out.status.success(), "{name}: {}", String::from_utf8_lossy(&out.stderr));
-        let stdout = String::from_utf8(out.stdout).unwrap();
-        assert_eq!(stdout.lines().count(), 1, "{name}: --json prints exactly one line");
-        let mut v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
-        v["dataset"] = "<dataset>".into();
-        check(&case.join("expected.json"), &serde_json::to_string_pretty(&v).unwrap());
-        // The exact volumes are known: the golden output must also be right, not just unchanged.
-        for (h, truth) in v["heaps"].as_array().unwrap().iter().zip(scene.truth()) {
-            let err = (h["volume_m3"].as_f64().unwrap() - truth.1) / truth.1;
-            assert!(err.abs() < 0.01, "{name}: heap {} error {:.3} %", truth.0, 100.0 * err);
-        }
-        let _ = std::fs::remove_dir_all(&dir);
+/// Measures golden case `case` through the binary and holds the JSON against its `expected.json`.
+fn golden(case: &str) {
+    let dir_case = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/measure").join(case);
+    let scene: Scene = golden_scene(case);
+    let dir = tmp(case);
+    write_scene(&dir, &scene, 2, dir_case.join("masks").exists());
+    let extra = std::fs::read_to_string(dir_case.join("args")).unwrap_or_default();
+    let mut args = vec!["measure", dir.to_str().unwrap(), "--json"];
+    args.extend(extra.split_whitespace());
+    let out = run(&args);
+    assert!(out.status.success(), "{case}: {}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8(out.stdout).unwrap();
+    assert_eq!(stdout.lines().count(), 1, "{case}: --json prints exactly one line");
+    let mut v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    v["dataset"] = "<dataset>".into();
+    check(&dir_case.join("expected.json"), &serde_json::to_string_pretty(&v).unwrap());
+    // The exact volumes are known: the golden output must also be right, not just unchanged.
+    for (h, truth) in v["heaps"].as_array().unwrap().iter().zip(scene.truth()) {
+        let err = (h["volume_m3"].as_f64().unwrap() - truth.1) / truth.1;
+        assert!(err.abs() < 0.01, "{case}: heap {} error {:.3} %", truth.0, 100.0 * err);
     }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// One test per golden case, so a failing case names itself.
+macro_rules! golden_cases {
+    ($($test:ident = $case:literal),* $(,)?) => {
+        $(#[test] fn $test() { golden($case); })*
+        /// Every case folder has its test above.
+        #[test]
+        fn every_golden_case_has_a_test() {
+            let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/measure");
+            let mut on_disk: Vec<String> = std::fs::read_dir(&root)
+                .unwrap()
+                .map(|e| e.unwrap().path())
+                .filter(|p| p.is_dir())
+                .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+                .collect();
+            on_disk.sort();
+            assert_eq!(on_disk, vec![$($case),*], "add the new case to golden_cases!");
+        }
+    };
+}
+
+golden_cases! {
+    golden_0001_cone_mask = "0001_cone_mask",
+    golden_0002_two_heaps_geometric = "0002_two_heaps_geometric",
+    golden_0003_holes_tilt_material = "0003_holes_tilt_material",
+    golden_0004_pits_geometric = "0004_pits_geometric",
 }
 
 #[test]

@@ -51,9 +51,9 @@ fn bad_rig_files_are_refused_with_the_reason() {
 #[cfg(feature = "interop")]
 #[test]
 fn hil_runner_against_the_simulated_fc_over_a_pty_pair() {
-    use crate::cli::{talus, tmp};
+    use crate::support::{talus, tmp};
     use std::time::{Duration, Instant};
-    let _one = crate::cli::exclusive();
+    let _one = crate::support::exclusive();
     let dir = tmp("hil");
     let (fc_end, our_end) = (dir.join("fc"), dir.join("companion"));
     let mut socat = std::process::Command::new("socat")

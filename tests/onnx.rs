@@ -2,7 +2,7 @@
 //! decoding of both layouts, the confidence gate, labels -> materials, masks pasted at the right place,
 //! the measure path end to end, and the errors a user meets. Needs ORT_DYLIB_PATH (set by .ci/run).
 
-use crate::cli::{run, tmp, write_scene};
+use crate::support::{run, tmp, write_scene};
 use std::path::{Path, PathBuf};
 use talus_data::dataset;
 use talus_measure::detect::onnx::{OnnxDetector, Provider};
@@ -75,7 +75,7 @@ fn yoloseg_layout_letterboxes_filters_and_crops() {
 
 #[test]
 fn measure_with_an_onnx_detector_end_to_end() {
-    let scene: Scene = crate::cli::golden_scene("0001_cone_mask");
+    let scene: Scene = crate::support::golden_scene("0001_cone_mask");
     for (name, layout) in [("maskrcnn.onnx", "maskrcnn"), ("yoloseg.onnx", "yolo")] {
         let dir = tmp(&format!("onnx-{layout}"));
         write_scene(&dir, &scene, 1, false);
@@ -101,7 +101,7 @@ fn measure_with_an_onnx_detector_end_to_end() {
 
 #[test]
 fn errors_say_what_to_do() {
-    let scene: Scene = crate::cli::golden_scene("0001_cone_mask");
+    let scene: Scene = crate::support::golden_scene("0001_cone_mask");
     let dir = tmp("onnx-errors");
     write_scene(&dir, &scene, 1, false);
     let spec = format!("onnx:{}", model("maskrcnn.onnx").display());
@@ -119,7 +119,7 @@ fn errors_say_what_to_do() {
     };
     assert!(err.contains("output0") && err.contains("output1"), "{err}");
     // ONNX Runtime not where ORT_DYLIB_PATH says: where it looked and how to fix it.
-    let out = crate::cli::talus()
+    let out = crate::support::talus()
         .env("ORT_DYLIB_PATH", "/nonexistent/libonnxruntime.so.1.31.1")
         .args(["measure", dir.to_str().unwrap(), "--detector", &spec])
         .output()

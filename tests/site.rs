@@ -2,7 +2,7 @@
 //! each, through `talus measure --site` and `talus history`; the site log's crash safety; identity
 //! matching on its own.
 
-use crate::cli::{run, tmp};
+use crate::support::{run, tmp};
 use talus_measure::site::identity::{self, Hover, Sighting, Site};
 use talus_measure::site::{Measurement, Record, Survey, log};
 
@@ -14,7 +14,7 @@ fn ok(out: &std::process::Output) -> String {
 
 #[test]
 fn a_changing_site_keeps_ids_and_gives_rates_within_5_percent() {
-    let _one = crate::cli::exclusive();
+    let _one = crate::support::exclusive();
     let dir = tmp("changing-site");
     let seq = dir.join("seq");
     let site = dir.join("site.jsonl");
@@ -256,7 +256,7 @@ fn a_new_flight_is_registered_by_its_objects_and_a_gone_object_closed() {
 #[test]
 fn site_inputs_that_cannot_be_placed_are_refused_clearly() {
     // Renders and measures a 720p dataset: CPU-heavy, so not beside the real-time tests.
-    let _one = crate::cli::exclusive();
+    let _one = crate::support::exclusive();
     let dir = tmp("site-cli");
     let ds = dir.join("ds");
     ok(&run(&["synth", "--preset", "test-bed-4l", ds.to_str().unwrap()]));

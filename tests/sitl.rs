@@ -3,12 +3,12 @@
 //! `talus sim-fc` as separate processes, and (feature `interop`) pymavlink as an independent ground
 //! station.
 
-use crate::cli::{run, tmp};
+use crate::support::{run, tmp};
 use talus_fly::vehicle::Autopilot;
 use talus_sim::scenario;
 
 fn fly(name: &str) -> Vec<scenario::Outcome> {
-    let _one = crate::cli::exclusive();
+    let _one = crate::support::exclusive();
     let mut outcomes = Vec::new();
     for kind in [Autopilot::ArduPilot, Autopilot::Px4] {
         let s = scenario::scenario(name, kind).unwrap();
@@ -146,10 +146,12 @@ fn the_companion_never_arms_takes_off_or_changes_mode() {
 /// A whole survey through the binary, recorded, and the recording replayed twice to the same bytes.
 #[test]
 fn demo_survey_and_a_byte_identical_replay() {
-    let _one = crate::cli::exclusive();
+    let _one = crate::support::exclusive();
     let dir = tmp("demo");
     let rec = dir.join("flight");
-    let out = run(&["demo", "--scenario", "single", "--gcs", "none", "--record", rec.to_str().unwrap()]);
+    // Twice real time: the real-time link is the point, not the wall-clock wait.
+    let out =
+        run(&["demo", "--scenario", "single", "--gcs", "none", "--speed", "2", "--record", rec.to_str().unwrap()]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(text.contains("1 report(s)"), "{text}");
@@ -175,7 +177,7 @@ fn demo_survey_and_a_byte_identical_replay() {
 #[cfg(feature = "interop")]
 #[test]
 fn pymavlink_ground_station_sees_the_survey() {
-    let _one = crate::cli::exclusive();
+    let _one = crate::support::exclusive();
     let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     let port = sock.local_addr().unwrap().port();
     drop(sock);
@@ -217,12 +219,12 @@ fn pymavlink_ground_station_sees_the_survey() {
 /// simulated camera rendering from the FC's telemetry, JSON logs, a recording that replays.
 #[test]
 fn talus_fly_against_talus_sim_fc_in_separate_processes() {
-    let _one = crate::cli::exclusive();
+    let _one = crate::support::exclusive();
     let dir = tmp("fly");
     let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     let port = sock.local_addr().unwrap().port();
     drop(sock);
-    let mut fc = crate::cli::talus()
+    let mut fc = crate::support::talus()
         .args(["sim-fc", "--listen", &format!("127.0.0.1:{port}"), "--gcs", "none", "--scenario", "single"])
         .stdout(std::process::Stdio::null())
         .spawn()

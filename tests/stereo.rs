@@ -2,7 +2,7 @@
 //! SGBM depth on rendered textured pairs against exact truth, and a side-by-side video (written with
 //! OpenCV's VideoWriter) through `talus measure --source` and `talus record` to a volume.
 
-use crate::cli::run;
+use crate::support::run;
 use talus_stereo::calib::{Resolution, parse_zed_conf};
 
 const SAMPLE_CONF: &str = include_str!("data/stereo/SN10027281.conf");
@@ -75,7 +75,7 @@ fn stereo_source_without_opencv_says_how_to_get_it() {
 
 #[cfg(feature = "opencv")]
 mod sgbm {
-    use crate::cli::{run, tmp};
+    use crate::support::{run, tmp};
     use std::path::Path;
     use talus_sim::render::{SyntheticRig, eye_poses, render_pair, true_depth};
     use talus_sim::synth::{STEREO_SENSOR_NOISE_GREY, STEREO_TEXTURE_M};
@@ -112,7 +112,7 @@ mod sgbm {
 
     #[test]
     fn sgbm_depth_within_the_noise_model() {
-        let _one = crate::cli::exclusive();
+        let _one = crate::support::exclusive();
         let (valid, med, sigma, gross) = disparity_errors(SgbmParams::default());
         eprintln!("refined: valid {valid:.3}, median {med:+.4} px, robust sigma {sigma:.4} px, >1 px {gross:.5}");
         assert!(valid > 0.85, "valid share {valid}");
@@ -140,7 +140,7 @@ mod sgbm {
 
     #[test]
     fn side_by_side_video_to_volume_through_measure_and_record() {
-        let _one = crate::cli::exclusive();
+        let _one = crate::support::exclusive();
         let dir = tmp("stereo-video");
         let d = dir.to_str().unwrap();
         let out = run(&["synth", d, "--preset", "test-bed-10l", "--stereo", "vga"]);
@@ -182,7 +182,7 @@ mod sgbm {
     /// The same rig as an OpenCV stereo YAML (stereo_calib's keys, T in millimetres) measures the same.
     #[test]
     fn opencv_yaml_calibration_matches_the_zed_file() {
-        let _one = crate::cli::exclusive();
+        let _one = crate::support::exclusive();
         let dir = tmp("stereo-yaml");
         let d = dir.to_str().unwrap();
         assert!(run(&["synth", d, "--preset", "test-bed-5l", "--stereo", "vga"]).status.success());

@@ -1,4 +1,4 @@
-//! Integration tests: one binary, modules by area.
+//! Integration tests: one binary, modules by area (shared helpers in `support`).
 //!
 //! - `accuracy`: analytic shapes rendered by the scene renderer and measured end to end
 //! - `properties`: invariants (volume >= 0, monotone in the mask, holes, determinism)
@@ -22,3 +22,4 @@ mod properties;
 mod site;
 mod sitl;
 mod stereo;
+mod support;
