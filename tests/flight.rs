@@ -4,6 +4,7 @@
 
 use mavlink::Message;
 use mavlink::dialects::common::*;
+use talus_data::Micros;
 use talus_fly::codec::{Decoder, Encoder, Signing, statustext};
 use talus_fly::guidance::{Block, Guidance, GuidanceConfig, Inputs, Phase, Setpoint};
 use talus_fly::perception::{Perception, SeenHeap};
@@ -14,7 +15,7 @@ const S: u64 = 1_000_000;
 /// Everything a setpoint needs, at `t` seconds.
 fn ok_inputs(t: f64) -> Inputs {
     Inputs {
-        now_us: (t * 1e6) as u64,
+        now: Micros((t * 1e6) as u64),
         autopilot: Some(Autopilot::ArduPilot),
         armed: true,
         steering_mode: true,
@@ -30,7 +31,7 @@ fn ok_inputs(t: f64) -> Inputs {
 /// A heap `fwd`, `right` metres from the vehicle, seen at `t`.
 fn seen(t: f64, fwd: f64, right: f64) -> Perception {
     Perception {
-        at_us: (t * 1e6) as u64,
+        at: Micros((t * 1e6) as u64),
         heaps: vec![SeenHeap {
             mask_id: 1,
             offset_m: [fwd, right],
@@ -177,7 +178,7 @@ fn distance_bound_allows_no_outward_motion() {
     // A heap 3 m further out (north) and 2 m to the right of the vehicle, within the bound itself
     // (9.5 + 3 = 12.5 > 10: beyond): skipped.
     let p = Perception {
-        at_us: S,
+        at: Micros(S),
         heaps: vec![SeenHeap {
             mask_id: 1,
             offset_m: [3.0, 2.0],
@@ -195,7 +196,7 @@ fn distance_bound_allows_no_outward_motion() {
     let mut g = Guidance::new(cfg);
     g.tick(&ok_inputs(0.9));
     let p = Perception {
-        at_us: S,
+        at: Micros(S),
         heaps: vec![SeenHeap {
             mask_id: 1,
             offset_m: [0.4, -1.0],
@@ -214,7 +215,7 @@ fn distance_bound_allows_no_outward_motion() {
 #[test]
 fn a_lost_heap_holds_then_gives_up() {
     let mut g = centring();
-    let empty = |t: f64| Perception { at_us: (t * 1e6) as u64, heaps: vec![], height_m: Some(6.0) };
+    let empty = |t: f64| Perception { at: Micros((t * 1e6) as u64), heaps: vec![], height_m: Some(6.0) };
     for k in 0..8 {
         let t = 1.2 + 0.2 * f64::from(k);
         g.on_perception(&ok_inputs(t), &empty(t));
@@ -269,7 +270,7 @@ fn measures_only_when_centred_steady_and_wholly_in_view() {
     }
     assert_eq!(n, 3);
     assert!(g.ready_to_measure());
-    let (out, rep) = g.on_measured(2.0 as u64 * S, talus_core::ObjectKind::Heap, 12.41, 0.22, "sand");
+    let (out, rep) = g.on_measured(Micros(2 * S), talus_core::ObjectKind::Heap, 12.41, 0.22, "sand");
     assert_eq!(out.texts, vec!["heap 1: 12.41 m3 +-0.22 sand".to_string()]);
     assert!(rep.is_some());
     // The same heap again: never re-measured.
@@ -422,7 +423,7 @@ fn id(s: &str) -> mavlink::types::CharArray<16> {
 #[test]
 fn heartbeat_is_an_onboard_controller_that_is_never_armed() {
     let mut c = companion();
-    let out = decode(&c.poll(S));
+    let out = decode(&c.poll(Micros(S)));
     let hb = out.iter().find_map(|m| if let MavMessage::HEARTBEAT(h) = m { Some(h) } else { None }).unwrap();
     assert_eq!(hb.mavtype, MavType::MAV_TYPE_ONBOARD_CONTROLLER);
     assert_eq!(hb.autopilot, MavAutopilot::MAV_AUTOPILOT_INVALID);
@@ -436,7 +437,7 @@ fn parameter_protocol_list_read_set_and_refuse() {
     let mut c = companion();
     let list =
         MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA { target_system: 1, target_component: COMPONENT_ID });
-    let values = decode(&c.on_bytes(S, &gcs(&list)));
+    let values = decode(&c.on_bytes(Micros(S), &gcs(&list)));
     assert_eq!(values.len(), DEFS.len());
     for (i, v) in values.iter().enumerate() {
         let MavMessage::PARAM_VALUE(p) = v else { panic!("{v:?}") };
@@ -448,7 +449,7 @@ fn parameter_protocol_list_read_set_and_refuse() {
         target_component: 0,
         param_id: id("TAL_HEIGHT_M"),
     });
-    let r = decode(&c.on_bytes(S, &gcs(&read)));
+    let r = decode(&c.on_bytes(Micros(S), &gcs(&read)));
     assert!(matches!(&r[..], [MavMessage::PARAM_VALUE(p)] if p.param_value == 6.0));
     let set = |v: f32| {
         MavMessage::PARAM_SET(PARAM_SET_DATA {
@@ -459,17 +460,17 @@ fn parameter_protocol_list_read_set_and_refuse() {
             param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
         })
     };
-    let r = decode(&c.on_bytes(S, &gcs(&set(1.2))));
+    let r = decode(&c.on_bytes(Micros(S), &gcs(&set(1.2))));
     assert!(matches!(&r[..], [MavMessage::PARAM_VALUE(p)] if p.param_value == 1.2));
     assert!(c.take_params_changed());
     assert_eq!(c.guidance.cfg.max_speed_ms, f64::from(1.2f32), "applied to guidance at once");
     // Out of range: refused, and the current value echoed so the GCS shows the truth.
-    let r = decode(&c.on_bytes(S, &gcs(&set(50.0))));
+    let r = decode(&c.on_bytes(Micros(S), &gcs(&set(50.0))));
     assert!(matches!(&r[..], [MavMessage::PARAM_VALUE(p)] if p.param_value == 1.2));
     assert!(!c.take_params_changed());
     // Addressed to another component: not ours to answer.
     let other = MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA { target_system: 1, target_component: 1 });
-    assert!(c.on_bytes(S, &gcs(&other)).is_empty());
+    assert!(c.on_bytes(Micros(S), &gcs(&other)).is_empty());
 }
 
 #[test]
@@ -503,17 +504,17 @@ fn user_1_starts_user_2_stops_others_unsupported() {
             if let MavMessage::COMMAND_ACK(a) = m { Some((a.command, a.result, a.target_system)) } else { None }
         })
     };
-    let r = decode(&c.on_bytes(S, &gcs(&cmd(MavCmd::MAV_CMD_USER_1, COMPONENT_ID))));
+    let r = decode(&c.on_bytes(Micros(S), &gcs(&cmd(MavCmd::MAV_CMD_USER_1, COMPONENT_ID))));
     assert_eq!(ack_of(&r), Some((MavCmd::MAV_CMD_USER_1, MavResult::MAV_RESULT_ACCEPTED, 255)));
     assert!(c.params.survey_enabled());
     assert!(r.iter().any(|m| matches!(m, MavMessage::PARAM_VALUE(p) if p.param_value == 1.0)));
-    let r = decode(&c.on_bytes(S, &gcs(&cmd(MavCmd::MAV_CMD_USER_2, COMPONENT_ID))));
+    let r = decode(&c.on_bytes(Micros(S), &gcs(&cmd(MavCmd::MAV_CMD_USER_2, COMPONENT_ID))));
     assert_eq!(ack_of(&r).map(|a| a.1), Some(MavResult::MAV_RESULT_ACCEPTED));
     assert!(!c.params.survey_enabled());
-    let r = decode(&c.on_bytes(S, &gcs(&cmd(MavCmd::MAV_CMD_NAV_TAKEOFF, COMPONENT_ID))));
+    let r = decode(&c.on_bytes(Micros(S), &gcs(&cmd(MavCmd::MAV_CMD_NAV_TAKEOFF, COMPONENT_ID))));
     assert_eq!(ack_of(&r).map(|a| a.1), Some(MavResult::MAV_RESULT_UNSUPPORTED));
     // A command for the autopilot is not ours.
-    assert!(c.on_bytes(S, &gcs(&cmd(MavCmd::MAV_CMD_USER_1, 1))).is_empty());
+    assert!(c.on_bytes(Micros(S), &gcs(&cmd(MavCmd::MAV_CMD_USER_1, 1))).is_empty());
 }
 
 /// The simulated FC and the companion wired back to back (no camera), for `secs` seconds.
@@ -534,17 +535,17 @@ fn back_to_back(
         let mut to_fc = Vec::new();
         while !to_c.is_empty() || !to_fc.is_empty() {
             for p in std::mem::take(&mut to_c) {
-                to_fc.extend(c.on_bytes(t, &p));
+                to_fc.extend(c.on_bytes(Micros(t), &p));
             }
             for r in std::mem::take(&mut to_fc) {
                 to_c.extend(fc.on_bytes(t, &r));
             }
         }
-        for r in c.poll(t) {
+        for r in c.poll(Micros(t)) {
             to_c.extend(fc.on_bytes(t, &r));
         }
         for p in to_c {
-            c.on_bytes(t, &p);
+            c.on_bytes(Micros(t), &p);
         }
     }
 }
@@ -572,7 +573,7 @@ fn learns_the_fc_requests_rates_and_asks_again_after_a_reboot() {
             fc.reboot(t);
         }
     });
-    assert!(c.vehicle.attitude.is_some_and(|a| a.fresh(11_000_000, 200_000)), "attitude streams again");
+    assert!(c.vehicle.attitude.is_some_and(|a| a.fresh(Micros(11_000_000), 200_000)), "attitude streams again");
     let log: Vec<String> = c.take_events().iter().map(|e| format!("{e:?}")).collect();
     assert!(log.iter().any(|l| l.contains("requesting message rates again")), "{log:?}");
 }

@@ -4,6 +4,7 @@
 //! station.
 
 use crate::support::{run, tmp};
+use talus_data::Micros;
 use talus_fly::vehicle::Autopilot;
 use talus_sim::scenario;
 
@@ -110,23 +111,23 @@ fn the_companion_never_arms_takes_off_or_changes_mode() {
     let mut sent = Vec::new();
     let mut t = 0u64;
     let bytes = fc.gcs_command(0, MavCmd::MAV_CMD_USER_1, 1, 191);
-    c.on_bytes(0, &bytes);
+    c.on_bytes(Micros(0), &bytes);
     while t < 8_000_000 {
         t += 10_000;
         fc.step(t);
         for p in fc.poll(t) {
-            for r in c.on_bytes(t, &p) {
+            for r in c.on_bytes(Micros(t), &p) {
                 sent.extend(d.push(&r));
                 fc.on_bytes(t, &r);
             }
         }
         if t.is_multiple_of(200_000) {
             let pose = talus_sim::camera::camera_pose(fc.truth.pos_ned_m, fc.truth.attitude_rad);
-            for r in c.on_depth(t, t, &cam.render(&s.scene, &pose, t)) {
+            for r in c.on_depth(Micros(t), Micros(t), &cam.render(&s.scene, &pose, t)) {
                 sent.extend(d.push(&r));
             }
         }
-        for r in c.poll(t) {
+        for r in c.poll(Micros(t)) {
             sent.extend(d.push(&r));
             fc.on_bytes(t, &r);
         }
@@ -293,15 +294,15 @@ fn a_signing_key_mismatch_is_logged() {
     });
     let mut right = Encoder::new(1, 1, Some(Signing { key: [1; 32], link_id: 0, accept_unsigned: false }));
     let mut wrong = Encoder::new(1, 1, Some(Signing { key: [2; 32], link_id: 0, accept_unsigned: false }));
-    c.on_bytes(1_000_000, &right.encode(&hb, talus_sim::scene::EPOCH_US));
+    c.on_bytes(Micros(1_000_000), &right.encode(&hb, talus_sim::scene::EPOCH_US));
     assert_eq!(c.vehicle.system_id, Some(1), "a correctly signed FC is heard");
     for k in 0..5u64 {
-        c.on_bytes(2_000_000 + k * 100_000, &wrong.encode(&hb, talus_sim::scene::EPOCH_US + k));
+        c.on_bytes(Micros(2_000_000 + k * 100_000), &wrong.encode(&hb, talus_sim::scene::EPOCH_US + k));
     }
     let logs: Vec<String> =
         c.take_events().into_iter().filter_map(|e| if let Event::Log(l) = e { Some(l) } else { None }).collect();
     assert!(logs.iter().any(|l| l.contains("key mismatch")), "{logs:?}");
     // Our own frames are signed.
-    let out = c.poll(3_000_000);
+    let out = c.poll(Micros(3_000_000));
     assert!(out.iter().all(|f| f[2] & 1 == 1));
 }

@@ -7,6 +7,7 @@
 //! - [`wire`]: MAVLink frame boundaries and tlog records, the one framing parser.
 //! - [`tlog`]: what a hover's `telemetry.tlog` says (rangefinder, attitude, position, time, flight).
 //! - [`geometry`]: the frames of reference (camera, body, heading, local NED).
+//! - [`time`]: [`Micros`], a moment on the caller's clock.
 //! - [`source`]: the [`DepthSource`] seam and the [`Clock`] it stamps frames with.
 #![allow(missing_docs)]
 
@@ -15,6 +16,7 @@ pub mod dataset;
 pub mod error;
 pub mod geometry;
 pub mod source;
+pub mod time;
 pub mod tlog;
 pub mod wire;
 
@@ -22,3 +24,4 @@ pub use camera::{CameraJson, StereoSpec};
 pub use dataset::Dataset;
 pub use error::InputError;
 pub use source::{CapturedFrame, Clock, DepthSource, FrameRequest, SourceError, VehiclePose};
+pub use time::Micros;

@@ -4,13 +4,14 @@
 
 use crate::camera::CameraJson;
 use crate::dataset::Dataset;
+use crate::time::Micros;
 
-/// Microseconds on the caller's clock.
+/// The caller's clock.
 pub trait Clock: Send + Sync {
-    /// Now, microseconds.
-    fn now_us(&self) -> u64;
-    /// Returns once the clock reads `t_us` (at once for a simulated clock).
-    fn sleep_until(&self, t_us: u64);
+    /// Now.
+    fn now(&self) -> Micros;
+    /// Returns once the clock reads `t` (at once for a simulated clock).
+    fn sleep_until(&self, t: Micros);
 }
 
 /// Where the vehicle is as the flight controller says: local NED position (m) and attitude (roll,
@@ -25,7 +26,7 @@ pub struct VehiclePose {
 /// simulated camera renders from it; a real one ignores it).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FrameRequest {
-    pub at_us: u64,
+    pub at: Micros,
     pub pose: Option<VehiclePose>,
 }
 
@@ -33,7 +34,7 @@ pub struct FrameRequest {
 /// image as RGB when the source has one.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CapturedFrame {
-    pub captured_us: u64,
+    pub captured: Micros,
     pub depth_m: Vec<f32>,
     pub rgb: Option<Vec<u8>>,
 }
@@ -90,7 +91,7 @@ impl DepthSource for DatasetSource {
     fn capture(&mut self, _req: &FrameRequest, clock: &dyn Clock) -> Result<Option<CapturedFrame>, SourceError> {
         let scale = self.camera.depth_scale;
         Ok(self.frames.next().map(|f| CapturedFrame {
-            captured_us: clock.now_us(),
+            captured: clock.now(),
             depth_m: f.depth.iter().map(|&d| (f64::from(d) / scale) as f32).collect(),
             rgb: f.rgb,
         }))

@@ -5,6 +5,7 @@
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
+use talus_data::Micros;
 pub use talus_data::source::Clock;
 
 /// The companion's tick: inputs that arrive during one are handled at its end.
@@ -31,13 +32,13 @@ impl WallClock {
 }
 
 impl Clock for WallClock {
-    fn now_us(&self) -> u64 {
-        self.t0_us + (self.start.elapsed().as_secs_f64() * 1e6 * self.speed) as u64
+    fn now(&self) -> Micros {
+        Micros(self.t0_us + (self.start.elapsed().as_secs_f64() * 1e6 * self.speed) as u64)
     }
-    fn sleep_until(&self, t_us: u64) {
-        let now = self.now_us();
-        if t_us > now {
-            std::thread::sleep(Duration::from_secs_f64((t_us - now) as f64 * 1e-6 / self.speed));
+    fn sleep_until(&self, t: Micros) {
+        let wait_us = t.us_since(self.now());
+        if wait_us > 0 {
+            std::thread::sleep(Duration::from_secs_f64(wait_us as f64 * 1e-6 / self.speed));
         }
     }
 }
@@ -49,17 +50,17 @@ pub struct SimulatedClock {
 }
 
 impl SimulatedClock {
-    pub fn starting_at(t0_us: u64) -> Self {
-        Self { now_us: AtomicU64::new(t0_us) }
+    pub fn starting_at(t0: Micros) -> Self {
+        Self { now_us: AtomicU64::new(t0.0) }
     }
 }
 
 impl Clock for SimulatedClock {
-    fn now_us(&self) -> u64 {
-        self.now_us.load(Ordering::Relaxed)
+    fn now(&self) -> Micros {
+        Micros(self.now_us.load(Ordering::Relaxed))
     }
-    fn sleep_until(&self, t_us: u64) {
-        self.now_us.fetch_max(t_us, Ordering::Relaxed);
+    fn sleep_until(&self, t: Micros) {
+        self.now_us.fetch_max(t.0, Ordering::Relaxed);
     }
 }
 

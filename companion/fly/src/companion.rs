@@ -14,6 +14,7 @@ use mavlink::dialects::common::{
     MavState, MavType, NAMED_VALUE_FLOAT_DATA, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use talus_core::{Intrinsics, MeasureConfig, Repose};
+use talus_data::Micros;
 use talus_measure::pipeline::{self, Depth, FrameRef};
 
 /// MAV_COMP_ID_ONBOARD_COMPUTER.
@@ -35,13 +36,20 @@ pub struct CompanionConfig {
     pub signing: Option<Signing>,
 }
 
+/// One accepted inbound frame as received (kept for a recording).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Inbound {
+    pub at: Micros,
+    pub raw: Vec<u8>,
+}
+
 /// Something worth logging or asserting on.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Event {
     Log(String),
     /// A setpoint went out, with the gate's view at that moment.
     Setpoint {
-        at_us: u64,
+        at: Micros,
         sp: Setpoint,
         steering_mode: bool,
         armed: bool,
@@ -54,7 +62,7 @@ pub enum Event {
 struct RateRequest {
     msg_id: u32,
     interval_us: i32,
-    sent_us: Option<u64>,
+    sent_at: Option<Micros>,
     tries: u32,
 }
 
@@ -67,28 +75,28 @@ pub struct Companion {
     decoder: Decoder,
     encoder: Encoder,
     rate_queue: Vec<RateRequest>,
-    last_hb_us: Option<u64>,
-    last_sp_us: Option<u64>,
-    last_frame_us: Option<u64>,
+    last_hb_at: Option<Micros>,
+    last_sp_at: Option<Micros>,
+    last_frame_at: Option<Micros>,
     perception: Option<Perception>,
     collected: Vec<(Vec<f32>, Vec<u16>)>,
     events: Vec<Event>,
     text_id: u16,
-    start_us: Option<u64>,
+    start_at: Option<Micros>,
     params_changed: bool,
     sig_seen: (u64, u64),
-    sig_logged_us: Option<u64>,
+    sig_logged_at: Option<Micros>,
     /// When set, every accepted inbound frame is kept (time, bytes) for a recording.
     pub keep_inbound: bool,
     /// Bench dry run: setpoints are computed, gated and logged, never sent.
     pub dry_run: bool,
-    inbound: Vec<(u64, Vec<u8>)>,
-    refused_logged_us: Option<u64>,
-    rates_asked_us: Option<u64>,
+    inbound: Vec<Inbound>,
+    refused_logged_at: Option<Micros>,
+    rates_asked_at: Option<Micros>,
     link_up: bool,
     link_was_lost: bool,
-    link_back_us: Option<u64>,
-    dry_logged_us: Option<u64>,
+    link_back_at: Option<Micros>,
+    dry_logged_at: Option<Micros>,
 }
 
 impl Companion {
@@ -102,26 +110,26 @@ impl Companion {
             params,
             vehicle: Vehicle::default(),
             rate_queue: Vec::new(),
-            last_hb_us: None,
-            last_sp_us: None,
-            last_frame_us: None,
+            last_hb_at: None,
+            last_sp_at: None,
+            last_frame_at: None,
             perception: None,
             collected: Vec::new(),
             events: Vec::new(),
             text_id: 0,
-            start_us: None,
+            start_at: None,
             params_changed: false,
             sig_seen: (0, 0),
-            sig_logged_us: None,
+            sig_logged_at: None,
             keep_inbound: false,
             dry_run: false,
             inbound: Vec::new(),
-            refused_logged_us: None,
-            rates_asked_us: None,
+            refused_logged_at: None,
+            rates_asked_at: None,
             link_up: false,
             link_was_lost: false,
-            link_back_us: None,
-            dry_logged_us: None,
+            link_back_at: None,
+            dry_logged_at: None,
         }
     }
 
@@ -131,7 +139,7 @@ impl Companion {
     }
 
     /// Inbound frames kept since the last call (see `keep_inbound`).
-    pub fn take_inbound(&mut self) -> Vec<(u64, Vec<u8>)> {
+    pub fn take_inbound(&mut self) -> Vec<Inbound> {
         std::mem::take(&mut self.inbound)
     }
 
@@ -144,54 +152,54 @@ impl Companion {
         self.decoder.stats
     }
 
-    fn log(&mut self, now_us: u64, s: impl Into<String>) {
-        let t = now_us.saturating_sub(self.start_us.unwrap_or(now_us)) as f64 * 1e-6;
+    fn log(&mut self, now: Micros, s: impl Into<String>) {
+        let t = now.secs_since(self.start_at.unwrap_or(now));
         self.events.push(Event::Log(format!("[{t:8.2} s] {}", s.into())));
     }
 
-    fn send(&mut self, now_us: u64, msg: &MavMessage, out: &mut Vec<Vec<u8>>) {
-        out.push(self.encoder.encode(msg, now_us));
+    fn send(&mut self, now: Micros, msg: &MavMessage, out: &mut Vec<Vec<u8>>) {
+        out.push(self.encoder.encode(msg, now.0));
     }
 
-    fn text(&mut self, now_us: u64, severity: MavSeverity, s: &str, out: &mut Vec<Vec<u8>>) {
-        self.log(now_us, format!("STATUSTEXT {s}"));
+    fn text(&mut self, now: Micros, severity: MavSeverity, s: &str, out: &mut Vec<Vec<u8>>) {
+        self.log(now, format!("STATUSTEXT {s}"));
         self.text_id = self.text_id.wrapping_add(1).max(1);
         for m in codec::statustext(severity, s, self.text_id) {
-            self.send(now_us, &m, out);
+            self.send(now, &m, out);
         }
     }
 
-    fn boot_ms(&self, now_us: u64) -> u32 {
-        (now_us.saturating_sub(self.start_us.unwrap_or(now_us)) / 1000) as u32
+    fn boot_ms(&self, now: Micros) -> u32 {
+        (now.us_since(self.start_at.unwrap_or(now)) / 1000) as u32
     }
 
     /// Bytes from the link.
-    pub fn on_bytes(&mut self, now_us: u64, bytes: &[u8]) -> Vec<Vec<u8>> {
-        self.start_us.get_or_insert(now_us);
+    pub fn on_bytes(&mut self, now: Micros, bytes: &[u8]) -> Vec<Vec<u8>> {
+        self.start_at.get_or_insert(now);
         let mut out = Vec::new();
         let frames = self.decoder.push(bytes);
         for f in frames {
-            self.on_frame_msg(now_us, &f, &mut out);
+            self.on_frame_msg(now, &f, &mut out);
             if self.keep_inbound {
-                self.inbound.push((now_us, f.raw));
+                self.inbound.push(Inbound { at: now, raw: f.raw });
             }
         }
-        self.watch_signing(now_us);
+        self.watch_signing(now);
         out
     }
 
-    fn watch_signing(&mut self, now_us: u64) {
+    fn watch_signing(&mut self, now: Micros) {
         if self.cfg.signing.is_none() {
             return;
         }
         let s = self.decoder.stats;
         let (bad, frames) = (s.bad_signature + s.unsigned_dropped, s.frames);
         if bad > self.sig_seen.0 && frames == self.sig_seen.1 {
-            let due = self.sig_logged_us.is_none_or(|t| now_us.saturating_sub(t) > 5_000_000);
+            let due = self.sig_logged_at.is_none_or(|t| now.us_since(t) > 5_000_000);
             if due {
-                self.sig_logged_us = Some(now_us);
+                self.sig_logged_at = Some(now);
                 self.log(
-                    now_us,
+                    now,
                     format!(
                         "signing: {} frame(s) dropped (bad signature {}, unsigned {}) and none accepted since: key mismatch?",
                         bad - self.sig_seen.0,
@@ -204,26 +212,26 @@ impl Companion {
         self.sig_seen = (bad, frames);
     }
 
-    fn on_frame_msg(&mut self, now_us: u64, f: &Frame, out: &mut Vec<Vec<u8>>) {
-        for ev in self.vehicle.update(now_us, f) {
+    fn on_frame_msg(&mut self, now: Micros, f: &Frame, out: &mut Vec<Vec<u8>>) {
+        for ev in self.vehicle.update(now, f) {
             match ev {
                 VehicleEvent::Found { system_id, autopilot } => {
                     self.encoder.system_id = system_id;
                     self.log(
-                        now_us,
+                        now,
                         format!("FC found: system {system_id}, {}, mode {}", autopilot.name(), self.vehicle.mode()),
                     );
                     self.queue_rates();
                 }
                 VehicleEvent::Rebooted => {
-                    self.log(now_us, "FC rebooted: requesting message rates again");
+                    self.log(now, "FC rebooted: requesting message rates again");
                     self.queue_rates();
                 }
                 VehicleEvent::ModeChanged { .. } => {
                     let m = self.vehicle.mode();
-                    self.log(now_us, format!("FC mode {m}"));
+                    self.log(now, format!("FC mode {m}"));
                 }
-                VehicleEvent::Armed(a) => self.log(now_us, if a { "FC armed" } else { "FC disarmed" }),
+                VehicleEvent::Armed(a) => self.log(now, if a { "FC armed" } else { "FC disarmed" }),
             }
         }
         let sys = self.encoder.system_id;
@@ -231,27 +239,27 @@ impl Companion {
             MavMessage::COMMAND_ACK(a) if Some(f.system_id) == self.vehicle.system_id => {
                 if a.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL
                     && let Some(r) = self.rate_queue.first()
-                    && r.sent_us.is_some()
+                    && r.sent_at.is_some()
                 {
                     let id = r.msg_id;
                     if a.result == MavResult::MAV_RESULT_ACCEPTED {
-                        self.log(now_us, format!("FC accepted message {id} at {} Hz", 1e6 / f64::from(r.interval_us)));
+                        self.log(now, format!("FC accepted message {id} at {} Hz", 1e6 / f64::from(r.interval_us)));
                     } else {
-                        self.log(now_us, format!("FC refused message {id} rate: {:?}", a.result));
+                        self.log(now, format!("FC refused message {id} rate: {:?}", a.result));
                     }
                     self.rate_queue.remove(0);
                 }
             }
             MavMessage::COMMAND_LONG(c) if c.target_system == sys && c.target_component == COMPONENT_ID => {
-                self.on_command(now_us, f, c, out);
+                self.on_command(now, f, c, out);
             }
             m => {
                 let r = self.params.handle(m, sys, COMPONENT_ID);
                 for msg in &r.send {
-                    self.send(now_us, msg, out);
+                    self.send(now, msg, out);
                 }
                 if let Some(name) = r.changed {
-                    self.log(now_us, format!("parameter {name} = {}", self.params.get(name)));
+                    self.log(now, format!("parameter {name} = {}", self.params.get(name)));
                     self.guidance.cfg = self.params.guidance();
                     self.params_changed = true;
                 }
@@ -259,71 +267,71 @@ impl Companion {
         }
     }
 
-    fn on_command(&mut self, now_us: u64, f: &Frame, c: &COMMAND_LONG_DATA, out: &mut Vec<Vec<u8>>) {
+    fn on_command(&mut self, now: Micros, f: &Frame, c: &COMMAND_LONG_DATA, out: &mut Vec<Vec<u8>>) {
         let result = match c.command {
             MavCmd::MAV_CMD_USER_1 => {
                 let _ = self.params.set("TAL_SURVEY_EN", 1.0);
-                self.log(now_us, "command: start survey");
+                self.log(now, "command: start survey");
                 MavResult::MAV_RESULT_ACCEPTED
             }
             MavCmd::MAV_CMD_USER_2 => {
                 let _ = self.params.set("TAL_SURVEY_EN", 0.0);
-                self.log(now_us, "command: stop survey");
+                self.log(now, "command: stop survey");
                 MavResult::MAV_RESULT_ACCEPTED
             }
             other => {
-                self.log(now_us, format!("command {other:?} not supported"));
+                self.log(now, format!("command {other:?} not supported"));
                 MavResult::MAV_RESULT_UNSUPPORTED
             }
         };
         let ack = codec::command_ack(c.command, result, f.system_id, f.component_id);
-        self.send(now_us, &ack, out);
+        self.send(now, &ack, out);
         if result == MavResult::MAV_RESULT_ACCEPTED
             && let Some(m) = self.params.value_of("TAL_SURVEY_EN")
         {
-            self.send(now_us, &m, out);
+            self.send(now, &m, out);
         }
     }
 
     fn queue_rates(&mut self) {
         self.rate_queue = RATES
             .iter()
-            .map(|&(msg_id, interval_us)| RateRequest { msg_id, interval_us, sent_us: None, tries: 0 })
+            .map(|&(msg_id, interval_us)| RateRequest { msg_id, interval_us, sent_at: None, tries: 0 })
             .collect();
     }
 
-    fn inputs(&self, now_us: u64) -> Inputs {
+    fn inputs(&self, now: Micros) -> Inputs {
         let link_us = (self.guidance.cfg.link_max_age_s * 1e6) as u64;
-        let att = self.vehicle.attitude.filter(|a| a.fresh(now_us, 1_000_000));
-        let range_height_m = self.vehicle.range_m.filter(|r| r.fresh(now_us, 500_000)).map(|r| {
+        let att = self.vehicle.attitude.filter(|a| a.fresh(now, 1_000_000));
+        let range_height_m = self.vehicle.range_m.filter(|r| r.fresh(now, 500_000)).map(|r| {
             let [roll, pitch, _] = att.map_or([0.0; 3], |a| a.value);
             f64::from(r.value) * f64::from(roll).cos() * f64::from(pitch).cos()
         });
         // After a link outage the mode and arming we last heard may be stale (an FC failsafe during
         // the outage): only a heartbeat from after the link came back counts.
-        let confirmed = self.vehicle.heartbeat.is_some_and(|h| self.link_back_us.is_none_or(|b| h.at_us >= b));
+        let confirmed = self.vehicle.heartbeat.is_some_and(|h| self.link_back_at.is_none_or(|b| h.at >= b));
         Inputs {
-            now_us,
+            now,
             autopilot: self.vehicle.autopilot,
             armed: self.vehicle.armed && confirmed,
             steering_mode: self.vehicle.in_steering_mode() && confirmed,
-            link_alive: self.vehicle.alive(now_us, link_us),
+            link_alive: self.vehicle.alive(now, link_us),
             survey_enabled: self.params.survey_enabled(),
-            position: self.vehicle.position.filter(|p| p.fresh(now_us, 500_000)).map(|p| p.value),
+            position: self.vehicle.position.filter(|p| p.fresh(now, 500_000)).map(|p| p.value),
             yaw_rad: att.map_or(0.0, |a| f64::from(a.value[2])),
             range_height_m,
             state_confirmed: confirmed,
         }
     }
 
-    fn apply(&mut self, now_us: u64, o: Output, out: &mut Vec<Vec<u8>>) {
+    fn apply(&mut self, now: Micros, o: Output, out: &mut Vec<Vec<u8>>) {
         for t in &o.texts {
-            self.text(now_us, MavSeverity::MAV_SEVERITY_INFO, t, out);
+            self.text(now, MavSeverity::MAV_SEVERITY_INFO, t, out);
         }
         if o.disable_survey {
             let _ = self.params.set("TAL_SURVEY_EN", 0.0);
             if let Some(m) = self.params.value_of("TAL_SURVEY_EN") {
-                self.send(now_us, &m, out);
+                self.send(now, &m, out);
             }
         }
         if o.discard {
@@ -331,33 +339,40 @@ impl Companion {
         }
     }
 
-    /// A depth frame (metres, 0 = no data) captured at `now_us`.
-    /// A depth frame captured at `captured_us`, handed over at `now_us`: it is placed with the pose
+    /// A depth frame (metres, 0 = no data) captured at `now`.
+    /// A depth frame captured at `captured`, handed over at `now`: it is placed with the pose
     /// the vehicle had when it was captured, and its age counts toward perception freshness.
-    pub fn on_depth(&mut self, now_us: u64, captured_us: u64, depth_m: &[f32]) -> Vec<Vec<u8>> {
-        self.start_us.get_or_insert(now_us);
+    pub fn on_depth(&mut self, now: Micros, captured: Micros, depth_m: &[f32]) -> Vec<Vec<u8>> {
+        self.start_at.get_or_insert(now);
         let mut out = Vec::new();
         // Without attitude a heap cannot be placed relative to the vehicle.
-        let Some((att, pos)) = self.vehicle.pose_at(captured_us.min(now_us)) else { return out };
+        let Some(pose) = self.vehicle.pose_at(captured.min(now)) else { return out };
         let seg = perception::flight_segment_config();
-        let at = captured_us.min(now_us);
-        let (p, mask) =
-            match perception::perceive(self.cfg.camera, depth_m, &self.cfg.measure.noise, &seg, at, att, pos) {
-                Ok(x) => x,
-                Err(e) => {
-                    // Once per 5 s: on the ground every frame is too close to have depth.
-                    if self.refused_logged_us.is_none_or(|t| now_us.saturating_sub(t) > 5_000_000) {
-                        self.refused_logged_us = Some(now_us);
-                        self.log(now_us, format!("frame refused: {e:#}"));
-                    }
-                    return out;
+        let at = captured.min(now);
+        let (p, mask) = match perception::perceive(
+            self.cfg.camera,
+            depth_m,
+            &self.cfg.measure.noise,
+            &seg,
+            at,
+            pose.attitude_rad,
+            pose.position,
+        ) {
+            Ok(x) => x,
+            Err(e) => {
+                // Once per 5 s: on the ground every frame is too close to have depth.
+                if self.refused_logged_at.is_none_or(|t| now.us_since(t) > 5_000_000) {
+                    self.refused_logged_at = Some(now);
+                    self.log(now, format!("frame refused: {e:#}"));
                 }
-            };
-        self.last_frame_us = Some(at);
-        let i = self.inputs(now_us);
+                return out;
+            }
+        };
+        self.last_frame_at = Some(at);
+        let i = self.inputs(now);
         let o = self.guidance.on_perception(&i, &p);
         let collect = o.collect;
-        self.apply(now_us, o, &mut out);
+        self.apply(now, o, &mut out);
         if let (Some(id), Some(mask)) = (collect, mask) {
             // The target becomes id 1; other heaps keep their own ids (shifted past 1) so their pixels
             // stay out of the target's ground fit.
@@ -377,12 +392,12 @@ impl Companion {
         }
         self.perception = Some(p);
         if self.guidance.ready_to_measure() {
-            self.measure(now_us, &mut out);
+            self.measure(now, &mut out);
         }
         out
     }
 
-    fn measure(&mut self, now_us: u64, out: &mut Vec<Vec<u8>>) {
+    fn measure(&mut self, now: Micros, out: &mut Vec<Vec<u8>>) {
         let mut cfg = self.cfg.measure;
         let repose = self.params.get("TAL_REPOSE_DEG");
         let material = self.cfg.material.clone().unwrap_or_default();
@@ -400,15 +415,15 @@ impl Companion {
         self.collected.clear();
         match result {
             Some(m) if m.volume_m3.is_finite() => {
-                let (o, mut report) = self.guidance.on_measured(now_us, m.kind, m.volume_m3, m.sigma_m3, &material);
+                let (o, mut report) = self.guidance.on_measured(now, m.kind, m.volume_m3, m.sigma_m3, &material);
                 if let Some(r) = report.as_mut() {
                     r.footprint_m2 = m.footprint_m2;
                     r.max_height_m = f64::from(m.max_height_m);
                 }
-                self.log(now_us, format!("measured {n} frames: {:.4} m3 +- {:.4}", m.volume_m3, m.sigma_m3));
-                self.apply(now_us, o, out);
+                self.log(now, format!("measured {n} frames: {:.4} m3 +- {:.4}", m.volume_m3, m.sigma_m3));
+                self.apply(now, o, out);
                 if let Some(r) = report {
-                    let t = self.boot_ms(now_us);
+                    let t = self.boot_ms(now);
                     let mut values = vec![
                         ("HEAP_ID", r.heap as f32),
                         ("HEAP_VOL", r.volume_m3 as f32),
@@ -423,25 +438,25 @@ impl Companion {
                             value,
                             name: name.into(),
                         });
-                        self.send(now_us, &msg, out);
+                        self.send(now, &msg, out);
                     }
                     self.events.push(Event::Report(r));
                 }
             }
             _ => {
                 let o = self.guidance.on_measure_failed("no ground around the heap");
-                self.apply(now_us, o, out);
+                self.apply(now, o, out);
             }
         }
     }
 
-    /// Periodic work at `now_us`: heartbeat, rate requests, guidance and setpoints.
-    pub fn poll(&mut self, now_us: u64) -> Vec<Vec<u8>> {
-        self.start_us.get_or_insert(now_us);
+    /// Periodic work at `now`: heartbeat, rate requests, guidance and setpoints.
+    pub fn poll(&mut self, now: Micros) -> Vec<Vec<u8>> {
+        self.start_at.get_or_insert(now);
         let mut out = Vec::new();
-        if self.last_hb_us.is_none_or(|t| now_us.saturating_sub(t) >= 1_000_000) {
-            self.last_hb_us = Some(now_us);
-            let sees = self.last_frame_us.is_some_and(|t| now_us.saturating_sub(t) < 2_000_000);
+        if self.last_hb_at.is_none_or(|t| now.us_since(t) >= 1_000_000) {
+            self.last_hb_at = Some(now);
+            let sees = self.last_frame_at.is_some_and(|t| now.us_since(t) < 2_000_000);
             let status = if !sees {
                 MavState::MAV_STATE_CRITICAL
             } else if self.params.survey_enabled() {
@@ -458,65 +473,65 @@ impl Companion {
                 system_status: status,
                 mavlink_version: 3,
             });
-            self.send(now_us, &hb, &mut out);
+            self.send(now, &hb, &mut out);
         }
         // An FC that rebooted (or dropped our requests) keeps its heartbeat but stops streaming:
         // ask again.
-        let streaming = self.vehicle.attitude.is_some_and(|a| a.fresh(now_us, 2_000_000));
-        let hb = self.vehicle.heartbeat.is_some_and(|h| h.fresh(now_us, 1_500_000));
+        let streaming = self.vehicle.attitude.is_some_and(|a| a.fresh(now, 2_000_000));
+        let hb = self.vehicle.heartbeat.is_some_and(|h| h.fresh(now, 1_500_000));
         if hb
             && !streaming
             && self.rate_queue.is_empty()
-            && self.rates_asked_us.is_none_or(|t| now_us.saturating_sub(t) > 3_000_000)
+            && self.rates_asked_at.is_none_or(|t| now.us_since(t) > 3_000_000)
         {
-            self.log(now_us, "FC is not streaming attitude (rebooted?): requesting message rates again");
+            self.log(now, "FC is not streaming attitude (rebooted?): requesting message rates again");
             self.queue_rates();
         }
         if !self.rate_queue.is_empty() && self.rate_queue[0].tries == 0 {
-            self.rates_asked_us = Some(now_us);
+            self.rates_asked_at = Some(now);
         }
-        self.poll_rates(now_us, &mut out);
-        let alive = self.vehicle.alive(now_us, (self.guidance.cfg.link_max_age_s * 1e6) as u64);
+        self.poll_rates(now, &mut out);
+        let alive = self.vehicle.alive(now, (self.guidance.cfg.link_max_age_s * 1e6) as u64);
         if alive && !self.link_up {
-            self.link_back_us = self.vehicle.last_rx_us;
+            self.link_back_at = self.vehicle.last_rx;
             if self.link_was_lost {
-                self.log(now_us, "link to the FC back: waiting for its heartbeat before steering");
+                self.log(now, "link to the FC back: waiting for its heartbeat before steering");
             }
         }
         if !alive && self.link_up {
             self.link_was_lost = true;
-            self.log(now_us, "link to the FC lost: setpoints stopped");
+            self.log(now, "link to the FC lost: setpoints stopped");
         }
         self.link_up = alive;
         let period_us = (1e6 / f64::from(self.params.get("TAL_SP_HZ"))) as u64;
-        if self.last_sp_us.is_none_or(|t| now_us.saturating_sub(t) >= period_us) {
-            self.last_sp_us = Some(now_us);
-            let i = self.inputs(now_us);
+        if self.last_sp_at.is_none_or(|t| now.us_since(t) >= period_us) {
+            self.last_sp_at = Some(now);
+            let i = self.inputs(now);
             let o = self.guidance.tick(&i);
             let sp = o.setpoint;
-            self.apply(now_us, o, &mut out);
+            self.apply(now, o, &mut out);
             if let Some(sp) = sp {
-                self.send_setpoint(now_us, &i, sp, &mut out);
+                self.send_setpoint(now, &i, sp, &mut out);
             }
         }
         out
     }
 
-    fn poll_rates(&mut self, now_us: u64, out: &mut Vec<Vec<u8>>) {
+    fn poll_rates(&mut self, now: Micros, out: &mut Vec<Vec<u8>>) {
         let Some(sys) = self.vehicle.system_id else { return };
         let comp = self.vehicle.component_id;
         let Some(r) = self.rate_queue.first_mut() else { return };
-        if r.sent_us.is_some_and(|t| now_us.saturating_sub(t) < 1_000_000) {
+        if r.sent_at.is_some_and(|t| now.us_since(t) < 1_000_000) {
             return;
         }
         if r.tries >= 3 {
             let id = r.msg_id;
             self.rate_queue.remove(0);
-            self.log(now_us, format!("FC did not acknowledge the rate of message {id} after 3 tries"));
+            self.log(now, format!("FC did not acknowledge the rate of message {id} after 3 tries"));
             return;
         }
         r.tries += 1;
-        r.sent_us = Some(now_us);
+        r.sent_at = Some(now);
         let msg = codec::command_long(
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
             [r.msg_id as f32, r.interval_us as f32],
@@ -524,10 +539,10 @@ impl Companion {
             comp,
             (r.tries - 1) as u8,
         );
-        self.send(now_us, &msg, out);
+        self.send(now, &msg, out);
     }
 
-    fn send_setpoint(&mut self, now_us: u64, i: &Inputs, sp: Setpoint, out: &mut Vec<Vec<u8>>) {
+    fn send_setpoint(&mut self, now: Micros, i: &Inputs, sp: Setpoint, out: &mut Vec<Vec<u8>>) {
         let Some(sys) = self.vehicle.system_id else { return };
         let [f, r, d] = sp.vel_frd_ms;
         // ArduPilot takes heading-frame velocities in BODY_NED (8; the dialect marks it superseded by
@@ -542,7 +557,7 @@ impl Companion {
             _ => (MavFrame::MAV_FRAME_BODY_NED, f, r),
         };
         let msg = MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
-            time_boot_ms: self.boot_ms(now_us),
+            time_boot_ms: self.boot_ms(now),
             x: 0.0,
             y: 0.0,
             z: 0.0,
@@ -561,15 +576,15 @@ impl Companion {
             coordinate_frame: frame,
         });
         if self.dry_run {
-            if self.dry_logged_us.is_none_or(|t| now_us.saturating_sub(t) >= 1_000_000) {
-                self.dry_logged_us = Some(now_us);
-                self.log(now_us, format!("dry run: would send {frame:?} v = ({vx:.2}, {vy:.2}, {d:.2}) m/s"));
+            if self.dry_logged_at.is_none_or(|t| now.us_since(t) >= 1_000_000) {
+                self.dry_logged_at = Some(now);
+                self.log(now, format!("dry run: would send {frame:?} v = ({vx:.2}, {vy:.2}, {d:.2}) m/s"));
             }
         } else {
-            self.send(now_us, &msg, out);
+            self.send(now, &msg, out);
         }
         self.events.push(Event::Setpoint {
-            at_us: now_us,
+            at: now,
             sp,
             steering_mode: i.steering_mode,
             armed: i.armed,

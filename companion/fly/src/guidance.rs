@@ -14,6 +14,7 @@
 use crate::perception::{Perception, SeenHeap};
 use crate::vehicle::{Autopilot, LocalPosition};
 use talus_core::ObjectKind;
+use talus_data::Micros;
 
 /// Tunables (the MAVLink parameters of `params`).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -73,7 +74,7 @@ impl Default for GuidanceConfig {
 /// What the companion knows at a tick.
 #[derive(Debug, Clone, Copy)]
 pub struct Inputs {
-    pub now_us: u64,
+    pub now: Micros,
     pub autopilot: Option<Autopilot>,
     pub armed: bool,
     pub steering_mode: bool,
@@ -163,7 +164,8 @@ pub struct Report {
     pub material: String,
     /// Where the heap is in the local frame (None when the FC gave no position).
     pub ned_m: Option<[f64; 2]>,
-    pub at_us: u64,
+    #[serde(rename = "at_us")]
+    pub at: Micros,
     /// Monitoring: the change rate over the window and its 1-sigma, m^3/h (from the second
     /// measurement of the heap on).
     /// `heap` or `pit`, its footprint (m^2) and highest point above (pit: deepest below) the ground (m).
@@ -200,7 +202,7 @@ struct Target {
     offset_m: [f64; 2],
     ned_m: Option<[f64; 2]>,
     footprint_m2: f64,
-    seen_us: u64,
+    seen: Micros,
     in_view: bool,
     /// Monitoring: each measurement in the window, and the trend last announced.
     series: Vec<Sample>,
@@ -210,7 +212,7 @@ struct Target {
 /// One measurement of a monitored heap.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Sample {
-    at_us: u64,
+    at: Micros,
     volume_m3: f64,
     sigma_m3: f64,
 }
@@ -221,7 +223,7 @@ struct Trend {
     word: &'static str,
     rate: f64,
     sigma: f64,
-    at_us: u64,
+    at: Micros,
 }
 
 /// Where the survey is, with what each step needs.
@@ -232,7 +234,7 @@ enum State {
     /// Flying by local position toward a heap seen earlier, now out of view.
     Transit {
         goal_ned_m: [f64; 2],
-        since_us: u64,
+        since: Micros,
     },
     Centre {
         target: Target,
@@ -312,7 +314,7 @@ struct DoneHeap {
 #[derive(Debug, Clone, Copy, Default)]
 struct GateNews {
     last_block: Option<Block>,
-    block_since: Option<(Block, u64)>,
+    block_since: Option<(Block, Micros)>,
 }
 
 /// The survey state machine.
@@ -325,7 +327,7 @@ pub struct Guidance {
     next_heap: u32,
     start_ned: Option<[f64; 2]>,
     /// Latest perception: when, and the camera height it gave.
-    seen_at_us: Option<u64>,
+    seen_at: Option<Micros>,
     height_m: Option<f64>,
     /// We sent a setpoint in the steering mode recently, with the link up (for takeover detection).
     steering: bool,
@@ -345,7 +347,7 @@ impl Guidance {
             known: Vec::new(),
             next_heap: 1,
             start_ned: None,
-            seen_at_us: None,
+            seen_at: None,
             height_m: None,
             steering: false,
             link_was_down: false,
@@ -367,8 +369,8 @@ impl Guidance {
         }
     }
 
-    fn perception_fresh(&self, now_us: u64) -> bool {
-        self.seen_at_us.is_some_and(|t| (now_us.saturating_sub(t) as f64) * 1e-6 <= self.cfg.perception_max_age_s)
+    fn perception_fresh(&self, now: Micros) -> bool {
+        self.seen_at.is_some_and(|t| now.secs_since(t) <= self.cfg.perception_max_age_s)
     }
 
     /// The safety gate for a setpoint that moves the vehicle.
@@ -388,7 +390,7 @@ impl Guidance {
         if !i.steering_mode {
             return Err(Block::NotSteeringMode);
         }
-        if !self.perception_fresh(i.now_us) {
+        if !self.perception_fresh(i.now) {
             return Err(Block::PerceptionStale);
         }
         if i.position.is_none() {
@@ -410,7 +412,7 @@ impl Guidance {
     /// A new perception (already converted by `perception::perceive`).
     pub fn on_perception(&mut self, i: &Inputs, p: &Perception) -> Output {
         let mut out = Output::default();
-        self.seen_at_us = Some(p.at_us);
+        self.seen_at = Some(p.at);
         self.height_m = p.height_m;
         if matches!(self.state, State::Off) {
             return out;
@@ -426,16 +428,16 @@ impl Guidance {
 
     /// Waiting or in transit: a heap in view becomes the target; else fly to one seen earlier.
     fn look_for_heap(&mut self, i: &Inputs, p: &Perception, out: &mut Output) {
-        let now = i.now_us;
+        let now = i.now;
         if let Some(t) = self.pick(p) {
             out.texts.push(format!("talus: centring on heap {} ({:.1} m away)", t.heap, norm(t.offset_m)));
             self.state = State::Centre { target: t };
             self.announced_idle = false;
             return;
         }
-        if let State::Transit { goal_ned_m: g, since_us } = self.state {
+        if let State::Transit { goal_ned_m: g, since } = self.state {
             let arrived = i.position.is_some_and(|pos| norm(sub(g, ned2(pos.ned_m))) < 1.0);
-            if arrived && now.saturating_sub(since_us) as f64 * 1e-6 > self.cfg.lost_giveup_s {
+            if arrived && now.secs_since(since) > self.cfg.lost_giveup_s {
                 self.known.retain(|k| norm([k.ned_m[0] - g[0], k.ned_m[1] - g[1]]) > 1.0);
                 out.texts.push("talus: no heap where one was seen; dropped it".into());
                 self.state = State::Wait;
@@ -445,7 +447,7 @@ impl Guidance {
         if let Some(goal) = self.nearest_known(i) {
             let d = i.position.map_or(0.0, |pos| norm(sub(goal, ned2(pos.ned_m))));
             out.texts.push(format!("talus: heading to a heap seen earlier ({d:.1} m)"));
-            self.state = State::Transit { goal_ned_m: goal, since_us: now };
+            self.state = State::Transit { goal_ned_m: goal, since: now };
         } else if !self.announced_idle && !p.heaps.is_empty() {
             self.announced_idle = true;
             out.texts.push(format!("talus: every heap seen is measured ({}); holding", self.done.len()));
@@ -455,14 +457,14 @@ impl Guidance {
     /// Centring, measuring or lost: follow the target in this frame, or count how long it is unseen.
     fn follow_target(&mut self, i: &Inputs, p: &Perception, out: &mut Output) {
         let Some(seen) = self.state.target().and_then(|t| find_target(t, p)) else {
-            self.target_unseen(i.now_us, out);
+            self.target_unseen(i.now, out);
             return;
         };
         let Some(t) = self.state.target_mut() else { return };
         t.offset_m = seen.offset_m;
         t.ned_m = seen.ned_m.or(t.ned_m);
         t.footprint_m2 = seen.footprint_m2;
-        t.seen_us = p.at_us;
+        t.seen = p.at;
         t.in_view = seen.in_view;
         let heap = t.heap;
         if matches!(self.state, State::Lost { .. })
@@ -498,13 +500,13 @@ impl Guidance {
     }
 
     /// The target is not in this frame: a hover breaks; unseen for long, hold; longer, give up.
-    fn target_unseen(&mut self, now: u64, out: &mut Output) {
+    fn target_unseen(&mut self, now: Micros, out: &mut Output) {
         if matches!(self.state, State::Measure { .. }) {
             self.state.back_to_centre();
             out.discard = true;
         }
         let Some(t) = self.state.target() else { return };
-        let unseen_s = now.saturating_sub(t.seen_us) as f64 * 1e-6;
+        let unseen_s = now.secs_since(t.seen);
         if unseen_s > self.cfg.lost_giveup_s {
             out.texts.push(format!("talus: heap {} lost for {unseen_s:.0} s; giving up on it", t.heap));
             if let Some(t) = self.state.take_target()
@@ -530,7 +532,7 @@ impl Guidance {
     /// measure again, with the change rate so far).
     pub fn on_measured(
         &mut self,
-        now_us: u64,
+        now: Micros,
         kind: ObjectKind,
         volume_m3: f64,
         sigma_m3: f64,
@@ -543,7 +545,7 @@ impl Guidance {
             sigma_m3,
             material: material.to_string(),
             ned_m: t.ned_m,
-            at_us: now_us,
+            at: now,
             kind,
             footprint_m2: t.footprint_m2,
             max_height_m: 0.0,
@@ -553,20 +555,20 @@ impl Guidance {
         if self.cfg.monitor {
             let window_us = (self.cfg.monitor_window_s * 1e6) as u64;
             let Some(t) = self.state.target_mut() else { return (out, None) };
-            t.series.push(Sample { at_us: now_us, volume_m3, sigma_m3 });
-            t.series.retain(|p| now_us.saturating_sub(p.at_us) <= window_us);
-            let t0 = t.series[0].at_us;
+            t.series.push(Sample { at: now, volume_m3, sigma_m3 });
+            t.series.retain(|p| now.within_us(p.at, window_us));
+            let t0 = t.series[0].at;
             let pts: Vec<(f64, f64, f64)> =
-                t.series.iter().map(|p| (p.at_us.saturating_sub(t0) as f64 / 3.6e9, p.volume_m3, p.sigma_m3)).collect();
+                t.series.iter().map(|p| (p.at.us_since(t0) as f64 / 3.6e9, p.volume_m3, p.sigma_m3)).collect();
             let rate = talus_measure::site::history::rate(&pts);
             if t.announced.is_none() {
                 out.texts
                     .push(format!("heap {}: {:.2} m3 +-{:.2} {}; monitoring", t.heap, volume_m3, sigma_m3, material));
-                t.announced = Some(Trend { word: "steady", rate: 0.0, sigma: f64::INFINITY, at_us: now_us });
+                t.announced = Some(Trend { word: "steady", rate: 0.0, sigma: f64::INFINITY, at: now });
             }
             if let (Some(r), Some(last)) = (rate, t.announced)
                 && pts.len() >= 3
-                && let Some(news) = trend_news(kind, t.heap, r, last, now_us)
+                && let Some(news) = trend_news(kind, t.heap, r, last, now)
             {
                 out.texts.push(news.0);
                 t.announced = Some(news.1);
@@ -639,7 +641,7 @@ impl Guidance {
         let moving = sp.is_some_and(|s| !s.is_zero());
         let gate = if moving { self.permit(i) } else { self.permit_hold(i) };
         // Say why setpoints stopped, so a quiet vehicle is explained.
-        self.explain_gate(i.now_us, if sp.is_some() { gate.err() } else { None }, &mut out);
+        self.explain_gate(i.now, if sp.is_some() { gate.err() } else { None }, &mut out);
         if let Some(s) = sp
             && gate.is_ok()
         {
@@ -660,16 +662,16 @@ impl Guidance {
 
     /// A reason for holding is said once it has lasted a second (a frame that comes late now and then
     /// is not worth a message on the ground station), and the resumption once.
-    fn explain_gate(&mut self, now_us: u64, blocked: Option<Block>, out: &mut Output) {
+    fn explain_gate(&mut self, now: Micros, blocked: Option<Block>, out: &mut Output) {
         let n = &mut self.news;
         match blocked {
             Some(b) => {
                 let since = match n.block_since {
                     Some((prev, t)) if prev == b => t,
-                    _ => now_us,
+                    _ => now,
                 };
                 n.block_since = Some((b, since));
-                if now_us.saturating_sub(since) >= 1_000_000 && n.last_block != Some(b) {
+                if now.us_since(since) >= 1_000_000 && n.last_block != Some(b) {
                     out.texts.push(format!("talus: setpoints held: {}", b.describe()));
                     n.last_block = Some(b);
                 }
@@ -703,7 +705,7 @@ impl Guidance {
         // Heading-frame offset, advanced by how far we moved since the frame.
         let mut off = t.offset_m;
         if let Some(p) = i.position {
-            let dt = i.now_us.saturating_sub(t.seen_us) as f64 * 1e-6;
+            let dt = i.now.secs_since(t.seen);
             let v = talus_data::geometry::ned_to_heading([f64::from(p.vel_ms[0]), f64::from(p.vel_ms[1])], i.yaw_rad);
             off = [off[0] - v[0] * dt, off[1] - v[1] * dt];
         }
@@ -750,7 +752,7 @@ impl Guidance {
     /// Climb or descend toward the target height above ground (camera ground plane first, rangefinder
     /// second); 0 when neither is known.
     fn vertical(&self, i: &Inputs) -> f64 {
-        let h = if self.perception_fresh(i.now_us) { self.height_m.or(i.range_height_m) } else { i.range_height_m };
+        let h = if self.perception_fresh(i.now) { self.height_m.or(i.range_height_m) } else { i.range_height_m };
         let Some(h) = h else { return 0.0 };
         let e = h - self.cfg.target_height_m;
         if e.abs() < 0.05 {
@@ -845,7 +847,7 @@ impl Guidance {
             offset_m: best.offset_m,
             ned_m: best.ned_m,
             footprint_m2: best.footprint_m2,
-            seen_us: p.at_us,
+            seen: p.at,
             in_view: best.in_view,
             series: Vec::new(),
             announced: None,
@@ -875,7 +877,7 @@ fn find_target<'a>(t: &Target, p: &'a Perception) -> Option<&'a SeenHeap> {
 
 /// The monitor's news, if any: the trend turned, or the rate moved beyond 2 sigma and 20 % (at most
 /// every 10 s). Returns the STATUSTEXT and the trend it announces.
-fn trend_news(kind: ObjectKind, heap: u32, (r, rs): (f64, f64), last: Trend, now_us: u64) -> Option<(String, Trend)> {
+fn trend_news(kind: ObjectKind, heap: u32, (r, rs): (f64, f64), last: Trend, now: Micros) -> Option<(String, Trend)> {
     let word = if r.abs() <= 2.0 * rs {
         "steady"
     } else if r > 0.0 {
@@ -885,12 +887,9 @@ fn trend_news(kind: ObjectKind, heap: u32, (r, rs): (f64, f64), last: Trend, now
     };
     let moved =
         (r - last.rate).abs() > 2.0 * rs.hypot(last.sigma.min(1e12)) && (r - last.rate).abs() > 0.2 * last.rate.abs();
-    let due = now_us.saturating_sub(last.at_us) >= 10_000_000;
+    let due = now.us_since(last.at) >= 10_000_000;
     (word != last.word || (moved && word != "steady" && due)).then(|| {
-        (
-            format!("{} {heap}: {word} {r:+.2} m3/h +-{rs:.2}", kind.name()),
-            Trend { word, rate: r, sigma: rs, at_us: now_us },
-        )
+        (format!("{} {heap}: {word} {r:+.2} m3/h +-{rs:.2}", kind.name()), Trend { word, rate: r, sigma: rs, at: now })
     })
 }
 

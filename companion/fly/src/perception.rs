@@ -6,6 +6,7 @@
 use super::vehicle::LocalPosition;
 use anyhow::Result;
 use talus_core::{Intrinsics, StereoNoise};
+use talus_data::Micros;
 use talus_data::geometry::{cam_to_heading, heading_to_ned};
 use talus_measure::pipeline::{self, Depth, FrameRef};
 use talus_measure::segment::{self, SegmentConfig};
@@ -28,7 +29,7 @@ pub struct SeenHeap {
 /// What one frame says.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Perception {
-    pub at_us: u64,
+    pub at: Micros,
     pub heaps: Vec<SeenHeap>,
     /// Camera height above the fitted ground plane, metres.
     pub height_m: Option<f64>,
@@ -50,14 +51,14 @@ pub fn flight_segment_config() -> SegmentConfig {
 /// Pixels from the border a heap must keep to count as wholly in view.
 pub const EDGE_MARGIN_PX: usize = 3;
 
-/// Perceives one frame taken at `at_us` with the vehicle at `attitude` (roll, pitch, yaw) and
+/// Perceives one frame taken at `at` with the vehicle at `attitude` (roll, pitch, yaw) and
 /// `position` (if known). Returns the perception and the instance mask (None: no ground in view).
 pub fn perceive(
     k: Intrinsics,
     depth_m: &[f32],
     noise: &StereoNoise,
     seg: &SegmentConfig,
-    at_us: u64,
+    at: Micros,
     attitude: [f32; 3],
     position: Option<LocalPosition>,
 ) -> Result<(Perception, Option<Vec<u16>>)> {
@@ -65,7 +66,7 @@ pub fn perceive(
     let f = FrameRef { depth: Depth::F32(depth_m), mask: &empty };
     let obs = pipeline::observation(k, &f)?;
     let Some((mask, g)) = segment::segment_with_ground(&obs, noise, seg) else {
-        return Ok((Perception { at_us, heaps: Vec::new(), height_m: None }, None));
+        return Ok((Perception { at, heaps: Vec::new(), height_m: None }, None));
     };
     let (w, h) = (k.width() as usize, k.height() as usize);
     let n_ids = mask.iter().copied().max().unwrap_or(0) as usize;
@@ -113,5 +114,5 @@ pub fn perceive(
             SeenHeap { mask_id: id as u16, offset_m: [hd[0], hd[1]], ned_m, footprint_m2: a.2, in_view: !a.3 }
         })
         .collect();
-    Ok((Perception { at_us, heaps, height_m: Some(f64::from(plane.distance_m())) }, Some(mask)))
+    Ok((Perception { at, heaps, height_m: Some(f64::from(plane.distance_m())) }, Some(mask)))
 }

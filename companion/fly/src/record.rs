@@ -24,6 +24,7 @@ use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use talus_data::Micros;
 use talus_data::dataset::{self, CameraJson};
 use talus_data::wire::{TlogReader, frame_component};
 
@@ -35,8 +36,8 @@ pub const DEPTH_SCALE: f64 = 1000.0;
 pub struct FlightMeta {
     pub format: u32,
     pub tick_us: u64,
-    pub t0_us: u64,
-    pub t_end_us: u64,
+    pub t0_us: Micros,
+    pub t_end_us: Micros,
     pub material: Option<String>,
     pub default_system_id: u8,
     pub signed: bool,
@@ -51,8 +52,8 @@ pub struct FlightMeta {
 pub(crate) struct FrameStamp {
     pub(crate) index: u32,
     /// The tick it was handed to the companion, and when it was captured.
-    pub(crate) t_us: u64,
-    pub(crate) captured_us: u64,
+    pub(crate) t_us: Micros,
+    pub(crate) captured_us: Micros,
 }
 
 /// Depth as a recording stores it (and as the companion must see it, for the replay to match).
@@ -94,13 +95,13 @@ impl Recorder {
         })
     }
 
-    pub fn mavlink(&mut self, t_us: u64, frame: &[u8]) -> Result<()> {
-        self.tlog.write_all(&t_us.to_be_bytes())?;
+    pub fn mavlink(&mut self, t: Micros, frame: &[u8]) -> Result<()> {
+        self.tlog.write_all(&t.0.to_be_bytes())?;
         self.tlog.write_all(frame)?;
         Ok(())
     }
 
-    pub fn frame(&mut self, t_us: u64, captured_us: u64, depth_mm: &[u16], rgb: Option<&[u8]>) -> Result<()> {
+    pub fn frame(&mut self, t: Micros, captured: Micros, depth_mm: &[u16], rgb: Option<&[u8]>) -> Result<()> {
         let index = self.frames;
         let p = self.dir.join(format!("frames/{index:06}.depth.png"));
         dataset::write_gray_png(&p, self.camera.width, self.camera.height, depth_mm, true)?;
@@ -109,7 +110,7 @@ impl Recorder {
             dataset::write_rgb_png(&p, self.camera.width, self.camera.height, rgb)?;
         }
         // The stamp goes after the image: a stamp never names a frame that is not on disk.
-        writeln!(self.stamps, "{}", serde_json::to_string(&FrameStamp { index, t_us, captured_us })?)?;
+        writeln!(self.stamps, "{}", serde_json::to_string(&FrameStamp { index, t_us: t, captured_us: captured })?)?;
         self.frames += 1;
         Ok(())
     }
@@ -127,9 +128,9 @@ impl Recorder {
     }
 
     /// The last tick processed goes into flight.json.
-    pub fn finish(mut self, t_end_us: u64) -> Result<()> {
+    pub fn finish(mut self, t_end: Micros) -> Result<()> {
         self.flush()?;
-        self.meta.t_end_us = t_end_us;
+        self.meta.t_end_us = t_end;
         std::fs::write(self.dir.join("flight.json"), serde_json::to_string_pretty(&self.meta)? + "\n")?;
         Ok(())
     }
@@ -144,19 +145,26 @@ pub fn write_reports(path: &Path, reports: &[Report]) -> Result<()> {
     std::fs::write(path, reports_json(reports)?).with_context(|| format!("writing {}", path.display()))
 }
 
+/// One frame of a recording's tlog and the tick it was recorded at.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TlogEntry {
+    pub at: Micros,
+    pub frame: Vec<u8>,
+}
+
 /// Every record of a tlog we wrote: time and frame bytes (up to a torn end).
-pub fn read_tlog(bytes: &[u8]) -> Vec<(u64, Vec<u8>)> {
-    TlogReader::new(bytes).map(|r| (r.t_us, r.frame.to_vec())).collect()
+pub fn read_tlog(bytes: &[u8]) -> Vec<TlogEntry> {
+    TlogReader::new(bytes).map(|r| TlogEntry { at: Micros(r.t_us), frame: r.frame.to_vec() }).collect()
 }
 
 /// The outbound part of a recorded tlog (what the replay must reproduce).
 pub fn recorded_outbound(dir: &Path) -> Result<Vec<u8>> {
     let tlog = std::fs::read(dir.join("telemetry.tlog")).context("telemetry.tlog")?;
     let mut out = Vec::new();
-    for (t, f) in read_tlog(&tlog) {
-        if frame_component(&f) == COMPONENT_ID {
-            out.extend_from_slice(&t.to_be_bytes());
-            out.extend_from_slice(&f);
+    for e in read_tlog(&tlog) {
+        if frame_component(&e.frame) == COMPONENT_ID {
+            out.extend_from_slice(&e.at.0.to_be_bytes());
+            out.extend_from_slice(&e.frame);
         }
     }
     Ok(out)

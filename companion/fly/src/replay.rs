@@ -7,12 +7,15 @@ use crate::codec::Signing;
 use crate::companion::COMPONENT_ID;
 use crate::guidance::Report;
 use crate::params::{DEFS, Params};
-use crate::record::{FlightMeta, FrameStamp, dequantize, read_tlog, recorded_outbound, reports_json, write_reports};
+use crate::record::{
+    FlightMeta, FrameStamp, TlogEntry, dequantize, read_tlog, recorded_outbound, reports_json, write_reports,
+};
 use crate::run::{FlyOptions, Frames, fly};
 use crate::runner::{FrameFeed, Port};
 use anyhow::{Context, Result, bail};
 use std::path::Path;
 use std::sync::Arc;
+use talus_data::Micros;
 use talus_data::dataset::{self, CameraJson, InputError};
 use talus_data::source::{CapturedFrame, FrameRequest};
 use talus_data::wire::frame_component;
@@ -29,26 +32,26 @@ pub struct Replayed {
 /// The recorded inbound frames, handed over at the tick they were recorded at; what the companion
 /// sends is kept as a tlog.
 struct ReplayPort {
-    inbound: std::vec::IntoIter<(u64, Vec<u8>)>,
-    next: Option<(u64, Vec<u8>)>,
+    inbound: std::vec::IntoIter<TlogEntry>,
+    next: Option<TlogEntry>,
     outbound: Vec<u8>,
 }
 
 impl Port for ReplayPort {
-    fn recv(&mut self, now_us: u64) -> Vec<u8> {
+    fn recv(&mut self, now: Micros) -> Vec<u8> {
         let mut out = Vec::new();
-        while let Some((t, f)) = self.next.take() {
-            if t > now_us {
-                self.next = Some((t, f));
+        while let Some(e) = self.next.take() {
+            if e.at > now {
+                self.next = Some(e);
                 break;
             }
-            out.extend_from_slice(&f);
+            out.extend_from_slice(&e.frame);
             self.next = self.inbound.next();
         }
         out
     }
-    fn send(&mut self, now_us: u64, frame: &[u8]) {
-        self.outbound.extend_from_slice(&now_us.to_be_bytes());
+    fn send(&mut self, now: Micros, frame: &[u8]) {
+        self.outbound.extend_from_slice(&now.0.to_be_bytes());
         self.outbound.extend_from_slice(frame);
     }
 }
@@ -60,11 +63,11 @@ struct ReplayFrames {
 
 impl FrameFeed for ReplayFrames {
     fn request(&mut self, _req: FrameRequest) {}
-    fn ready(&mut self, now_us: u64) -> Vec<CapturedFrame> {
+    fn ready(&mut self, now: Micros) -> Vec<CapturedFrame> {
         let mut out = Vec::new();
-        while self.frames.front().is_some_and(|(s, _)| s.t_us <= now_us) {
+        while self.frames.front().is_some_and(|(s, _)| s.t_us <= now) {
             if let Some((s, d)) = self.frames.pop_front() {
-                out.push(CapturedFrame { captured_us: s.captured_us, depth_m: dequantize(&d), rgb: None });
+                out.push(CapturedFrame { captured: s.captured_us, depth_m: dequantize(&d), rgb: None });
             }
         }
         out
@@ -89,10 +92,10 @@ pub fn replay(dir: &Path, key: Option<[u8; 32]>) -> Result<Replayed> {
     let t_end = if meta.t_end_us > meta.t0_us {
         meta.t_end_us
     } else {
-        records.last().map_or(meta.t0_us, |r| r.0).max(stamps.last().map_or(0, |s| s.t_us))
+        records.last().map_or(meta.t0_us, |r| r.at).max(stamps.last().map_or(Micros(0), |s| s.t_us))
     };
     let mut inbound =
-        records.into_iter().filter(|(_, f)| frame_component(f) != COMPONENT_ID).collect::<Vec<_>>().into_iter();
+        records.into_iter().filter(|e| frame_component(&e.frame) != COMPONENT_ID).collect::<Vec<_>>().into_iter();
     let mut frames = std::collections::VecDeque::with_capacity(stamps.len());
     for s in stamps {
         let (_, _, d) = dataset::read_depth_png(&dir.join(format!("frames/{:06}.depth.png", s.index)))?;
@@ -122,7 +125,7 @@ pub fn replay(dir: &Path, key: Option<[u8; 32]>) -> Result<Replayed> {
     opts.material = meta.material.clone();
     opts.params = params;
     opts.system_id = meta.default_system_id;
-    opts.duration_us = Some(t_end.saturating_sub(meta.t0_us));
+    opts.duration_us = Some(t_end.us_since(meta.t0_us));
     let next = inbound.next();
     let mut port = ReplayPort { inbound, next, outbound: Vec::new() };
     let flown = fly(opts, &mut port)?;

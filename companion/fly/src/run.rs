@@ -17,8 +17,8 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use talus_core::MeasureConfig;
-use talus_data::CameraJson;
 use talus_data::source::{Clock, DepthSource};
+use talus_data::{CameraJson, Micros};
 
 /// Where frames come from.
 pub enum Frames {
@@ -111,7 +111,7 @@ pub struct FlySummary {
     /// Setpoints the gate let through (sent, or in a dry run only logged).
     pub setpoints: usize,
     /// The last tick processed.
-    pub last_tick_us: u64,
+    pub last_tick: Micros,
 }
 
 fn emit(json: bool, quiet: bool, line: &str, log: &mut Vec<String>) {
@@ -131,7 +131,7 @@ fn file_report(path: &std::path::Path, flight: &str, r: &Report) -> Result<()> {
     use talus_measure::site::identity::{Hover, Sighting};
     let Some(local_m) = r.ned_m else { anyhow::bail!("heap {} has no local position; not filed", r.heap) };
     let hover = Hover {
-        t_us: r.at_us,
+        t_us: r.at.0,
         flight: flight.to_string(),
         source: "talus fly".into(),
         sightings: vec![Sighting {
@@ -173,7 +173,7 @@ pub fn fly(opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
         opts.params.clone(),
     );
     comp.dry_run = opts.dry_run;
-    let t0 = clock.now_us().div_ceil(TICK_US) * TICK_US;
+    let t0 = Micros(clock.now().0.div_ceil(TICK_US) * TICK_US);
     let recorder = match &opts.record {
         Some(dir) => {
             let meta = FlightMeta {
@@ -198,13 +198,13 @@ pub fn fly(opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
     let (json, quiet) = (opts.log_json, opts.quiet);
     emit(json, quiet, &format!("talus fly: link {}, source {label}", opts.link_label), &mut log);
     // One flight, one local frame: named by when it started.
-    let flight_name = format!("fly-{}", talus_measure::site::utc(t0).replace(['-', ':'], "").replace(' ', "-"));
+    let flight_name = format!("fly-{}", talus_measure::site::utc(t0.0).replace(['-', ':'], "").replace(' ', "-"));
     let mut reports = Vec::new();
     let mut setpoints = 0usize;
     let mut t = t0;
-    let end = opts.duration_us.map(|d| t0.saturating_add(d));
+    let end = opts.duration_us.map(|d| t0.plus_us(d));
     let mut last_t = t0;
-    let mut reports_done_at: Option<u64> = None;
+    let mut reports_done_at: Option<Micros> = None;
     loop {
         clock.sleep_until(t);
         if opts.stop.load(Ordering::Relaxed) || end.is_some_and(|e| t > e) || port.finished(t) {
@@ -240,13 +240,13 @@ pub fn fly(opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
             && reports.len() >= s.reports
         {
             let done_at = *reports_done_at.get_or_insert(t);
-            if t > done_at + (s.linger_s * 1e6) as u64 {
+            if t > done_at.plus_s(s.linger_s) {
                 break;
             }
         }
-        t += TICK_US;
+        t = t.plus_us(TICK_US);
     }
     let vehicle = runner.companion.vehicle.clone();
     runner.finish(last_t)?;
-    Ok(FlySummary { reports, log, vehicle, setpoints, last_tick_us: last_t })
+    Ok(FlySummary { reports, log, vehicle, setpoints, last_tick: last_t })
 }

@@ -13,31 +13,32 @@ use crate::record::{self, Recorder};
 use anyhow::Result;
 use std::sync::Arc;
 use std::sync::mpsc;
+use talus_data::Micros;
 use talus_data::source::{CapturedFrame, Clock, DepthSource, FrameRequest, VehiclePose};
 
 /// What the companion's bytes travel over.
 pub trait Port {
     /// Bytes that arrived by `now_us`.
-    fn recv(&mut self, now_us: u64) -> Vec<u8>;
+    fn recv(&mut self, now: Micros) -> Vec<u8>;
     /// One frame the companion sends at `now_us`.
-    fn send(&mut self, now_us: u64, frame: &[u8]);
+    fn send(&mut self, now: Micros, frame: &[u8]);
     /// Log lines since the last call (a link reopening, say).
     fn take_log(&mut self) -> Vec<String> {
         Vec::new()
     }
     /// After each tick, what the companion did: a simulated vehicle checks and scripts against it.
-    fn after_tick(&mut self, _now_us: u64, _companion: &Companion, _events: &[Event]) {}
+    fn after_tick(&mut self, _now: Micros, _companion: &Companion, _events: &[Event]) {}
     /// The far side has finished (a scenario reached its end).
-    fn finished(&self, _now_us: u64) -> bool {
+    fn finished(&self, _now: Micros) -> bool {
         false
     }
 }
 
 impl Port for Link {
-    fn recv(&mut self, _now_us: u64) -> Vec<u8> {
+    fn recv(&mut self, _now: Micros) -> Vec<u8> {
         Link::recv(self)
     }
-    fn send(&mut self, _now_us: u64, frame: &[u8]) {
+    fn send(&mut self, _now: Micros, frame: &[u8]) {
         Link::send(self, frame)
     }
     fn take_log(&mut self) -> Vec<String> {
@@ -50,7 +51,7 @@ pub trait FrameFeed {
     /// A frame is due: ask for one.
     fn request(&mut self, req: FrameRequest);
     /// Frames that arrived by `now_us`, oldest first.
-    fn ready(&mut self, now_us: u64) -> Vec<CapturedFrame>;
+    fn ready(&mut self, now: Micros) -> Vec<CapturedFrame>;
     /// Log lines since the last call (the camera failing, say).
     fn take_log(&mut self) -> Vec<String> {
         Vec::new()
@@ -96,7 +97,7 @@ impl FrameFeed for ThreadedFeed {
     fn request(&mut self, req: FrameRequest) {
         let _ = self.req_tx.send(req);
     }
-    fn ready(&mut self, _now_us: u64) -> Vec<CapturedFrame> {
+    fn ready(&mut self, _now: Micros) -> Vec<CapturedFrame> {
         let mut out = Vec::new();
         while let Ok(r) = self.rx.try_recv() {
             match r {
@@ -141,7 +142,7 @@ impl FrameFeed for InlineFeed {
             }
         }
     }
-    fn ready(&mut self, _now_us: u64) -> Vec<CapturedFrame> {
+    fn ready(&mut self, _now: Micros) -> Vec<CapturedFrame> {
         std::mem::take(&mut self.pending)
     }
     fn take_log(&mut self) -> Vec<String> {
@@ -154,7 +155,7 @@ pub struct Runner {
     pub companion: Companion,
     feed: Box<dyn FrameFeed>,
     frame_period_us: u64,
-    next_frame_us: u64,
+    next_frame: Micros,
     recorder: Option<Recorder>,
     log: Vec<String>,
 }
@@ -165,12 +166,12 @@ impl Runner {
         mut companion: Companion,
         feed: Box<dyn FrameFeed>,
         rate_hz: f64,
-        t0_us: u64,
+        t0: Micros,
         recorder: Option<Recorder>,
     ) -> Self {
         companion.keep_inbound = recorder.is_some();
         let frame_period_us = (1e6 / rate_hz) as u64;
-        Self { companion, feed, frame_period_us, next_frame_us: t0_us, recorder, log: Vec::new() }
+        Self { companion, feed, frame_period_us, next_frame: t0, recorder, log: Vec::new() }
     }
 
     /// Log lines of the port and the feed since the last call.
@@ -180,22 +181,22 @@ impl Runner {
 
     /// One tick at `t`: what came in is handed over, the companion polled, its bytes sent; returns the
     /// companion's events of the tick.
-    pub fn tick(&mut self, t: u64, port: &mut dyn Port) -> Result<Vec<Event>> {
+    pub fn tick(&mut self, t: Micros, port: &mut dyn Port) -> Result<Vec<Event>> {
         let comp = &mut self.companion;
         let mut outs = Vec::new();
         let bytes = port.recv(t);
         if !bytes.is_empty() {
             outs.extend(comp.on_bytes(t, &bytes));
         }
-        if t >= self.next_frame_us {
-            self.next_frame_us += self.frame_period_us;
+        if t >= self.next_frame {
+            self.next_frame = self.next_frame.plus_us(self.frame_period_us);
             let pose = match (comp.vehicle.position, comp.vehicle.attitude) {
                 (Some(p), Some(a)) => {
                     Some(VehiclePose { ned_m: p.value.ned_m.map(f64::from), attitude_rad: a.value.map(f64::from) })
                 }
                 _ => None,
             };
-            self.feed.request(FrameRequest { at_us: t, pose });
+            self.feed.request(FrameRequest { at: t, pose });
         }
         for f in self.feed.ready(t) {
             // The companion sees exactly what a recording keeps.
@@ -206,14 +207,14 @@ impl Runner {
                 continue;
             }
             if let Some(r) = self.recorder.as_mut() {
-                r.frame(t, f.captured_us, &q, f.rgb.as_deref())?;
+                r.frame(t, f.captured, &q, f.rgb.as_deref())?;
             }
-            outs.extend(comp.on_depth(t, f.captured_us, &record::dequantize(&q)));
+            outs.extend(comp.on_depth(t, f.captured, &record::dequantize(&q)));
         }
         outs.extend(comp.poll(t));
         if let Some(r) = self.recorder.as_mut() {
-            for (ti, raw) in comp.take_inbound() {
-                r.mavlink(ti, &raw)?;
+            for i in comp.take_inbound() {
+                r.mavlink(i.at, &i.raw)?;
             }
             for o in &outs {
                 r.mavlink(t, o)?;
@@ -238,9 +239,9 @@ impl Runner {
     }
 
     /// Ends the recording (if any) with `last_tick_us` as the last tick processed.
-    pub fn finish(self, last_tick_us: u64) -> Result<()> {
+    pub fn finish(self, last_tick: Micros) -> Result<()> {
         match self.recorder {
-            Some(r) => r.finish(last_tick_us),
+            Some(r) => r.finish(last_tick),
             None => Ok(()),
         }
     }

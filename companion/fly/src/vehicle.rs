@@ -4,6 +4,7 @@
 
 use super::codec::Frame;
 use mavlink::dialects::common::{MavAutopilot, MavMessage, MavModeFlag, MavSensorOrientation, MavType};
+use talus_data::Micros;
 
 /// Which autopilot family: it decides the steering mode and the setpoint frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -112,12 +113,12 @@ pub fn mode_name(ap: Autopilot, custom_mode: u32) -> String {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Stamped<T> {
     pub value: T,
-    pub at_us: u64,
+    pub at: Micros,
 }
 
 impl<T> Stamped<T> {
-    pub fn fresh(&self, now_us: u64, max_age_us: u64) -> bool {
-        now_us.saturating_sub(self.at_us) <= max_age_us
+    pub fn fresh(&self, now: Micros, max_age_us: u64) -> bool {
+        now.within_us(self.at, max_age_us)
     }
 }
 
@@ -126,6 +127,14 @@ impl<T> Stamped<T> {
 pub struct LocalPosition {
     pub ned_m: [f32; 3],
     pub vel_ms: [f32; 3],
+}
+
+/// The attitude (roll, pitch, yaw; rad) at a moment, with the local position known then.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseSample {
+    pub at: Micros,
+    pub attitude_rad: [f32; 3],
+    pub position: Option<LocalPosition>,
 }
 
 /// Something about the FC changed.
@@ -146,7 +155,7 @@ pub struct Vehicle {
     pub armed: bool,
     pub heartbeat: Option<Stamped<()>>,
     /// Any frame from the FC.
-    pub last_rx_us: Option<u64>,
+    pub last_rx: Option<Micros>,
     /// Roll, pitch, yaw, radians.
     pub attitude: Option<Stamped<[f32; 3]>>,
     pub position: Option<Stamped<LocalPosition>>,
@@ -154,12 +163,12 @@ pub struct Vehicle {
     pub range_m: Option<Stamped<f32>>,
     boot_ms: Option<u32>,
     /// Recent attitude (with the position known then): a frame is placed with the pose of its capture.
-    history: std::collections::VecDeque<(u64, [f32; 3], Option<LocalPosition>)>,
+    history: std::collections::VecDeque<PoseSample>,
 }
 
 impl Vehicle {
     /// Takes in one frame from the link; returns what changed.
-    pub fn update(&mut self, now_us: u64, f: &Frame) -> Vec<VehicleEvent> {
+    pub fn update(&mut self, now: Micros, f: &Frame) -> Vec<VehicleEvent> {
         let mut ev = Vec::new();
         if let MavMessage::HEARTBEAT(hb) = &f.msg
             && self.system_id.is_none()
@@ -181,10 +190,10 @@ impl Vehicle {
         if Some(f.system_id) != self.system_id || f.component_id != self.component_id {
             return ev;
         }
-        self.last_rx_us = Some(now_us);
+        self.last_rx = Some(now);
         match &f.msg {
             MavMessage::HEARTBEAT(hb) => {
-                self.heartbeat = Some(Stamped { value: (), at_us: now_us });
+                self.heartbeat = Some(Stamped { value: (), at: now });
                 if hb.custom_mode != self.custom_mode {
                     ev.push(VehicleEvent::ModeChanged { from: self.custom_mode, to: hb.custom_mode });
                     self.custom_mode = hb.custom_mode;
@@ -197,16 +206,20 @@ impl Vehicle {
             }
             MavMessage::ATTITUDE(a) => {
                 if let Some(b) = self.boot_ms
-                    && a.time_boot_ms + 1000 < b
+                    && a.time_boot_ms.saturating_add(1000) < b
                 {
                     ev.push(VehicleEvent::Rebooted);
                 }
                 self.boot_ms = Some(a.time_boot_ms);
                 if [a.roll, a.pitch, a.yaw].iter().all(|v| v.is_finite()) {
-                    self.attitude = Some(Stamped { value: [a.roll, a.pitch, a.yaw], at_us: now_us });
-                    let pos = self.position.filter(|p| p.fresh(now_us, 500_000)).map(|p| p.value);
-                    self.history.push_back((now_us, [a.roll, a.pitch, a.yaw], pos));
-                    while self.history.front().is_some_and(|h| now_us.saturating_sub(h.0) > 2_000_000) {
+                    self.attitude = Some(Stamped { value: [a.roll, a.pitch, a.yaw], at: now });
+                    let pos = self.position.filter(|p| p.fresh(now, 500_000)).map(|p| p.value);
+                    self.history.push_back(PoseSample {
+                        at: now,
+                        attitude_rad: [a.roll, a.pitch, a.yaw],
+                        position: pos,
+                    });
+                    while self.history.front().is_some_and(|h| now.us_since(h.at) > 2_000_000) {
                         self.history.pop_front();
                     }
                 }
@@ -216,7 +229,7 @@ impl Vehicle {
                 if v.iter().all(|x| x.is_finite()) {
                     self.position = Some(Stamped {
                         value: LocalPosition { ned_m: [p.x, p.y, p.z], vel_ms: [p.vx, p.vy, p.vz] },
-                        at_us: now_us,
+                        at: now,
                     });
                 }
             }
@@ -226,16 +239,16 @@ impl Vehicle {
                     && d.current_distance <= d.max_distance
                     && d.current_distance > 0 =>
             {
-                self.range_m = Some(Stamped { value: f32::from(d.current_distance) * 0.01, at_us: now_us });
+                self.range_m = Some(Stamped { value: f32::from(d.current_distance) * 0.01, at: now });
             }
             _ => {}
         }
         ev
     }
 
-    /// Attitude and position at `t_us` (the last attitude sample not after it, at most 200 ms older).
-    pub fn pose_at(&self, t_us: u64) -> Option<([f32; 3], Option<LocalPosition>)> {
-        self.history.iter().rev().find(|h| h.0 <= t_us).filter(|h| t_us - h.0 <= 200_000).map(|h| (h.1, h.2))
+    /// Attitude and position at `t` (the last attitude sample not after it, at most 200 ms older).
+    pub fn pose_at(&self, t: Micros) -> Option<PoseSample> {
+        self.history.iter().rev().find(|h| h.at <= t).filter(|h| t.us_since(h.at) <= 200_000).copied()
     }
 
     /// The mode in which the FC follows a companion's setpoints (GUIDED / OFFBOARD).
@@ -248,7 +261,7 @@ impl Vehicle {
     }
 
     /// Heard from the FC within `max_age_us`.
-    pub fn alive(&self, now_us: u64, max_age_us: u64) -> bool {
-        self.last_rx_us.is_some_and(|t| now_us.saturating_sub(t) <= max_age_us)
+    pub fn alive(&self, now: Micros, max_age_us: u64) -> bool {
+        self.last_rx.is_some_and(|t| now.within_us(t, max_age_us))
     }
 }

@@ -138,8 +138,8 @@ impl DepthSource for SimSource {
         "sim".into()
     }
     fn capture(&mut self, req: &FrameRequest, _clock: &dyn Clock) -> Result<Option<CapturedFrame>, SourceError> {
-        let first = *self.first_us.get_or_insert(req.at_us);
-        if req.at_us < self.from_us {
+        let first = *self.first_us.get_or_insert(req.at.0);
+        if req.at.0 < self.from_us {
             return Ok(None);
         }
         let pose = match &self.pose {
@@ -148,10 +148,10 @@ impl DepthSource for SimSource {
         };
         let Some((pos, att)) = pose else { return Ok(None) };
         self.frames.fetch_add(1, Ordering::Relaxed);
-        let at_us = EPOCH_US + req.at_us.saturating_sub(first);
+        let at_us = EPOCH_US + req.at.0.saturating_sub(first);
         let scene = scene_grown(&self.scene, self.growth_m3_per_h, at_us);
-        let (depth_m, rgb) = self.camera.render_rgbd(&scene, &camera_pose(pos, att), self.seed ^ req.at_us);
-        Ok(Some(CapturedFrame { captured_us: req.at_us, depth_m, rgb: Some(rgb) }))
+        let (depth_m, rgb) = self.camera.render_rgbd(&scene, &camera_pose(pos, att), self.seed ^ req.at.0);
+        Ok(Some(CapturedFrame { captured: req.at, depth_m, rgb: Some(rgb) }))
     }
 }
 

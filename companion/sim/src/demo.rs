@@ -112,7 +112,7 @@ pub fn run(o: DemoOptions) -> Result<DemoResult> {
                 .rfind(|r| r.ned_m.is_some_and(|p| (p[0] - ned[0]).hypot(p[1] - ned[1]) < 1.5))
                 .cloned();
             let truth_m3 = match (&report, h.id == s.scene.heaps[0].id) {
-                (Some(r), true) => s.volume_at(r.at_us),
+                (Some(r), true) => s.volume_at(r.at.0),
                 _ => h.shape.volume_m3(),
             };
             DemoRow { id: h.id, truth_m3, report }

@@ -15,6 +15,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
+use talus_data::Micros;
 use talus_fly::clock::{Clock, WallClock};
 use talus_fly::codec::{Decoder, Encoder, Signing};
 use talus_fly::companion::{Companion, Event};
@@ -156,7 +157,8 @@ struct Tap {
 }
 
 impl Port for Tap {
-    fn recv(&mut self, now_us: u64) -> Vec<u8> {
+    fn recv(&mut self, now: Micros) -> Vec<u8> {
+        let now_us = now.0;
         let bytes = self.link.recv();
         for f in self.decoder.push(&bytes) {
             if Some(f.system_id) != self.system_id {
@@ -182,13 +184,14 @@ impl Port for Tap {
         }
         bytes
     }
-    fn send(&mut self, _now_us: u64, frame: &[u8]) {
+    fn send(&mut self, _now: Micros, frame: &[u8]) {
         self.link.send(frame);
     }
     fn take_log(&mut self) -> Vec<String> {
         self.link.take_log()
     }
-    fn after_tick(&mut self, now_us: u64, comp: &Companion, _events: &[Event]) {
+    fn after_tick(&mut self, now: Micros, comp: &Companion, _events: &[Event]) {
+        let now_us = now.0;
         self.system_id = comp.vehicle.system_id;
         // Start counting rates once the companion's requests had time to be acknowledged.
         if self.count_from_us.is_none() && comp.vehicle.system_id.is_some() {

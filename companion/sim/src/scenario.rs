@@ -13,6 +13,7 @@ use mavlink::dialects::common::MavMessage;
 use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
 use talus_core::{MeasureConfig, StereoNoise};
+use talus_data::Micros;
 use talus_fly::clock::{Clock, SimulatedClock};
 use talus_fly::codec::Decoder;
 use talus_fly::companion::{Companion, CompanionConfig, Event};
@@ -333,7 +334,8 @@ struct World<'a> {
 }
 
 impl Port for World<'_> {
-    fn recv(&mut self, now: u64) -> Vec<u8> {
+    fn recv(&mut self, now: Micros) -> Vec<u8> {
+        let now = now.0;
         // The FC takes what the companion sent in the last tick, at that tick.
         if let Some(prev) = self.last_now {
             for p in self.up.recv(prev) {
@@ -364,7 +366,8 @@ impl Port for World<'_> {
         self.down.recv(now).concat()
     }
 
-    fn send(&mut self, now: u64, frame: &[u8]) {
+    fn send(&mut self, now: Micros, frame: &[u8]) {
+        let now = now.0;
         // What the ground station sees of it.
         for f in self.gcs.push(frame) {
             match f.msg {
@@ -382,7 +385,8 @@ impl Port for World<'_> {
         self.up.send(now, frame.to_vec());
     }
 
-    fn after_tick(&mut self, now: u64, comp: &Companion, events: &[Event]) {
+    fn after_tick(&mut self, now: Micros, comp: &Companion, events: &[Event]) {
+        let now = now.0;
         let steering = comp.vehicle.in_steering_mode();
         if self.was_steering && !steering && self.operator.took_over_us.is_some() && self.takeover_seen_us.is_none() {
             self.takeover_seen_us = Some(now);
@@ -394,7 +398,8 @@ impl Port for World<'_> {
                     (self.on_log)(l);
                     self.out.log.push(l.clone());
                 }
-                Event::Setpoint { at_us, sp, .. } => {
+                Event::Setpoint { at, sp, .. } => {
+                    let at_us = &at.0;
                     self.out.setpoints += 1;
                     self.sp_times.push(*at_us);
                     let why = check_setpoint(self.s, &self.fc, *at_us, sp.is_zero(), &self.operator, self.sp_period_s);
@@ -413,7 +418,8 @@ impl Port for World<'_> {
         }
     }
 
-    fn finished(&self, now: u64) -> bool {
+    fn finished(&self, now: Micros) -> bool {
+        let now = now.0;
         // Let the run settle a few seconds after the last report (a second report would show).
         self.done_at.is_some_and(|d| now > d + 2_000_000)
     }
@@ -423,7 +429,7 @@ impl World<'_> {
     /// A report belongs to the true heap nearest where it says the heap is.
     fn attribute(&mut self, r: &talus_fly::guidance::Report) {
         let start = self.operator.survey_started_us.unwrap_or(EPOCH_US);
-        let t = r.at_us.saturating_sub(start) as f64 * 1e-6;
+        let t = r.at.0.saturating_sub(start) as f64 * 1e-6;
         self.out.last_report_s = Some(t);
         let at = r.ned_m.unwrap_or([f64::NAN; 2]);
         let nearest = self
@@ -437,7 +443,7 @@ impl World<'_> {
                 let h = &mut self.out.heaps[i];
                 h.reports.push(HeapReport { volume_m3: r.volume_m3, sigma_m3: r.sigma_m3, at_s: t });
                 h.numbers.push(r.heap);
-                h.truth_at_report_m3.push(if i == 0 { self.s.volume_at(r.at_us) } else { h.truth_m3 });
+                h.truth_at_report_m3.push(if i == 0 { self.s.volume_at(r.at.0) } else { h.truth_m3 });
                 if let (Some(q), Some(qs)) = (r.rate_m3_per_h, r.rate_sigma_m3_per_h) {
                     h.rates.push(Rate { m3_per_h: q, sigma_m3_per_h: qs });
                 }
@@ -519,7 +525,7 @@ pub fn run(s: &Scenario, mut on_log: impl FnMut(&str)) -> anyhow::Result<Outcome
         last_now: None,
         on_log: &mut on_log,
     };
-    let clock: Arc<dyn Clock> = Arc::new(SimulatedClock::starting_at(EPOCH_US));
+    let clock: Arc<dyn Clock> = Arc::new(SimulatedClock::starting_at(Micros(EPOCH_US)));
     let mut opts = FlyOptions::new("sim".into(), Frames::InStep(Box::new(source)), clock);
     opts.material = Some("gravel".into());
     opts.params = params;

@@ -9,6 +9,7 @@ use anyhow::Result;
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
+use talus_data::Micros;
 use talus_fly::clock::{Clock, TICK_US};
 use talus_fly::link::{Link, LinkSpec};
 use talus_fly::vehicle::Autopilot;
@@ -57,13 +58,13 @@ pub fn serve(o: ServerOptions) -> Result<Vec<String>> {
     cfg.wind = o.wind;
     cfg.signing = o.signing.clone();
     let mut fc = SimFc::new(cfg, surface);
-    let t0 = o.clock.now_us().div_ceil(TICK_US) * TICK_US;
+    let t0 = o.clock.now().0.div_ceil(TICK_US) * TICK_US;
     fc.place(t0, [o.start_ned_m[0], o.start_ned_m[1], 0.0]);
     let mut operator = Operator::new(o.kind, t0, o.takeoff_alt_m, None);
     let mut t = t0;
     let mut buf = [0u8; 2048];
     while !o.stop.load(Ordering::Relaxed) {
-        o.clock.sleep_until(t);
+        o.clock.sleep_until(Micros(t));
         let mut to_comp: Vec<Vec<u8>> = operator.act(t, &mut fc);
         let mut to_gcs: Vec<Vec<u8>> = Vec::new();
         let bytes = link.recv();

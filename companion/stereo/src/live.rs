@@ -537,10 +537,10 @@ impl talus_data::DepthSource for StereoSource {
             Ok(None) => return Err(talus_data::SourceError("the video ended".into())),
             Err(e) => return Err(talus_data::SourceError(format!("{e:#}"))),
         };
-        let captured_us = clock.now_us();
+        let captured = clock.now();
         let Ok((d, rgb)) = self.depth.process(&m) else { return Ok(None) };
         let depth_m = d.iter().map(|&v| (f64::from(v) / 1000.0) as f32).collect();
-        Ok(Some(talus_data::CapturedFrame { captured_us, depth_m, rgb: Some(rgb) }))
+        Ok(Some(talus_data::CapturedFrame { captured, depth_m, rgb: Some(rgb) }))
     }
 }
 
