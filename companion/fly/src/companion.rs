@@ -59,6 +59,12 @@ pub enum Event {
     Report(Report),
 }
 
+/// A frame kept for the measurement: its depth and the mask with the target as id 1.
+struct Collected {
+    depth_m: Vec<f32>,
+    mask: Vec<u16>,
+}
+
 struct RateRequest {
     msg_id: u32,
     interval_us: i32,
@@ -79,7 +85,7 @@ pub struct Companion {
     last_sp_at: Option<Micros>,
     last_frame_at: Option<Micros>,
     perception: Option<Perception>,
-    collected: Vec<(Vec<f32>, Vec<u16>)>,
+    collected: Vec<Collected>,
     events: Vec<Event>,
     text_id: u16,
     start_at: Option<Micros>,
@@ -388,7 +394,7 @@ impl Companion {
                     }
                 })
                 .collect();
-            self.collected.push((depth_m.to_vec(), m));
+            self.collected.push(Collected { depth_m: depth_m.to_vec(), mask: m });
         }
         self.perception = Some(p);
         if self.guidance.ready_to_measure() {
@@ -407,7 +413,7 @@ impl Companion {
             cfg.repose = Repose::Deg(repose);
         }
         let frames: Vec<FrameRef<'_>> =
-            self.collected.iter().map(|(d, m)| FrameRef { depth: Depth::F32(d), mask: m }).collect();
+            self.collected.iter().map(|c| FrameRef { depth: Depth::F32(&c.depth_m), mask: &c.mask }).collect();
         let n = frames.len();
         let result = pipeline::measure_frames(self.cfg.camera, &frames, &cfg)
             .ok()
@@ -423,24 +429,7 @@ impl Companion {
                 self.log(now, format!("measured {n} frames: {:.4} m3 +- {:.4}", m.volume_m3, m.sigma_m3));
                 self.apply(now, o, out);
                 if let Some(r) = report {
-                    let t = self.boot_ms(now);
-                    let mut values = vec![
-                        ("HEAP_ID", r.heap as f32),
-                        ("HEAP_VOL", r.volume_m3 as f32),
-                        ("HEAP_SIG", r.sigma_m3 as f32),
-                    ];
-                    if let (Some(rate), Some(s)) = (r.rate_m3_per_h, r.rate_sigma_m3_per_h) {
-                        values.extend([("HEAP_RATE", rate as f32), ("HEAP_RSIG", s as f32)]);
-                    }
-                    for (name, value) in values {
-                        let msg = MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
-                            time_boot_ms: t,
-                            value,
-                            name: name.into(),
-                        });
-                        self.send(now, &msg, out);
-                    }
-                    self.events.push(Event::Report(r));
+                    self.send_report(now, r, out);
                 }
             }
             _ => {
@@ -448,6 +437,22 @@ impl Companion {
                 self.apply(now, o, out);
             }
         }
+    }
+
+    /// A report's NAMED_VALUE_FLOATs (what QGroundControl's MAVLink Inspector plots), and its event.
+    fn send_report(&mut self, now: Micros, r: Report, out: &mut Vec<Vec<u8>>) {
+        let t = self.boot_ms(now);
+        let mut values =
+            vec![("HEAP_ID", r.heap as f32), ("HEAP_VOL", r.volume_m3 as f32), ("HEAP_SIG", r.sigma_m3 as f32)];
+        if let (Some(rate), Some(s)) = (r.rate_m3_per_h, r.rate_sigma_m3_per_h) {
+            values.extend([("HEAP_RATE", rate as f32), ("HEAP_RSIG", s as f32)]);
+        }
+        for (name, value) in values {
+            let msg =
+                MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA { time_boot_ms: t, value, name: name.into() });
+            self.send(now, &msg, out);
+        }
+        self.events.push(Event::Report(r));
     }
 
     /// Periodic work at `now`: heartbeat, rate requests, guidance and setpoints.

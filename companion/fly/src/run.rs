@@ -218,11 +218,10 @@ pub fn fly(opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
             match ev {
                 Event::Log(l) => emit(json, quiet, &l, &mut log),
                 Event::Report(r) => {
-                    if let Some(path) = &opts.site {
-                        // A full card must not end the flight: say so and fly on.
-                        if let Err(e) = file_report(path, &flight_name, &r) {
-                            emit(json, quiet, &format!("site log {}: {e:#}", path.display()), &mut log);
-                        }
+                    // A full card must not end the flight: say so and fly on.
+                    let filed = opts.site.as_deref().map(|p| file_report(p, &flight_name, &r).map_err(|e| (p, e)));
+                    if let Some(Err((p, e))) = filed {
+                        emit(json, quiet, &format!("site log {}: {e:#}", p.display()), &mut log);
                     }
                     reports.push(r);
                 }

@@ -75,17 +75,16 @@ impl ThreadedFeed {
                 while let Ok(newer) = req_rx.try_recv() {
                     req = newer;
                 }
-                match source.capture(&req, &*clock) {
-                    Ok(Some(f)) => {
-                        if tx.send(Ok(f)).is_err() {
-                            break;
-                        }
-                    }
-                    Ok(None) => {}
+                let sent = match source.capture(&req, &*clock) {
+                    Ok(Some(f)) => tx.send(Ok(f)).is_ok(),
+                    Ok(None) => true,
                     Err(e) => {
                         let _ = tx.send(Err(format!("camera {}: {e}; no more frames", source.label())));
-                        break;
+                        false
                     }
+                };
+                if !sent {
+                    break;
                 }
             }
         });
