@@ -118,3 +118,95 @@ pub fn save_params(path: &Path, params: &Params) -> Result<()> {
     // Rename: a crash mid-write never leaves half a config.
     std::fs::rename(&tmp, path).with_context(|| format!("replacing {}", path.display()))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(text: &str) -> (tempdir::Dir, PathBuf) {
+        let d = tempdir::Dir::new();
+        let p = d.0.join("talus.toml");
+        std::fs::write(&p, text).unwrap();
+        (d, p)
+    }
+
+    /// A scratch folder removed on drop (no dependency for one test module).
+    mod tempdir {
+        pub struct Dir(pub std::path::PathBuf);
+        impl Dir {
+            pub fn new() -> Self {
+                use std::sync::atomic::{AtomicU32, Ordering};
+                static N: AtomicU32 = AtomicU32::new(0);
+                let p = std::env::temp_dir()
+                    .join(format!("talus-config-{}-{}", std::process::id(), N.fetch_add(1, Ordering::Relaxed)));
+                std::fs::create_dir_all(&p).unwrap();
+                Dir(p)
+            }
+        }
+        impl Drop for Dir {
+            fn drop(&mut self) {
+                let _ = std::fs::remove_dir_all(&self.0);
+            }
+        }
+    }
+
+    #[test]
+    fn the_command_line_wins_over_the_config_file() {
+        let (_d, p) = config(
+            "link = \"udpout:127.0.0.1:14540\"\nsource = \"sim:single\"\nmaterial = \"sand\"\nresolution = \"vga\"\nsystem_id = 3\n[params]\nTAL_FRAMES = 4\n",
+        );
+        let s = Settings::resolve(Overrides { config: Some(p.clone()), ..Overrides::default() }).unwrap();
+        assert_eq!(s.link.to_string(), "udpout:127.0.0.1:14540");
+        assert_eq!((s.source.as_str(), s.resolution.as_str(), s.system_id), ("sim:single", "vga", 3));
+        assert_eq!(s.material.as_deref(), Some("sand"));
+        assert_eq!(s.params.get("TAL_FRAMES"), 4.0);
+        let s = Settings::resolve(Overrides {
+            config: Some(p),
+            link: Some("udpin:0.0.0.0:14550".into()),
+            material: Some("gravel".into()),
+            resolution: Some("hd1080".into()),
+            system_id: Some(7),
+            monitor: true,
+            ..Overrides::default()
+        })
+        .unwrap();
+        assert_eq!(s.link.to_string(), "udpin:0.0.0.0:14550");
+        assert_eq!((s.resolution.as_str(), s.system_id), ("hd1080", 7));
+        assert_eq!(s.material.as_deref(), Some("gravel"));
+        assert_eq!(s.params.get("TAL_MONITOR"), 1.0);
+    }
+
+    #[test]
+    fn missing_and_bad_settings_are_input_errors() {
+        let cases: [(Overrides, &str); 4] = [
+            (Overrides { source: Some("sim:single".into()), ..Overrides::default() }, "--link is required"),
+            (Overrides { link: Some("udpin:127.0.0.1:0".into()), ..Overrides::default() }, "--source is required"),
+            (
+                Overrides {
+                    link: Some("udpin:127.0.0.1:0".into()),
+                    source: Some("sim:single".into()),
+                    material: Some("cheese".into()),
+                    ..Overrides::default()
+                },
+                "unknown material",
+            ),
+            (
+                Overrides {
+                    link: Some("udpin:127.0.0.1:0".into()),
+                    source: Some("sim:single".into()),
+                    signing_key: Some("/nonexistent/key".into()),
+                    ..Overrides::default()
+                },
+                "cannot read the signing key",
+            ),
+        ];
+        for (o, msg) in cases {
+            let e = Settings::resolve(o).unwrap_err();
+            assert!(e.downcast_ref::<InputError>().is_some(), "{e:#}");
+            assert!(e.to_string().contains(msg), "{e:#}");
+        }
+        let (_d, p) = config("[params]\nTAL_SURVEY_EN = 1\n");
+        let e = Settings::resolve(Overrides { config: Some(p), ..Overrides::default() }).unwrap_err();
+        assert!(e.to_string().contains("TAL_SURVEY_EN cannot be set"), "{e:#}");
+    }
+}
