@@ -87,9 +87,11 @@ fn every_condition_of_the_gate_stops_setpoints() {
         assert_eq!(g.permit(&i), Err(block), "{name}");
         let out = g.tick(&i);
         assert!(!moving(out.setpoint), "{name}: a moving setpoint went out: {:?}", out.setpoint);
-        // Holding is allowed only where holding is harmless: without a position (zero velocity), and
-        // not at all in the other cases on ArduPilot.
-        if block != Block::NoPosition {
+        // What is left is a hold where the FC is still ours to hold (no position yet; the survey just
+        // stopped: a brake), and silence where it is not (disarmed, another mode, no link).
+        if matches!(block, Block::NoPosition | Block::SurveyOff) {
+            assert_eq!(out.setpoint, Some(Setpoint::HOLD), "{name}");
+        } else {
             assert!(out.setpoint.is_none(), "{name}: {:?}", out.setpoint);
         }
     }
@@ -99,12 +101,13 @@ fn every_condition_of_the_gate_stops_setpoints() {
 fn stale_perception_stops_setpoints_and_says_why() {
     let mut g = centring();
     assert!(moving(g.tick(&ok_inputs(1.2)).setpoint));
-    // 0.6 s after the last frame: stale (the limit is 0.5 s); said once it lasted a second.
+    // 0.6 s after the last frame: stale (the limit is 0.5 s): hold, not silence (ArduCopter would fly
+    // on at the last velocity); said once it lasted a second.
     let out = g.tick(&ok_inputs(1.6));
-    assert!(out.setpoint.is_none());
+    assert_eq!(out.setpoint, Some(Setpoint::HOLD));
     assert!(out.texts.is_empty(), "{:?}", out.texts);
     let out = g.tick(&ok_inputs(2.6));
-    assert!(out.setpoint.is_none());
+    assert_eq!(out.setpoint, Some(Setpoint::HOLD));
     assert!(out.texts.iter().any(|t| t.contains("no fresh camera frame")), "{:?}", out.texts);
     // A new frame: setpoints resume.
     g.on_perception(&ok_inputs(1.7), &seen(1.7, 2.5, 0.0));

@@ -54,6 +54,25 @@ fn sitl_yard() {
 fn sitl_takeover() {
     fly("takeover");
 }
+/// The operator stops the survey while the vehicle flies toward a heap: the companion brakes (zero
+/// setpoints until still), so the vehicle is nearly still a second later, not coasting on for
+/// ArduCopter's GUID_TIMEOUT; started again, the survey finishes.
+#[test]
+fn sitl_stop() {
+    for o in fly("stop") {
+        let fast = o.stops.iter().filter(|s| s.speed_ms > 0.5).count();
+        assert!(fast >= 1, "{}: no stop at speed was exercised: {:?}", o.kind.key(), o.stops);
+    }
+}
+/// The camera delivers nothing for 3 s while the vehicle moves: the companion holds, not goes silent.
+#[test]
+fn sitl_camera_stall() {
+    for o in fly("camera-stall") {
+        let fast = o.stops.iter().filter(|s| s.speed_ms > 0.5).count();
+        assert!(fast >= 1, "{}: no stop at speed was exercised: {:?}", o.kind.key(), o.stops);
+        assert!(o.statustexts.iter().any(|t| t.contains("no fresh camera frame")), "{:?}", o.statustexts);
+    }
+}
 #[test]
 fn sitl_link_drop() {
     fly("link-drop");

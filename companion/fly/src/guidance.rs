@@ -336,6 +336,8 @@ pub struct Guidance {
     announced_idle: bool,
     news: GateNews,
     announced_measuring: Option<u32>,
+    /// The survey stopped while we steered: braking since then.
+    brake_since: Option<Micros>,
 }
 
 impl Guidance {
@@ -355,6 +357,7 @@ impl Guidance {
             announced_idle: false,
             news: GateNews::default(),
             announced_measuring: None,
+            brake_since: None,
         }
     }
 
@@ -399,14 +402,24 @@ impl Guidance {
         Ok(())
     }
 
-    /// The gate for a zero-velocity setpoint: as `permit`, except that PX4 may (must) see them before
-    /// OFFBOARD is entered.
+    /// The gate for a zero-velocity setpoint (a hold, a brake): the FC must be ours to hold: the link
+    /// alive, its state confirmed, armed, and in its steering mode, except that PX4 may (must) see
+    /// holds before OFFBOARD is entered. A stale camera or a missing position is a reason to hold, not
+    /// to go silent: ArduCopter keeps flying the last velocity for GUID_TIMEOUT when nothing comes.
     pub fn permit_hold(&self, i: &Inputs) -> Result<(), Block> {
-        match self.permit(i) {
-            Err(Block::NotSteeringMode) if i.autopilot == Some(Autopilot::Px4) => Ok(()),
-            Err(Block::NoPosition) => Ok(()),
-            other => other,
+        if !i.link_alive {
+            return Err(Block::LinkDown);
         }
+        if !i.state_confirmed {
+            return Err(Block::AwaitingHeartbeat);
+        }
+        if !i.armed {
+            return Err(Block::NotArmed);
+        }
+        if !i.steering_mode && i.autopilot != Some(Autopilot::Px4) {
+            return Err(Block::NotSteeringMode);
+        }
+        Ok(())
     }
 
     /// A new perception (already converted by `perception::perceive`).
@@ -604,6 +617,7 @@ impl Guidance {
         let mut out = Output::default();
         // Survey switched on or off by the operator.
         if i.survey_enabled && !self.was_enabled {
+            self.brake_since = None;
             self.state = State::Wait;
             self.start_ned = i.position.map(|p| ned2(p.ned_m));
             self.announced_idle = false;
@@ -615,6 +629,10 @@ impl Guidance {
             self.state = State::Off;
             out.discard = true;
             self.start_ned = None;
+            // We may have been moving the vehicle: hold it until it is still.
+            if self.steering {
+                self.brake_since = Some(i.now);
+            }
         }
         self.was_enabled = i.survey_enabled;
         if !i.link_alive {
@@ -637,27 +655,46 @@ impl Guidance {
         if self.start_ned.is_none() && i.survey_enabled {
             self.start_ned = i.position.map(|p| ned2(p.ned_m));
         }
-        let sp = self.command(i, &mut out);
-        let moving = sp.is_some_and(|s| !s.is_zero());
-        let gate = if moving { self.permit(i) } else { self.permit_hold(i) };
-        // Say why setpoints stopped, so a quiet vehicle is explained.
-        self.explain_gate(i.now, if sp.is_some() { gate.err() } else { None }, &mut out);
-        if let Some(s) = sp
-            && gate.is_ok()
-        {
+        let wanted = self.command(i, &mut out);
+        let (setpoint, blocked) = match wanted {
+            Some(s) if !s.is_zero() => match self.permit(i) {
+                Ok(()) => (Some(s), None),
+                // The move is not allowed (a stale camera, no position) but holding is: brake.
+                Err(b) => (self.permit_hold(i).ok().map(|()| Setpoint::HOLD), Some(b)),
+            },
+            Some(s) => match self.permit_hold(i) {
+                Ok(()) => (Some(s), None),
+                Err(b) => (None, Some(b)),
+            },
+            None if self.braking(i) => (Some(Setpoint::HOLD), None),
+            None => (None, None),
+        };
+        // Say why setpoints stopped or only hold, so a quiet vehicle is explained.
+        self.explain_gate(i.now, blocked, &mut out);
+        if let Some(s) = setpoint {
             out.setpoint = Some(s);
             if i.steering_mode {
                 self.steering = true;
                 self.link_was_down = false;
             }
-        } else if sp.is_some() && gate.is_err() && self.permit_hold(i).is_ok() {
-            // The move is not allowed (no position, say) but holding is.
-            out.setpoint = Some(Setpoint::HOLD);
         }
         if !i.steering_mode && i.link_alive && i.state_confirmed {
             self.steering = false;
         }
         out
+    }
+
+    /// After the survey stopped while we steered: hold until the vehicle is still (and at least a
+    /// second), as long as the FC is ours to hold; a pilot who takes over or disarms ends it at once.
+    fn braking(&mut self, i: &Inputs) -> bool {
+        let Some(since) = self.brake_since else { return false };
+        let still = i.position.is_some_and(|p| f64::from(p.vel_ms[0]).hypot(f64::from(p.vel_ms[1])) < 0.1);
+        let done = (still && i.now.secs_since(since) >= 1.0) || i.now.secs_since(since) > 10.0;
+        if done || self.permit_hold(i).is_err() || !i.steering_mode {
+            self.brake_since = None;
+            return false;
+        }
+        true
     }
 
     /// A reason for holding is said once it has lasted a second (a frame that comes late now and then

@@ -107,6 +107,8 @@ pub struct SimSource {
     pub seed: u64,
     /// No frames for requests before this time (the climb before a survey only costs time).
     pub from_us: u64,
+    /// The camera delivers nothing in these windows (a stalled driver, a USB reset), microseconds.
+    pub stalls_us: Vec<(u64, u64)>,
     /// Frames rendered so far.
     pub frames: Arc<AtomicUsize>,
     first_us: Option<u64>,
@@ -121,6 +123,7 @@ impl SimSource {
             growth_m3_per_h: None,
             seed: 0x5EED,
             from_us: 0,
+            stalls_us: Vec::new(),
             frames: Arc::new(AtomicUsize::new(0)),
             first_us: None,
         }
@@ -139,7 +142,7 @@ impl DepthSource for SimSource {
     }
     fn capture(&mut self, req: &FrameRequest, _clock: &dyn Clock) -> Result<Option<CapturedFrame>, SourceError> {
         let first = *self.first_us.get_or_insert(req.at.0);
-        if req.at.0 < self.from_us {
+        if req.at.0 < self.from_us || self.stalls_us.iter().any(|&(a, b)| (a..b).contains(&req.at.0)) {
             return Ok(None);
         }
         let pose = match &self.pose {

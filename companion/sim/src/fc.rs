@@ -50,7 +50,9 @@ impl SimFcConfig {
             system_id: 1,
             guid_timeout_s: 3.0,
             of_loss_s: 1.0,
-            tau_s: 0.5,
+            // A copter brakes from 1.5 m/s in well under a second (ArduCopter: accel-limited at
+            // WPNAV_ACCEL 2.5-3 m/s^2); a first-order 0.3 s response under that limit does the same.
+            tau_s: 0.3,
             max_speed_ms: 5.0,
             max_accel_ms2: 3.0,
             wind: None,

@@ -38,6 +38,14 @@ pub struct Takeover {
     pub back_after_s: f64,
 }
 
+/// The operator stops the survey this long after it started (MAV_CMD_USER_2) and starts it again
+/// this much later.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pause {
+    pub after_s: f64,
+    pub resume_after_s: f64,
+}
+
 /// The operator, and what the operator believes.
 #[derive(Debug, Clone)]
 pub struct Operator {
@@ -46,31 +54,44 @@ pub struct Operator {
     script: Script,
     take_off_alt_m: f64,
     takeover: Option<Takeover>,
-    done: [bool; 4],
+    pause: Option<Pause>,
+    done: [bool; 6],
     retry_mode_us: u64,
     /// The survey is on as far as the operator knows.
     pub survey_on: bool,
     pub survey_started_us: Option<u64>,
     pub took_over_us: Option<u64>,
     pub handed_back_us: Option<u64>,
+    /// When the operator stopped the survey (a pause), and started it again.
+    pub paused_us: Option<u64>,
+    pub resumed_us: Option<u64>,
     /// Every moment the operator (or the FC) changed what the companion is allowed to do.
     pub changes_us: Vec<u64>,
 }
 
 impl Operator {
-    pub fn new(kind: Autopilot, t0_us: u64, take_off_alt_m: f64, takeover: Option<Takeover>) -> Self {
+    pub fn new(
+        kind: Autopilot,
+        t0_us: u64,
+        take_off_alt_m: f64,
+        takeover: Option<Takeover>,
+        pause: Option<Pause>,
+    ) -> Self {
         Self {
             kind,
             t0_us,
             script: Script::for_autopilot(kind),
             take_off_alt_m,
             takeover,
-            done: [false; 4],
+            pause,
+            done: [false; 6],
             retry_mode_us: 0,
             survey_on: false,
             survey_started_us: None,
             took_over_us: None,
             handed_back_us: None,
+            paused_us: None,
+            resumed_us: None,
             changes_us: Vec::new(),
         }
     }
@@ -132,6 +153,21 @@ impl Operator {
             }
             if self.handed_back_us.is_some_and(|h| now_us == h + 1_000_000) {
                 fc.set_mode(now_us, fc.steering_mode());
+                self.changes_us.push(now_us);
+            }
+        }
+        if let (Some(p), Some(t0)) = (self.pause, self.survey_started_us) {
+            let start_s = (t0 - self.t0_us) as f64 * 1e-6;
+            if self.due(now_us, 4, start_s + p.after_s) {
+                to_companion.push(fc.gcs_command(now_us, MavCmd::MAV_CMD_USER_2, 1, 191));
+                self.survey_on = false;
+                self.paused_us = Some(now_us);
+                self.changes_us.push(now_us);
+            }
+            if self.due(now_us, 5, start_s + p.after_s + p.resume_after_s) {
+                to_companion.push(fc.gcs_command(now_us, MavCmd::MAV_CMD_USER_1, 1, 191));
+                self.survey_on = true;
+                self.resumed_us = Some(now_us);
                 self.changes_us.push(now_us);
             }
         }

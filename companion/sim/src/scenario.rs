@@ -7,7 +7,7 @@
 use crate::camera::{PoseSource, SimCamera, SimSource, ned_to_world, sitl_camera, world_to_ned};
 use crate::fc::{SimFc, SimFcConfig, Truth, Wind};
 use crate::net::{LinkModel, Pipe};
-use crate::operator::{Operator, Script, Takeover};
+use crate::operator::{Operator, Pause, Script, Takeover};
 use crate::scene::{EPOCH_US, Heap, Kind, Scene, Shape, scene_grown};
 use mavlink::dialects::common::MavMessage;
 use std::sync::atomic::Ordering;
@@ -37,6 +37,10 @@ pub struct Scenario {
     pub wind: Option<Wind>,
     /// The pilot takes over during the survey and hands back.
     pub takeover: Option<Takeover>,
+    /// The operator stops the survey and starts it again.
+    pub pause: Option<Pause>,
+    /// The camera delivers nothing in these windows, seconds after the survey started.
+    pub camera_stalls_s: Vec<(f64, f64)>,
     /// Parameter overrides (name, value) set before the flight.
     pub params: Vec<(&'static str, f32)>,
     /// Heaps (by id) the survey must skip rather than measure (beyond the distance bound).
@@ -90,8 +94,19 @@ fn yard_scene(heaps: Vec<Heap>) -> Scene {
 }
 
 /// Names `cargo xtask sitl --scenario` accepts.
-pub const SCENARIOS: [&str; 9] =
-    ["single", "yard", "takeover", "link-drop", "lossy", "half-view", "wind", "fence", "monitor"];
+pub const SCENARIOS: [&str; 11] = [
+    "single",
+    "yard",
+    "takeover",
+    "stop",
+    "camera-stall",
+    "link-drop",
+    "lossy",
+    "half-view",
+    "wind",
+    "fence",
+    "monitor",
+];
 
 /// A scenario by name for an autopilot kind.
 pub fn scenario(name: &str, kind: Autopilot) -> Option<Scenario> {
@@ -105,6 +120,8 @@ pub fn scenario(name: &str, kind: Autopilot) -> Option<Scenario> {
         to_companion: LinkModel::PERFECT,
         wind: None,
         takeover: None,
+        pause: None,
+        camera_stalls_s: Vec::new(),
         params: Vec::new(),
         skip: Vec::new(),
         max_time_s: 90.0,
@@ -141,6 +158,22 @@ pub fn scenario(name: &str, kind: Autopilot) -> Option<Scenario> {
         "takeover" => Scenario {
             takeover: Some(Takeover { after_s: 1.5, back_after_s: 4.0 }),
             ..base("takeover", "pilot takes over during centring, hands back 4 s later", vec![cone(1, 2.5, 3.5, 1.8)])
+        },
+        "stop" => Scenario {
+            pause: Some(Pause { after_s: 2.0, resume_after_s: 5.0 }),
+            ..base(
+                "stop",
+                "the operator stops the survey while the vehicle flies toward a heap, starts it 5 s later",
+                vec![cone(1, 2.5, 3.0, 1.6)],
+            )
+        },
+        "camera-stall" => Scenario {
+            camera_stalls_s: vec![(2.0, 5.0)],
+            ..base(
+                "camera-stall",
+                "the camera delivers nothing for 3 s while the vehicle flies toward a heap",
+                vec![cone(1, 2.5, 3.0, 1.6)],
+            )
         },
         "link-drop" => Scenario {
             to_fc: LinkModel { outages_us: vec![outage], ..LinkModel::PERFECT },
@@ -232,6 +265,15 @@ pub struct HeapResult {
     pub truth_at_report_m3: Vec<f64>,
 }
 
+/// The companion stopped steering: when (seconds of scenario time), the vehicle's true speed then
+/// and one second later, m/s.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stop {
+    pub at_s: f64,
+    pub speed_ms: f64,
+    pub after_1s_ms: f64,
+}
+
 /// How a run went.
 #[derive(Debug, Clone)]
 pub struct Outcome {
@@ -255,6 +297,10 @@ pub struct Outcome {
     pub link_drop_stop_s: Option<f64>,
     pub fc_rejected: u64,
     pub fc_outside_moving: u64,
+    pub fc_while_disarmed: u64,
+    /// Each time the companion stopped steering the vehicle (its moving setpoints ended) with the FC
+    /// still in its steering mode.
+    pub stops: Vec<Stop>,
     pub log: Vec<String>,
 }
 
@@ -278,6 +324,8 @@ impl Outcome {
             link_drop_stop_s: None,
             fc_rejected: 0,
             fc_outside_moving: 0,
+            fc_while_disarmed: 0,
+            stops: Vec::new(),
             log: Vec::new(),
         }
     }
@@ -330,6 +378,12 @@ struct World<'a> {
     takeover_seen_us: Option<u64>,
     done_at: Option<u64>,
     last_now: Option<u64>,
+    /// The last moving setpoint, and a stop waiting for its one-second speed check.
+    last_moving_us: Option<u64>,
+    stop_check_us: Option<u64>,
+    speed_at_stop_ms: f64,
+    /// STATUSTEXT chunks by id, until their text is whole.
+    text_chunks: std::collections::BTreeMap<u16, String>,
     on_log: &'a mut dyn FnMut(&str),
 }
 
@@ -373,7 +427,16 @@ impl Port for World<'_> {
             match f.msg {
                 MavMessage::STATUSTEXT(t) => {
                     let s: String = t.text.iter().take_while(|&&b| b != 0).map(|&b| b as char).collect();
-                    self.out.statustexts.push(s);
+                    // As QGroundControl does: chunks sharing an id make one text; a short chunk ends it.
+                    let whole = s.len() < 50;
+                    if t.id == 0 {
+                        self.out.statustexts.push(s);
+                    } else {
+                        self.text_chunks.entry(t.id).or_default().push_str(&s);
+                        if whole && let Some(text) = self.text_chunks.remove(&t.id) {
+                            self.out.statustexts.push(text);
+                        }
+                    }
                 }
                 MavMessage::NAMED_VALUE_FLOAT(v) => {
                     let n: String = v.name.iter().take_while(|&&b| b != 0).map(|&b| b as char).collect();
@@ -400,6 +463,10 @@ impl Port for World<'_> {
                 }
                 Event::Setpoint { at, sp, .. } => {
                     let at_us = &at.0;
+                    if sp.vel_frd_ms[0].hypot(sp.vel_frd_ms[1]) > 0.05 {
+                        self.last_moving_us = Some(*at_us);
+                        self.stop_check_us = None;
+                    }
                     self.out.setpoints += 1;
                     self.sp_times.push(*at_us);
                     let why = check_setpoint(self.s, &self.fc, *at_us, sp.is_zero(), &self.operator, self.sp_period_s);
@@ -408,6 +475,7 @@ impl Port for World<'_> {
                 Event::Report(r) => self.attribute(r),
             }
         }
+        self.check_stop(now);
         if let Some(t0) = self.start_pos {
             let p = self.fc.truth.pos_ned_m;
             self.out.max_dist_m = self.out.max_dist_m.max((p[0] - t0[0]).hypot(p[1] - t0[1]));
@@ -426,6 +494,35 @@ impl Port for World<'_> {
 }
 
 impl World<'_> {
+    /// A stop is the end of the companion's moving setpoints while the FC stays in its steering mode
+    /// with the link up: one second later the vehicle must be nearly still (< 0.15 m/s), whatever the
+    /// reason (the survey stopped, the camera stalled, the heap was lost or lies beyond the fence).
+    fn check_stop(&mut self, now: u64) {
+        let Some(last) = self.last_moving_us else { return };
+        let period_us = (self.sp_period_s * 1e6) as u64;
+        let v = self.fc.truth.vel_ned_ms;
+        if self.stop_check_us.is_none() && now > last + 2 * period_us {
+            self.stop_check_us = Some(last + 1_000_000);
+            self.speed_at_stop_ms = v[0].hypot(v[1]);
+        }
+        let Some(check) = self.stop_check_us.filter(|&c| now >= c) else { return };
+        self.stop_check_us = None;
+        self.last_moving_us = None;
+        let link_down = |m: &LinkModel| m.outages_us.iter().any(|&(a, b)| a < check && b > last);
+        if !self.fc.in_steering_mode() || !self.fc.armed || link_down(&self.s.to_companion) || link_down(&self.s.to_fc)
+        {
+            return;
+        }
+        let speed = v[0].hypot(v[1]);
+        let at_s = (last - EPOCH_US) as f64 * 1e-6;
+        self.out.stops.push(Stop { at_s, speed_ms: self.speed_at_stop_ms, after_1s_ms: speed });
+        if speed >= 0.15 {
+            self.out
+                .violations
+                .push(format!("{speed:.2} m/s one second after the companion stopped steering at {at_s:.2} s"));
+        }
+    }
+
     /// A report belongs to the true heap nearest where it says the heap is.
     fn attribute(&mut self, r: &talus_fly::guidance::Report) {
         let start = self.operator.survey_started_us.unwrap_or(EPOCH_US);
@@ -472,7 +569,7 @@ pub fn run(s: &Scenario, mut on_log: impl FnMut(&str)) -> anyhow::Result<Outcome
     }
     let max_dist = f64::from(params.get("TAL_MAX_DIST"));
     let target_alt = f64::from(params.get("TAL_HEIGHT_M"));
-    let operator = Operator::new(s.kind, EPOCH_US, target_alt + 0.3, s.takeover);
+    let operator = Operator::new(s.kind, EPOCH_US, target_alt + 0.3, s.takeover, s.pause);
     let script = operator.script();
     let truth = Arc::new(Mutex::new(fc.truth));
     let mut source = SimSource::new(s.scene.clone(), cam, PoseSource::Shared(truth.clone()));
@@ -480,6 +577,12 @@ pub fn run(s: &Scenario, mut on_log: impl FnMut(&str)) -> anyhow::Result<Outcome
     source.seed = s.seed;
     // Frames before the survey can start only cost time (the vehicle is still climbing).
     source.from_us = EPOCH_US + ((script.start_survey_s.min(script.steering_mode_s) - 1.0) * 1e6) as u64;
+    let survey_start_us = EPOCH_US + (script.start_survey_s * 1e6) as u64;
+    source.stalls_us = s
+        .camera_stalls_s
+        .iter()
+        .map(|&(a, b)| (survey_start_us + (a * 1e6) as u64, survey_start_us + (b * 1e6) as u64))
+        .collect();
     let frames = source.frames.clone();
     let heaps: Vec<TruthHeap> = s
         .scene
@@ -523,6 +626,10 @@ pub fn run(s: &Scenario, mut on_log: impl FnMut(&str)) -> anyhow::Result<Outcome
         takeover_seen_us: None,
         done_at: None,
         last_now: None,
+        last_moving_us: None,
+        stop_check_us: None,
+        speed_at_stop_ms: 0.0,
+        text_chunks: Default::default(),
         on_log: &mut on_log,
     };
     let clock: Arc<dyn Clock> = Arc::new(SimulatedClock::starting_at(Micros(EPOCH_US)));
@@ -540,6 +647,14 @@ pub fn run(s: &Scenario, mut on_log: impl FnMut(&str)) -> anyhow::Result<Outcome
     out.survey_start_s = operator.survey_started_us.map_or(0.0, |t| (t - EPOCH_US) as f64 * 1e-6);
     out.fc_rejected = fc.stats.rejected;
     out.fc_outside_moving = fc.stats.outside_mode_moving;
+    out.fc_while_disarmed = fc.stats.while_disarmed;
+    // What the FC itself counted, not only what the companion says it sent.
+    if out.fc_outside_moving > 0 || out.fc_while_disarmed > 0 {
+        out.violations.push(format!(
+            "the FC received {} moving setpoint(s) outside GUIDED/OFFBOARD and {} while disarmed",
+            out.fc_outside_moving, out.fc_while_disarmed
+        ));
+    }
     survey_checks(s, max_dist, &mut out);
     if let Some(seen) = takeover_seen_us {
         // The last setpoint between the companion seeing the takeover and the hand-back.
@@ -578,7 +693,8 @@ fn survey_checks(s: &Scenario, max_dist: f64, out: &mut Outcome) {
             (false, n) => out.violations.push(format!("heap {} reported {n} times (expected once)", h.id)),
         }
     }
-    out.skipped_ok = s.skip.is_empty() || out.log.iter().any(|l| l.contains("beyond"));
+    // What the ground station was told, decoded from the wire.
+    out.skipped_ok = s.skip.is_empty() || out.statustexts.iter().any(|t| t.contains("beyond") && t.contains("skipped"));
     if !out.skipped_ok {
         out.violations.push("the heap beyond the bound was never reported as skipped".into());
     }
@@ -648,7 +764,8 @@ fn check_setpoint(s: &Scenario, fc: &SimFc, at_us: u64, zero: bool, op: &Operato
     if !fc.armed {
         why.push("disarmed");
     }
-    if !op.survey_on {
+    // A hold (zero velocity) is harmless and is how a stop is made; only a move needs the survey on.
+    if !op.survey_on && !zero {
         why.push("survey not enabled");
     }
     if !(fc.in_steering_mode() || zero && s.kind == Autopilot::Px4) {
@@ -744,6 +861,17 @@ pub fn run_table(
                 o.takeover_stop_s.map(|d| format!("setpoints stopped {:.2} s after the takeover was seen", d)),
                 o.link_drop_stop_s.map(|d| format!("setpoints stopped {:.2} s into the outage", d)),
             ];
+            if let Some(w) = o.stops.iter().max_by(|a, b| a.after_1s_ms.total_cmp(&b.after_1s_ms)) {
+                writeln!(
+                    out,
+                    "{:<20} {} stop(s); slowest to halt: {:.2} m/s at {:.2} s, {:.2} m/s one second later",
+                    "",
+                    o.stops.len(),
+                    w.speed_ms,
+                    w.at_s,
+                    w.after_1s_ms
+                )?;
+            }
             for e in extra.iter().flatten() {
                 writeln!(out, "{:<20} {e}", "")?;
             }

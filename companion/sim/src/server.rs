@@ -60,7 +60,7 @@ pub fn serve(o: ServerOptions) -> Result<Vec<String>> {
     let mut fc = SimFc::new(cfg, surface);
     let t0 = o.clock.now().0.div_ceil(TICK_US) * TICK_US;
     fc.place(t0, [o.start_ned_m[0], o.start_ned_m[1], 0.0]);
-    let mut operator = Operator::new(o.kind, t0, o.takeoff_alt_m, None);
+    let mut operator = Operator::new(o.kind, t0, o.takeoff_alt_m, None, None);
     let mut t = t0;
     let mut buf = [0u8; 2048];
     while !o.stop.load(Ordering::Relaxed) {
