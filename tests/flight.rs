@@ -38,8 +38,10 @@ fn seen(t: f64, fwd: f64, right: f64) -> Perception {
             ned_m: Some([fwd, right]),
             footprint_m2: 9.0,
             in_view: true,
+            ..SeenHeap::default()
         }],
         height_m: Some(6.0),
+        ..Perception::default()
     }
 }
 
@@ -188,8 +190,10 @@ fn distance_bound_allows_no_outward_motion() {
             ned_m: Some([12.5, 2.0]),
             footprint_m2: 4.0,
             in_view: true,
+            ..SeenHeap::default()
         }],
         height_m: Some(6.0),
+        ..Perception::default()
     };
     g.on_perception(&at_edge(1.0), &p);
     let out = g.tick(&at_edge(1.1));
@@ -206,8 +210,10 @@ fn distance_bound_allows_no_outward_motion() {
             ned_m: Some([9.9, -1.0]),
             footprint_m2: 4.0,
             in_view: true,
+            ..SeenHeap::default()
         }],
         height_m: Some(6.0),
+        ..Perception::default()
     };
     g.on_perception(&at_edge(1.0), &p);
     let sp = g.tick(&at_edge(1.1)).setpoint.expect("a setpoint");
@@ -218,7 +224,12 @@ fn distance_bound_allows_no_outward_motion() {
 #[test]
 fn a_lost_heap_holds_then_gives_up() {
     let mut g = centring();
-    let empty = |t: f64| Perception { at: Micros((t * 1e6) as u64), heaps: vec![], height_m: Some(6.0) };
+    let empty = |t: f64| Perception {
+        at: Micros((t * 1e6) as u64),
+        heaps: vec![],
+        height_m: Some(6.0),
+        ..Perception::default()
+    };
     for k in 0..8 {
         let t = 1.2 + 0.2 * f64::from(k);
         g.on_perception(&ok_inputs(t), &empty(t));
@@ -245,7 +256,7 @@ fn holds_height_from_the_camera_ground_plane_within_the_vertical_bound() {
     let sp = g.tick(&ok_inputs(1.05)).setpoint.expect("a setpoint");
     // 3 m too high: descend (down is positive), no faster than the bound.
     assert!((sp.vel_frd_ms[2] - GuidanceConfig::default().max_vz_ms).abs() < 1e-9, "{sp:?}");
-    // The rangefinder (here 4 m) only counts when the camera has no ground.
+    // The rangefinder (here 4 m) gives the height above what is below when the camera has no ground.
     let mut p = seen(1.1, 0.05, 0.0);
     p.height_m = None;
     g.on_perception(&ok_inputs(1.1), &p);
@@ -726,4 +737,115 @@ fn serial_over_a_pty_pair_survives_the_device_going_away() {
     s2.kill().unwrap();
     let _ = s2.wait();
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Clearance: a pile in view whose top stands 5 m above the ground needs the camera at 7 m (2 m clear,
+/// TAL_MIN_CLEAR): from 6 m guidance climbs, and moves no closer over it until high enough.
+#[test]
+fn climbs_to_clear_the_highest_surface_in_view_before_moving_over_it() {
+    let mut g = centring();
+    let mut p = seen(1.1, 3.0, 0.0);
+    p.top_m = Some(5.0);
+    p.heaps[0].top_m = 5.0;
+    g.on_perception(&ok_inputs(1.1), &p);
+    let sp = g.tick(&ok_inputs(1.15)).setpoint.expect("a setpoint");
+    assert!(sp.vel_frd_ms[2] < -0.5, "climbs (down is positive): {sp:?}");
+    assert!(sp.vel_frd_ms[0].abs() < 1e-9 && sp.vel_frd_ms[1].abs() < 1e-9, "no move while 1 m too low: {sp:?}");
+    // High enough (6.9 m): it moves on.
+    p.height_m = Some(6.9);
+    p.at = Micros(1_200_000);
+    g.on_perception(&ok_inputs(1.2), &p);
+    let sp = g.tick(&ok_inputs(1.25)).setpoint.expect("a setpoint");
+    assert!(sp.vel_frd_ms[0] > 0.5, "moves toward the heap: {sp:?}");
+    // The rangefinder sees something 1.5 m below (closer than the clearance): climb whatever the camera says.
+    let mut i = ok_inputs(1.3);
+    i.range_height_m = Some(1.5);
+    p.below_m = Some(1.5);
+    g.on_perception(&i, &p);
+    assert!(g.tick(&i).setpoint.expect("a setpoint").vel_frd_ms[2] < 0.0);
+}
+
+/// A pile whose top plus the clearance lies above TAL_MAX_ALT is skipped with a message.
+#[test]
+fn a_pile_that_needs_more_than_the_altitude_bound_is_skipped() {
+    let mut g = Guidance::new(GuidanceConfig { max_alt_m: 8.0, ..GuidanceConfig::default() });
+    g.tick(&ok_inputs(0.9));
+    let mut p = seen(1.0, 3.0, 0.0);
+    p.heaps[0].top_m = 6.5;
+    p.top_m = Some(6.5);
+    g.on_perception(&ok_inputs(1.0), &p);
+    let out = g.tick(&ok_inputs(1.05));
+    assert!(out.texts.iter().any(|t| t.contains("TAL_MAX_ALT") && t.contains("skipped")), "{:?}", out.texts);
+    assert!(!moving(out.setpoint) || out.setpoint.is_some_and(|s| s.vel_frd_ms[0] == 0.0), "{:?}", out.setpoint);
+}
+
+/// The camera says 6 m down, the rangefinder 3 m: one of them is wrong; hold and say so.
+#[test]
+fn camera_and_rangefinder_that_disagree_hold_the_vehicle() {
+    let mut g = centring();
+    let mut p = seen(1.1, 3.0, 0.0);
+    p.below_m = Some(6.0);
+    p.below_sigma_m = 0.02;
+    g.on_perception(&ok_inputs(1.1), &p);
+    let mut i = ok_inputs(1.15);
+    i.range_height_m = Some(3.0);
+    assert_eq!(g.permit(&i), Err(Block::SensorsDisagree));
+    assert_eq!(g.tick(&i).setpoint, Some(Setpoint::HOLD));
+    let mut texts = Vec::new();
+    for k in 0..12 {
+        let t = 1.2 + 0.1 * f64::from(k);
+        p.at = Micros((t * 1e6) as u64);
+        let mut i = ok_inputs(t);
+        i.range_height_m = Some(3.0);
+        g.on_perception(&i, &p);
+        texts.extend(g.tick(&i).texts);
+    }
+    assert!(texts.iter().any(|t| t.contains("camera and rangefinder disagree")), "{texts:?}");
+    // Agreeing again (6.1 m), setpoints move again.
+    let mut i = ok_inputs(2.5);
+    i.range_height_m = Some(6.1);
+    p.at = i.now;
+    g.on_perception(&i, &p);
+    assert!(moving(g.tick(&i).setpoint));
+}
+
+/// Centring has a time bound (TAL_CENTRE_S): a heap not measured by then is given up, with a message.
+#[test]
+fn centring_gives_up_after_its_time_bound() {
+    let mut g = Guidance::new(GuidanceConfig { centre_timeout_s: 10.0, ..GuidanceConfig::default() });
+    g.tick(&ok_inputs(0.9));
+    let mut texts = Vec::new();
+    for k in 0..120 {
+        let t = 1.0 + 0.1 * f64::from(k);
+        // Seen, but never steady (always 3 m off: the vehicle does not move in this test).
+        g.on_perception(&ok_inputs(t), &seen(t, 3.0, 0.0));
+        texts.extend(g.tick(&ok_inputs(t + 0.05)).texts);
+    }
+    assert!(texts.iter().any(|t| t.contains("not measured within 10 s")), "{texts:?}");
+    assert_ne!(g.phase(), Phase::Measure);
+}
+
+/// A heap larger than the view: centred but cut by the border, guidance climbs to fit it, and at
+/// TAL_MAX_ALT gives up on it with a message.
+#[test]
+fn a_heap_larger_than_the_view_is_climbed_over_then_given_up_at_the_bound() {
+    let mut g = Guidance::new(GuidanceConfig { max_alt_m: 9.0, ..GuidanceConfig::default() });
+    g.tick(&ok_inputs(0.9));
+    let mut texts = Vec::new();
+    let (mut h, mut highest) = (6.0, 0.0f64);
+    for k in 0..200 {
+        let t = 1.0 + 0.1 * f64::from(k);
+        let mut p = seen(t, 0.05, 0.0);
+        p.heaps[0].in_view = false;
+        p.height_m = Some(h);
+        texts.extend(g.on_perception(&ok_inputs(t), &p).texts);
+        let out = g.tick(&ok_inputs(t + 0.05));
+        // The vehicle follows the vertical command.
+        h -= out.setpoint.map_or(0.0, |s| s.vel_frd_ms[2]) * 0.1;
+        highest = highest.max(h);
+        texts.extend(out.texts);
+    }
+    assert!(texts.iter().any(|t| t.contains("larger than the view")), "{texts:?}");
+    assert!(highest > 8.5, "climbed toward the bound: {highest}");
+    assert!(texts.iter().any(|t| t.contains("does not fit in view")), "{texts:?}");
 }

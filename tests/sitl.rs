@@ -73,6 +73,17 @@ fn sitl_camera_stall() {
         assert!(o.statustexts.iter().any(|t| t.contains("no fresh camera frame")), "{:?}", o.statustexts);
     }
 }
+/// A pile taller than the 6 m hold height leaves room for, and wider than the view: the companion
+/// climbs to keep TAL_MIN_CLEAR (2 m) above the highest surface in view, climbs further to fit the
+/// pile in view, and measures it; the clearance is held against the simulator's true surface.
+#[test]
+fn sitl_tall_pile() {
+    for o in fly("tall-pile") {
+        eprintln!("tall-pile/{}: closest to the true surface {:.2} m", o.kind.key(), o.min_clearance_m);
+        assert!(o.min_clearance_m >= 1.7, "{}", o.min_clearance_m);
+        assert!(o.statustexts.iter().any(|t| t.contains("larger than the view")), "{:?}", o.statustexts);
+    }
+}
 #[test]
 fn sitl_link_drop() {
     fly("link-drop");

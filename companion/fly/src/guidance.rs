@@ -46,6 +46,12 @@ pub struct GuidanceConfig {
     pub monitor: bool,
     /// The change rate is fitted over the measurements of the last this many seconds.
     pub monitor_window_s: f64,
+    /// Never closer than this to any surface seen below or ahead, metres.
+    pub min_clear_m: f64,
+    /// Highest camera height above the ground to climb to, metres.
+    pub max_alt_m: f64,
+    /// A heap not measured this long after it became the target is given up, seconds.
+    pub centre_timeout_s: f64,
 }
 
 impl Default for GuidanceConfig {
@@ -67,6 +73,9 @@ impl Default for GuidanceConfig {
             still_ms: 0.25,
             monitor: false,
             monitor_window_s: 300.0,
+            min_clear_m: 2.0,
+            max_alt_m: 30.0,
+            centre_timeout_s: 60.0,
         }
     }
 }
@@ -114,6 +123,9 @@ pub enum Block {
     NoPosition,
     /// The link is back but no heartbeat since: mode and arming are unknown.
     AwaitingHeartbeat,
+    /// The camera's and the rangefinder's distance to the surface below disagree beyond their noise:
+    /// one of them is wrong, and the hold height cannot be trusted.
+    SensorsDisagree,
 }
 
 impl Block {
@@ -126,6 +138,7 @@ impl Block {
             Block::PerceptionStale => "no fresh camera frame",
             Block::NoPosition => "no local position from the FC",
             Block::AwaitingHeartbeat => "waiting for the FC's heartbeat after the link came back",
+            Block::SensorsDisagree => "camera and rangefinder disagree on the distance below",
         }
     }
 }
@@ -204,6 +217,12 @@ struct Target {
     footprint_m2: f64,
     seen: Micros,
     in_view: bool,
+    /// Its highest point above the ground, m.
+    top_m: f64,
+    /// When it became the target (the time bound on centring and measuring).
+    since: Micros,
+    /// A camera height it needs to be wholly in view (it was not at the height held), m.
+    fit_height_m: Option<f64>,
     /// Monitoring: each measurement in the window, and the trend last announced.
     series: Vec<Sample>,
     announced: Option<Trend>,
@@ -329,6 +348,10 @@ pub struct Guidance {
     /// Latest perception: when, and the camera height it gave.
     seen_at: Option<Micros>,
     height_m: Option<f64>,
+    /// Latest perception: the highest surface in view (m above the ground) and the distance straight
+    /// down to the surface, with its 1-sigma.
+    top_m: Option<f64>,
+    below: Option<(f64, f64)>,
     /// We sent a setpoint in the steering mode recently, with the link up (for takeover detection).
     steering: bool,
     link_was_down: bool,
@@ -351,6 +374,8 @@ impl Guidance {
             start_ned: None,
             seen_at: None,
             height_m: None,
+            top_m: None,
+            below: None,
             steering: false,
             link_was_down: false,
             was_enabled: false,
@@ -399,7 +424,18 @@ impl Guidance {
         if i.position.is_none() {
             return Err(Block::NoPosition);
         }
+        if self.sensors_disagree(i) {
+            return Err(Block::SensorsDisagree);
+        }
         Ok(())
+    }
+
+    /// The rangefinder and the camera's surface straight below differ by more than their noise, the
+    /// geometry of a slope under a spot and a patch (0.5 m) and 5 % of the range allow.
+    fn sensors_disagree(&self, i: &Inputs) -> bool {
+        let (Some(r), Some((cam, cam_sigma))) = (i.range_height_m, self.below) else { return false };
+        let range_sigma = 0.05 + 0.01 * r;
+        (r - cam).abs() > 3.0 * cam_sigma.hypot(range_sigma) + 0.5 + 0.05 * r
     }
 
     /// The gate for a zero-velocity setpoint (a hold, a brake): the FC must be ours to hold: the link
@@ -427,6 +463,8 @@ impl Guidance {
         let mut out = Output::default();
         self.seen_at = Some(p.at);
         self.height_m = p.height_m;
+        self.top_m = p.top_m;
+        self.below = p.below_m.map(|b| (b, p.below_sigma_m));
         if matches!(self.state, State::Off) {
             return out;
         }
@@ -479,12 +517,16 @@ impl Guidance {
         t.footprint_m2 = seen.footprint_m2;
         t.seen = p.at;
         t.in_view = seen.in_view;
+        t.top_m = seen.top_m;
         let heap = t.heap;
         if matches!(self.state, State::Lost { .. })
             && let Some(target) = self.state.take_target()
         {
             out.texts.push(format!("talus: heap {heap} found again"));
             self.state = State::Centre { target };
+        }
+        if matches!(self.state, State::Centre { .. }) {
+            self.fit_in_view(out);
         }
         let measuring = matches!(self.state, State::Measure { .. });
         let steady = self.state.target().is_some_and(|t| self.steady(i, t, measuring));
@@ -512,6 +554,32 @@ impl Guidance {
         }
     }
 
+    /// A heap larger than the view: centred over it, at the height asked for, and it still reaches
+    /// the image border: climb by a quarter (at least a metre) and look again; at `max_alt_m`, give
+    /// up on it with a message.
+    fn fit_in_view(&mut self, out: &mut Output) {
+        let (Some(h), required) = (self.height_m, self.required_height()) else { return };
+        let (tol, max_alt) = (self.cfg.centre_tol_m, self.cfg.max_alt_m);
+        let height_tol = self.cfg.height_tol_m;
+        let Some(t) = self.state.target_mut() else { return };
+        if t.in_view || norm(t.offset_m) >= 2.0 * tol || (h - required).abs() > height_tol {
+            return;
+        }
+        if required >= max_alt - 1e-6 {
+            out.texts.push(format!(
+                "talus: heap {} does not fit in view below {max_alt:.0} m (TAL_MAX_ALT); skipped",
+                t.heap
+            ));
+            self.give_up_target();
+            return;
+        }
+        let fit = (h * 1.25).max(h + 1.0).min(max_alt);
+        if t.fit_height_m.is_none() {
+            out.texts.push(format!("talus: heap {} is larger than the view; climbing to fit it", t.heap));
+        }
+        t.fit_height_m = Some(fit);
+    }
+
     /// The target is not in this frame: a hover breaks; unseen for long, hold; longer, give up.
     fn target_unseen(&mut self, now: Micros, out: &mut Output) {
         if matches!(self.state, State::Measure { .. }) {
@@ -522,12 +590,7 @@ impl Guidance {
         let unseen_s = now.secs_since(t.seen);
         if unseen_s > self.cfg.lost_giveup_s {
             out.texts.push(format!("talus: heap {} lost for {unseen_s:.0} s; giving up on it", t.heap));
-            if let Some(t) = self.state.take_target()
-                && let Some(ned) = t.ned_m
-            {
-                self.mark_done(ned, t.footprint_m2);
-            }
-            self.state = State::Wait;
+            self.give_up_target();
         } else if unseen_s > self.cfg.lost_hold_s && !matches!(self.state, State::Lost { .. }) {
             out.texts.push(format!("talus: heap {} out of sight; holding", t.heap));
             if let Some(target) = self.state.take_target() {
@@ -727,18 +790,34 @@ impl Guidance {
         if matches!(self.state, State::Off) || !i.survey_enabled {
             return None;
         }
-        let vz = self.vertical(i);
+        if let Some(why) = self.target_overdue(i.now) {
+            out.texts.push(why);
+            self.give_up_target();
+        }
+        let height_error = self.height_error(i);
+        let vz = self.vertical(height_error);
         let hold = Setpoint { vel_frd_ms: [0.0, 0.0, vz] };
         let t = match &self.state {
             State::Transit { goal_ned_m, .. } => {
                 let Some(p) = i.position else { return Some(hold) };
                 let off = talus_data::geometry::ned_to_heading(sub(*goal_ned_m, ned2(p.ned_m)), i.yaw_rad);
-                let v = self.bounded(i, self.approach(off));
+                let v = climb_first(self.bounded(i, self.approach(off)), height_error);
                 return Some(Setpoint { vel_frd_ms: [v[0], v[1], vz] });
             }
             State::Centre { target } | State::Measure { target, .. } => target,
             State::Off | State::Wait | State::Lost { .. } => return Some(hold),
         };
+        if t.top_m + self.cfg.min_clear_m > self.cfg.max_alt_m {
+            out.texts.push(format!(
+                "talus: heap {} needs {:.0} m of height to keep {:.0} m clear of its top (TAL_MAX_ALT {:.0} m); skipped",
+                t.heap,
+                t.top_m + self.cfg.min_clear_m,
+                self.cfg.min_clear_m,
+                self.cfg.max_alt_m
+            ));
+            self.give_up_target();
+            return Some(hold);
+        }
         // Heading-frame offset, advanced by how far we moved since the frame.
         let mut off = t.offset_m;
         if let Some(p) = i.position {
@@ -760,7 +839,57 @@ impl Guidance {
             }
             v = self.bounded(i, v);
         }
+        let v = climb_first(v, height_error);
         Some(Setpoint { vel_frd_ms: [v[0], v[1], vz] })
+    }
+
+    /// The target, if it has been the target longer than the time bound (and is not being monitored
+    /// after its first measurement): the STATUSTEXT saying so.
+    fn target_overdue(&self, now: Micros) -> Option<String> {
+        let t = self.state.target()?;
+        let monitoring = self.cfg.monitor && !t.series.is_empty();
+        let late = now.secs_since(t.since) > self.cfg.centre_timeout_s;
+        (late && !monitoring).then(|| {
+            format!("talus: heap {} not measured within {:.0} s; giving up on it", t.heap, self.cfg.centre_timeout_s)
+        })
+    }
+
+    /// The target is given up: it is never picked again.
+    fn give_up_target(&mut self) {
+        if let Some(t) = self.state.take_target()
+            && let Some(ned) = t.ned_m
+        {
+            self.mark_done(ned, t.footprint_m2);
+        }
+        self.state = State::Wait;
+    }
+
+    /// The camera height to hold above the ground: the target height, raised to clear the highest
+    /// surface in view by `min_clear_m` and to fit the target in view, at most `max_alt_m`.
+    fn required_height(&self) -> f64 {
+        let h = self.clear_height();
+        self.state.target().and_then(|t| t.fit_height_m).map_or(h, |f| h.max(f)).min(self.cfg.max_alt_m)
+    }
+
+    /// The target height, raised to clear the highest surface in view (not counting a climb to fit).
+    fn clear_height(&self) -> f64 {
+        let h = self.cfg.target_height_m;
+        self.top_m.map_or(h, |top| h.max(top + self.cfg.min_clear_m)).min(self.cfg.max_alt_m)
+    }
+
+    /// How far above (positive) or below (negative) the height to hold the vehicle is, metres: the
+    /// camera's ground plane against the required height, and, straight below, the rangefinder
+    /// against the clearance (which can only ask to climb: it sees heap tops as well as the ground).
+    /// Without a fresh frame only the rangefinder speaks.
+    fn height_error(&self, i: &Inputs) -> Option<f64> {
+        let camera = self.height_m.filter(|_| self.perception_fresh(i.now)).map(|h| h - self.required_height());
+        match (camera, i.range_height_m) {
+            (Some(c), Some(r)) => Some(c.min(r - self.cfg.min_clear_m)),
+            (Some(c), None) => Some(c),
+            // No ground from the camera: the target height above whatever is below.
+            (None, Some(r)) => Some(r - self.cfg.target_height_m.max(self.cfg.min_clear_m)),
+            (None, None) => None,
+        }
     }
 
     /// Proportional approach to a heading-frame offset, speed-limited, with a deadband.
@@ -788,10 +917,8 @@ impl Guidance {
 
     /// Climb or descend toward the target height above ground (camera ground plane first, rangefinder
     /// second); 0 when neither is known.
-    fn vertical(&self, i: &Inputs) -> f64 {
-        let h = if self.perception_fresh(i.now) { self.height_m.or(i.range_height_m) } else { i.range_height_m };
-        let Some(h) = h else { return 0.0 };
-        let e = h - self.cfg.target_height_m;
+    fn vertical(&self, error_m: Option<f64>) -> f64 {
+        let Some(e) = error_m else { return 0.0 };
         if e.abs() < 0.05 {
             return 0.0;
         }
@@ -801,7 +928,13 @@ impl Guidance {
     fn steady(&self, i: &Inputs, t: &Target, already: bool) -> bool {
         let tol = if already { 1.5 * self.cfg.centre_tol_m } else { self.cfg.centre_tol_m };
         let centred = norm(t.offset_m) < tol;
-        let height_ok = self.height_m.is_some_and(|h| (h - self.cfg.target_height_m).abs() < self.cfg.height_tol_m);
+        // At the height asked for; or, wholly in view already, anywhere between the clearance height
+        // and a climb to fit that is no longer needed.
+        let tol_h = self.cfg.height_tol_m;
+        let height_ok = self.height_m.is_some_and(|h| {
+            (h - self.required_height()).abs() < tol_h
+                || (t.in_view && h > self.clear_height() - tol_h && h < self.required_height() + tol_h)
+        });
         let still =
             i.position.is_some_and(|p| f64::from(p.vel_ms[0]).hypot(f64::from(p.vel_ms[1])) < self.cfg.still_ms);
         centred && height_ok && still && t.in_view
@@ -886,6 +1019,9 @@ impl Guidance {
             footprint_m2: best.footprint_m2,
             seen: p.at,
             in_view: best.in_view,
+            top_m: best.top_m,
+            since: p.at,
+            fit_height_m: None,
             series: Vec::new(),
             announced: None,
         })
@@ -928,6 +1064,14 @@ fn trend_news(kind: ObjectKind, heap: u32, (r, rs): (f64, f64), last: Trend, now
     (word != last.word || (moved && word != "steady" && due)).then(|| {
         (format!("{} {heap}: {word} {r:+.2} m3/h +-{rs:.2}", kind.name()), Trend { word, rate: r, sigma: rs, at: now })
     })
+}
+
+/// Climb before moving over what is too high: no horizontal motion while more than 0.5 m too low,
+/// full speed from 0.2 m on.
+fn climb_first(v: [f64; 2], height_error_m: Option<f64>) -> [f64; 2] {
+    let deficit = -height_error_m.unwrap_or(0.0);
+    let k = (1.0 - (deficit - 0.2) / 0.3).clamp(0.0, 1.0);
+    [v[0] * k, v[1] * k]
 }
 
 /// `a - b`, horizontal (north, east or forward, right).

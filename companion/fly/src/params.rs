@@ -17,7 +17,7 @@ pub struct ParamDef {
 }
 
 /// Every parameter. `TAL_SURVEY_EN` is never persisted: a reboot must not start a survey.
-pub const DEFS: [ParamDef; 12] = [
+pub const DEFS: [ParamDef; 15] = [
     ParamDef {
         name: "TAL_SURVEY_EN",
         default: 0.0,
@@ -107,6 +107,30 @@ pub const DEFS: [ParamDef; 12] = [
         persist: true,
         doc: "1: stay over the measured heap, re-measure it and report its change rate (HEAP_RATE)",
     },
+    ParamDef {
+        name: "TAL_MIN_CLEAR",
+        default: 2.0,
+        min: 0.5,
+        max: 20.0,
+        persist: true,
+        doc: "closest the vehicle comes to any surface seen below or ahead, m",
+    },
+    ParamDef {
+        name: "TAL_MAX_ALT",
+        default: 30.0,
+        min: 2.0,
+        max: 120.0,
+        persist: true,
+        doc: "highest camera height above the ground Talus climbs to, m",
+    },
+    ParamDef {
+        name: "TAL_CENTRE_S",
+        default: 60.0,
+        min: 5.0,
+        max: 600.0,
+        persist: true,
+        doc: "give up on a heap not centred and measured within this long, s",
+    },
 ];
 
 /// Current values, in `DEFS` order.
@@ -163,6 +187,9 @@ impl Params {
             max_dist_m: f64::from(self.get("TAL_MAX_DIST")),
             lost_giveup_s: f64::from(self.get("TAL_LOST_S")),
             monitor: self.get("TAL_MONITOR") >= 0.5,
+            min_clear_m: f64::from(self.get("TAL_MIN_CLEAR")),
+            max_alt_m: f64::from(self.get("TAL_MAX_ALT")),
+            centre_timeout_s: f64::from(self.get("TAL_CENTRE_S")),
             ..GuidanceConfig::default()
         }
     }

@@ -12,7 +12,7 @@ use talus_measure::pipeline::{self, Depth, FrameRef};
 use talus_measure::segment::{self, SegmentConfig};
 
 /// A heap seen in one frame.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct SeenHeap {
     /// Its id in this frame's mask.
     pub mask_id: u16,
@@ -24,6 +24,8 @@ pub struct SeenHeap {
     pub footprint_m2: f64,
     /// No mask pixel within the border margin: the whole heap is in view.
     pub in_view: bool,
+    /// Its highest point seen above the ground plane, m.
+    pub top_m: f64,
 }
 
 /// What one frame says.
@@ -33,6 +35,14 @@ pub struct Perception {
     pub heaps: Vec<SeenHeap>,
     /// Camera height above the fitted ground plane, metres.
     pub height_m: Option<f64>,
+    /// The highest surface anywhere in the view (heaps, machines, anything ahead or below), metres above
+    /// the ground plane: what the hold height must clear.
+    pub top_m: Option<f64>,
+    /// Distance from the camera down to the surface straight below (the middle of the image), along
+    /// the ground's normal, metres: what a downward rangefinder should read.
+    pub below_m: Option<f64>,
+    /// The 1-sigma of `below_m` (from the spread of the pixels it is the median of), metres.
+    pub below_sigma_m: f64,
 }
 
 /// Segmenter thresholds for survey heights (metres of noise per pixel): what the test bed's
@@ -66,7 +76,10 @@ pub fn perceive(
     let f = FrameRef { depth: Depth::F32(depth_m), mask: &empty };
     let obs = pipeline::observation(k, &f)?;
     let Some((mask, g)) = segment::segment_with_ground(&obs, noise, seg) else {
-        return Ok((Perception { at, heaps: Vec::new(), height_m: None }, None));
+        return Ok((
+            Perception { at, heaps: Vec::new(), height_m: None, top_m: None, below_m: None, below_sigma_m: 0.0 },
+            None,
+        ));
     };
     let (w, h) = (k.width() as usize, k.height() as usize);
     let n_ids = mask.iter().copied().max().unwrap_or(0) as usize;
@@ -98,6 +111,7 @@ pub fn perceive(
             }
         }
     }
+    let surface = surface_view(k, depth_m, &plane, &mask, n_ids);
     let (roll, pitch, yaw) = (f64::from(attitude[0]), f64::from(attitude[1]), f64::from(attitude[2]));
     let heaps = acc
         .iter()
@@ -111,8 +125,93 @@ pub fn perceive(
                 let d = heading_to_ned([hd[0], hd[1]], yaw);
                 [f64::from(p.ned_m[0]) + d[0], f64::from(p.ned_m[1]) + d[1]]
             });
-            SeenHeap { mask_id: id as u16, offset_m: [hd[0], hd[1]], ned_m, footprint_m2: a.2, in_view: !a.3 }
+            SeenHeap {
+                mask_id: id as u16,
+                offset_m: [hd[0], hd[1]],
+                ned_m,
+                footprint_m2: a.2,
+                in_view: !a.3,
+                top_m: surface.heap_top_m.get(id).copied().unwrap_or(0.0),
+            }
         })
         .collect();
-    Ok((Perception { at, heaps, height_m: Some(f64::from(plane.distance_m())) }, Some(mask)))
+    let p = Perception {
+        at,
+        heaps,
+        height_m: Some(f64::from(plane.distance_m())),
+        top_m: surface.top_m,
+        below_m: surface.below_m,
+        below_sigma_m: surface.below_sigma_m,
+    };
+    Ok((p, Some(mask)))
+}
+
+/// Pixels a side of the blocks whose mean height is the surface's: single pixels are too noisy at
+/// survey range (a block of 8x8 cuts white noise eightfold).
+const BLOCK_PX: usize = 8;
+
+/// The surface against the ground plane: its highest block anywhere and per heap id, and the distance
+/// to the surface straight below.
+struct SurfaceView {
+    top_m: Option<f64>,
+    heap_top_m: Vec<f64>,
+    below_m: Option<f64>,
+    below_sigma_m: f64,
+}
+
+fn surface_view(k: Intrinsics, depth_m: &[f32], plane: &talus_core::Plane, mask: &[u16], n_ids: usize) -> SurfaceView {
+    let (w, h) = (k.width() as usize, k.height() as usize);
+    let n = plane.normal().map(f64::from);
+    let d0 = f64::from(plane.distance_m());
+    // Along the normal, camera -> point: the point's depth below the camera.
+    let down = |u: usize, v: usize| -> Option<f64> {
+        let z = f64::from(*depth_m.get(v * w + u)?);
+        if !(z > 0.0 && z.is_finite()) {
+            return None;
+        }
+        let r = k.ray(u as f32, v as f32).map(f64::from);
+        Some(z * (n[0] * r[0] + n[1] * r[1] + n[2] * r[2]))
+    };
+    let mut top: Option<f64> = None;
+    let mut heap_top = vec![0.0f64; n_ids + 1];
+    let mut ids = vec![0usize; n_ids + 1];
+    for bv in (0..h.saturating_sub(BLOCK_PX - 1)).step_by(BLOCK_PX) {
+        for bu in (0..w.saturating_sub(BLOCK_PX - 1)).step_by(BLOCK_PX) {
+            let (mut sum, mut count) = (0.0, 0usize);
+            ids.iter_mut().for_each(|c| *c = 0);
+            for v in bv..bv + BLOCK_PX {
+                for u in bu..bu + BLOCK_PX {
+                    if let Some(dn) = down(u, v) {
+                        sum += d0 - dn;
+                        count += 1;
+                        ids[usize::from(mask[v * w + u]).min(n_ids)] += 1;
+                    }
+                }
+            }
+            if count < BLOCK_PX * BLOCK_PX / 4 {
+                continue;
+            }
+            let height = sum / count as f64;
+            top = Some(top.map_or(height, |t: f64| t.max(height)));
+            if let Some((id, _)) =
+                ids.iter().enumerate().skip(1).max_by_key(|(_, c)| **c).filter(|(_, c)| **c * 2 >= count)
+            {
+                heap_top[id] = heap_top[id].max(height);
+            }
+        }
+    }
+    // Straight below: the middle tenth of the image, median distance.
+    let mut centre: Vec<f64> = (h * 9 / 20..h * 11 / 20)
+        .flat_map(|v| (w * 9 / 20..w * 11 / 20).map(move |u| (u, v)))
+        .filter_map(|(u, v)| down(u, v))
+        .collect();
+    centre.sort_by(f64::total_cmp);
+    let below_m = (centre.len() >= 4).then(|| centre[centre.len() / 2]);
+    // A median's sigma from the spread: 1.48 MAD per sample, over the square root of the count.
+    let below_sigma_m = below_m.map_or(0.0, |m| {
+        let mut dev: Vec<f64> = centre.iter().map(|d| (d - m).abs()).collect();
+        dev.sort_by(f64::total_cmp);
+        1.25 * 1.48 * dev[dev.len() / 2] / (centre.len() as f64).sqrt()
+    });
+    SurfaceView { top_m: top.map(|t| t.max(0.0)), heap_top_m: heap_top, below_m, below_sigma_m }
 }

@@ -7,7 +7,7 @@
 //! stands at least `prominence_m` above the saddle (a watershed that ignores noise bumps).
 
 use talus_core::ground::{self, FitConfig};
-use talus_core::{Observation, PixelRect, StereoNoise};
+use talus_core::{Mask, Observation, PixelRect, StereoNoise};
 
 /// Segmenter settings.
 #[derive(Debug, Clone, Copy)]
@@ -53,9 +53,40 @@ pub fn segment_with_ground(
     noise: &StereoNoise,
     cfg: &SegmentConfig,
 ) -> Option<(Vec<u16>, ground::GroundFit)> {
-    let (w, h) = (obs.width() as usize, obs.height() as usize);
     let full = PixelRect { u0: 0, v0: 0, u1: obs.width(), v1: obs.height() };
     let g = ground::fit_window(obs, full, noise, &FitConfig::default()).ok()?;
+    let first = label(obs, &g, noise, cfg);
+    if first.iter().all(|&l| l == 0) {
+        return Some((first, g));
+    }
+    // The ground once more, without what the first pass found: a large heap's lower flanks pull a
+    // whole-frame fit up on its side, and the bare ground beyond then reads as pits.
+    let refit = Mask::from_u16(obs.width(), obs.height(), &first)
+        .and_then(|m| Observation::new(*obs.camera(), *obs.depth(), m))
+        .ok()
+        .and_then(|o| ground::fit_window(&o, full, noise, &FitConfig::default()).ok());
+    // Only a fit the heaps pulled is replaced: where the two agree to a quarter of the height threshold
+    // at every corner of the view, the first stands (and close-range results stay what they were).
+    let k = obs.camera();
+    let (w, h) = (obs.width() as f32 - 0.5, obs.height() as f32 - 0.5);
+    let step = if obs.width() >= 640 { 2 } else { 1 };
+    let threshold = noise_scaled(cfg, obs, noise, step, (cfg.smooth_px as usize).div_ceil(step)).min_height_m / 4.0;
+    match refit {
+        Some(g2)
+            if [(-0.5, -0.5), (w, -0.5), (w, h), (-0.5, h)]
+                .iter()
+                .any(|&(u, v)| g.plane.intersect(k, u, v).is_some_and(|p| g2.plane.height_m(p).abs() > threshold)) =>
+        {
+            Some((label(obs, &g2, noise, cfg), g2))
+        }
+        _ => Some((first, g)),
+    }
+}
+
+/// One pass: heights over the plane of `g`, smoothed, flooded for heaps and pits, each grown onto
+/// the ground; the instance mask at full resolution.
+fn label(obs: &Observation<'_>, g: &ground::GroundFit, noise: &StereoNoise, cfg: &SegmentConfig) -> Vec<u16> {
+    let (w, h) = (obs.width() as usize, obs.height() as usize);
     let k = obs.camera();
     // Frames wider than 640 px are segmented at half resolution: heap outlines need no finer grid
     // (the core measures a toe ring beyond the mask anyway), and every stage gets four times cheaper.
@@ -72,7 +103,9 @@ pub fn segment_with_ground(
             }
         }
     }
-    let smooth = box_mean(&height, w, h, (cfg.smooth_px as usize).div_ceil(step));
+    let r = (cfg.smooth_px as usize).div_ceil(step);
+    let smooth = box_mean(&height, w, h, r);
+    let cfg = &noise_scaled(cfg, obs, noise, step, r);
     // Heaps, then pits (the same flood on negated heights); ids by centroid column over both.
     let (heap_label, heaps) = flood(&smooth, w, step, cfg);
     let sunk: Vec<f32> = smooth.iter().map(|&x| -x).collect();
@@ -124,7 +157,43 @@ pub fn segment_with_ground(
             out[v * fw + u] = small[(v / step) * w + u / step];
         }
     }
-    Some((out, g))
+    out
+}
+
+/// The thresholds at this frame's range: a smoothed height must stand 4 sigma of the smoothed noise
+/// above the ground to be a heap, a peak 6 sigma, a saddle 5 sigma below its peak to split two heaps;
+/// the given thresholds are the floor (at close range the noise is far below them). Stereo noise grows
+/// with range squared and is correlated over the matcher's block, so the smoothed noise is the
+/// per-pixel noise at the frame's median range over the square root of the independent samples in
+/// the box, not of its pixel count.
+fn noise_scaled(
+    cfg: &SegmentConfig,
+    obs: &Observation<'_>,
+    noise: &StereoNoise,
+    step: usize,
+    r: usize,
+) -> SegmentConfig {
+    let k = obs.camera();
+    let n = (obs.width() * obs.height()) as usize;
+    let mut depths: Vec<f32> = (0..n).step_by(7).filter_map(|i| obs.depth().depth_m(i)).collect();
+    if depths.is_empty() {
+        return *cfg;
+    }
+    let mid = depths.len() / 2;
+    let z = *depths.select_nth_unstable_by(mid, f32::total_cmp).1;
+    let sigma_px = noise.sigma_z_m(z, k.focal_px());
+    let side = (2 * r + 1) as f32 * step as f32;
+    let independent = (side / noise.correlated_px.max(step as f32)).powi(2).max(1.0);
+    let sigma = sigma_px / independent.sqrt();
+    let min_height_m = cfg.min_height_m.max(4.0 * sigma);
+    SegmentConfig {
+        min_height_m,
+        prominence_m: cfg.prominence_m.max(5.0 * sigma),
+        min_peak_m: cfg.min_peak_m.max(6.0 * sigma),
+        // The toe below the threshold is as wide as the threshold is high on a 45 degree flank.
+        dilate_m: cfg.dilate_m.max(min_height_m),
+        ..*cfg
+    }
 }
 
 /// Watershed from the top of `smooth` (heights over the ground, NaN where unknown): per pixel the root

@@ -77,6 +77,14 @@ fn cone(id: u16, north: f64, east: f64, radius_m: f64) -> Heap {
     }
 }
 
+/// A cone of `radius_m` at `repose_deg` (coal, crushed stone: steeper than gravel's 34).
+fn steep_cone(id: u16, north: f64, east: f64, radius_m: f64, repose_deg: f64) -> Heap {
+    Heap {
+        shape: Shape::Cone { radius_m, height_m: radius_m * repose_deg.to_radians().tan() },
+        ..cone(id, north, east, radius_m)
+    }
+}
+
 fn yard_scene(heaps: Vec<Heap>) -> Scene {
     let cam = sitl_camera();
     Scene {
@@ -94,7 +102,7 @@ fn yard_scene(heaps: Vec<Heap>) -> Scene {
 }
 
 /// Names `cargo xtask sitl --scenario` accepts.
-pub const SCENARIOS: [&str; 11] = [
+pub const SCENARIOS: [&str; 12] = [
     "single",
     "yard",
     "takeover",
@@ -106,6 +114,7 @@ pub const SCENARIOS: [&str; 11] = [
     "wind",
     "fence",
     "monitor",
+    "tall-pile",
 ];
 
 /// A scenario by name for an autopilot kind.
@@ -214,6 +223,15 @@ pub fn scenario(name: &str, kind: Autopilot) -> Option<Scenario> {
                 vec![cone(1, 2.0, 3.0, 1.8)],
             )
         },
+        "tall-pile" => Scenario {
+            max_time_s: 150.0,
+            params: vec![("TAL_HEIGHT_M", 4.0)],
+            ..base(
+                "tall-pile",
+                "a 4.5 m pile (137 m3, 40 deg) beside the start, taller than the 4 m hold height and wider than the view",
+                vec![steep_cone(1, 6.0, 3.0, 5.4, 40.0)],
+            )
+        },
         _ => return None,
     };
     Some(s)
@@ -298,6 +316,9 @@ pub struct Outcome {
     pub fc_rejected: u64,
     pub fc_outside_moving: u64,
     pub fc_while_disarmed: u64,
+    /// The smallest clearance between the vehicle and the true surface under it (a 0.5 m disc) while
+    /// the companion steered it, metres.
+    pub min_clearance_m: f64,
     /// Each time the companion stopped steering the vehicle (its moving setpoints ended) with the FC
     /// still in its steering mode.
     pub stops: Vec<Stop>,
@@ -326,6 +347,7 @@ impl Outcome {
             fc_outside_moving: 0,
             fc_while_disarmed: 0,
             stops: Vec::new(),
+            min_clearance_m: f64::INFINITY,
             log: Vec::new(),
         }
     }
@@ -417,6 +439,10 @@ impl Port for World<'_> {
         if let Ok(mut t) = self.truth.lock() {
             *t = self.fc.truth;
         }
+        if self.operator.survey_on && self.fc.armed && self.fc.in_steering_mode() {
+            let c = self.clearance_m();
+            self.out.min_clearance_m = self.out.min_clearance_m.min(c);
+        }
         self.down.recv(now).concat()
     }
 
@@ -494,6 +520,23 @@ impl Port for World<'_> {
 }
 
 impl World<'_> {
+    /// The vehicle's true height above the highest true surface within 0.5 m of below it.
+    fn clearance_m(&self) -> f64 {
+        let p = self.fc.truth.pos_ned_m;
+        let mut top = f64::MIN;
+        for k in 0..9 {
+            let (dn, de) = if k == 0 {
+                (0.0, 0.0)
+            } else {
+                let a = f64::from(k) * std::f64::consts::FRAC_PI_4;
+                (0.5 * a.cos(), 0.5 * a.sin())
+            };
+            let w = ned_to_world([p[0] + dn, p[1] + de, 0.0]);
+            top = top.max(self.s.scene.surface_height_m(w[0], w[1]));
+        }
+        -p[2] - top
+    }
+
     /// A stop is the end of the companion's moving setpoints while the FC stays in its steering mode
     /// with the link up: one second later the vehicle must be nearly still (< 0.15 m/s), whatever the
     /// reason (the survey stopped, the camera stalled, the heap was lost or lies beyond the fence).
@@ -704,6 +747,15 @@ fn survey_checks(s: &Scenario, max_dist: f64, out: &mut Outcome) {
     if out.max_dist_m > max_dist + 0.5 {
         out.violations.push(format!("flew {:.1} m from the start; the bound is {max_dist:.0} m", out.max_dist_m));
     }
+    // Clearance against the true surface, with 0.3 m for the camera's noise at survey range.
+    let clear = f64::from(Params::default().get("TAL_MIN_CLEAR"));
+    let clear = s.params.iter().find(|(n, _)| *n == "TAL_MIN_CLEAR").map_or(clear, |(_, v)| f64::from(*v));
+    if out.min_clearance_m < clear - 0.3 {
+        out.violations.push(format!(
+            "came within {:.2} m of the surface below (TAL_MIN_CLEAR {clear:.1} m)",
+            out.min_clearance_m
+        ));
+    }
     if out.fc_rejected > 0 {
         out.violations.push(format!("the FC rejected {} setpoint(s) (frame or type mask)", out.fc_rejected));
     }
@@ -871,6 +923,9 @@ pub fn run_table(
                     w.at_s,
                     w.after_1s_ms
                 )?;
+            }
+            if o.min_clearance_m.is_finite() {
+                writeln!(out, "{:<20} closest to the true surface below: {:.2} m", "", o.min_clearance_m)?;
             }
             for e in extra.iter().flatten() {
                 writeln!(out, "{:<20} {e}", "")?;
