@@ -6,7 +6,7 @@ use mavlink::Message;
 use mavlink::dialects::common::*;
 use talus_data::Micros;
 use talus_fly::codec::{Decoder, Encoder, Signing, statustext};
-use talus_fly::guidance::{Block, Guidance, GuidanceConfig, Inputs, Phase, Setpoint};
+use talus_fly::guidance::{Block, Guidance, GuidanceConfig, Inputs, Measured, Phase, Setpoint};
 use talus_fly::perception::{Perception, SeenHeap};
 use talus_fly::vehicle::{Autopilot, LocalPosition};
 
@@ -284,9 +284,37 @@ fn measures_only_when_centred_steady_and_wholly_in_view() {
     }
     assert_eq!(n, 3);
     assert!(g.ready_to_measure());
-    let (out, rep) = g.on_measured(Micros(2 * S), talus_core::ObjectKind::Heap, 12.41, 0.22, "sand");
-    assert_eq!(out.texts, vec!["heap 1: 12.41 m3 +-0.22 sand".to_string()]);
-    assert!(rep.is_some());
+    let sand = talus_measure::measure::Density::of(talus_core::Material::MasonSand);
+    let measured = Measured {
+        kind: talus_core::ObjectKind::Heap,
+        volume_m3: 12.41,
+        sigma_m3: 0.22,
+        material: "sand",
+        tonnage: Some(sand.tonnage(12.41, 0.22)),
+    };
+    let (out, rep) = g.on_measured(Micros(2 * S), &measured);
+    // The tonnage with the material's density (1.55 t/m3): 19.2 t.
+    assert_eq!(out.texts, vec!["heap 1: 12.41 m3 +-0.22 sand 19.2 t".to_string()]);
+    let rep = rep.expect("a report");
+    assert!((rep.mass_t.unwrap() - 19.2355).abs() < 1e-6);
+    // 10 % of the density and the volume's sigma: 1.96 t.
+    assert!((rep.mass_sigma_t.unwrap() - (1.55f64 * 0.22).hypot(1.92355)).abs() < 1e-4);
+    assert!(
+        talus_fly::guidance::report_line(&rep).ends_with("sand 19.2 t +- 2.0"),
+        "{}",
+        talus_fly::guidance::report_line(&rep)
+    );
+    // No material: no trailing blank, no tonnage.
+    let plain =
+        talus_fly::guidance::Report { material: String::new(), mass_t: None, mass_sigma_t: None, ..rep.clone() };
+    assert_eq!(talus_fly::guidance::report_line(&plain), "heap 1: 12.410 m3 +- 0.220");
+    // And the STATUSTEXT without a material ends in the sigma, not a blank.
+    let mut h = Guidance::new(GuidanceConfig { frames: 1, ..GuidanceConfig::default() });
+    h.tick(&ok_inputs(0.9));
+    h.on_perception(&ok_inputs(1.0), &seen(1.0, 0.1, 0.0));
+    h.on_perception(&ok_inputs(1.2), &seen(1.2, 0.1, 0.0));
+    let bare = Measured { material: "", tonnage: None, ..measured };
+    assert_eq!(h.on_measured(Micros(2 * S), &bare).0.texts, vec!["heap 1: 12.41 m3 +-0.22".to_string()]);
     // The same heap again: never re-measured.
     g.on_perception(&ok_inputs(2.2), &seen(2.2, 0.1, 0.0));
     assert_ne!(g.phase(), Phase::Centre);

@@ -239,7 +239,7 @@ fn pymavlink_ground_station_sees_the_survey() {
     assert!(seen["acks"].as_array().unwrap().iter().any(|a| a[0] == 31010 && a[1] == 0), "USER_1 acknowledged");
     let texts: Vec<&str> = seen["texts"].as_array().unwrap().iter().filter_map(|t| t.as_str()).collect();
     let heap = texts.iter().find(|t| t.starts_with("heap 1: ")).expect("the heap's STATUSTEXT");
-    assert!(heap.ends_with("gravel") && heap.contains(" m3 +-"), "{heap}");
+    assert!(heap.contains(" m3 +-") && heap.contains(" gravel ") && heap.ends_with(" t"), "with its tonnage: {heap}");
     let named = seen["named"].as_array().unwrap();
     for n in ["HEAP_ID", "HEAP_VOL", "HEAP_SIG"] {
         assert!(named.iter().any(|v| v[0] == n), "{n} in {named:?}");

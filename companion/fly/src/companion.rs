@@ -5,7 +5,7 @@
 //! flight replays to the same bytes.
 
 use super::codec::{self, DecodeStats, Decoder, Encoder, Frame, Signing};
-use super::guidance::{Guidance, Inputs, Output, Report, Setpoint};
+use super::guidance::{Guidance, Inputs, Measured, Output, Report, Setpoint};
 use super::params::Params;
 use super::perception::{self, Perception};
 use super::vehicle::{Autopilot, Vehicle, VehicleEvent};
@@ -15,6 +15,7 @@ use mavlink::dialects::common::{
 };
 use talus_core::{Intrinsics, MeasureConfig, Repose};
 use talus_data::Micros;
+use talus_measure::measure::Density;
 use talus_measure::pipeline::{self, Depth, FrameRef};
 
 /// MAV_COMP_ID_ONBOARD_COMPUTER.
@@ -421,7 +422,18 @@ impl Companion {
         self.collected.clear();
         match result {
             Some(m) if m.volume_m3.is_finite() => {
-                let (o, mut report) = self.guidance.on_measured(now, m.kind, m.volume_m3, m.sigma_m3, &material);
+                let density = self.cfg.material.as_deref().and_then(talus_core::Material::from_name).map(Density::of);
+                let tonnage = density
+                    .filter(|_| m.kind == talus_core::ObjectKind::Heap)
+                    .map(|d| d.tonnage(m.volume_m3, m.sigma_m3));
+                let measured = Measured {
+                    kind: m.kind,
+                    volume_m3: m.volume_m3,
+                    sigma_m3: m.sigma_m3,
+                    material: &material,
+                    tonnage,
+                };
+                let (o, mut report) = self.guidance.on_measured(now, &measured);
                 if let Some(r) = report.as_mut() {
                     r.footprint_m2 = m.footprint_m2;
                     r.max_height_m = f64::from(m.max_height_m);

@@ -188,10 +188,27 @@ pub struct Report {
     pub footprint_m2: f64,
     #[serde(default)]
     pub max_height_m: f64,
+    /// Mass and its 1-sigma, tonnes, when the material (so its density) is known.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mass_t: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mass_sigma_t: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub rate_m3_per_h: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub rate_sigma_m3_per_h: Option<f64>,
+}
+
+/// A measurement of the target, as guidance reports it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Measured<'a> {
+    pub kind: ObjectKind,
+    pub volume_m3: f64,
+    pub sigma_m3: f64,
+    /// The material's name, or empty.
+    pub material: &'a str,
+    /// The mass, when the density is known (a heap of a known material).
+    pub tonnage: Option<talus_measure::measure::Tonnage>,
 }
 
 /// What a step asks of the companion.
@@ -606,14 +623,8 @@ impl Guidance {
 
     /// The measurement of the collected frames came back: report it and move on (monitoring: stay and
     /// measure again, with the change rate so far).
-    pub fn on_measured(
-        &mut self,
-        now: Micros,
-        kind: ObjectKind,
-        volume_m3: f64,
-        sigma_m3: f64,
-        material: &str,
-    ) -> (Output, Option<Report>) {
+    pub fn on_measured(&mut self, now: Micros, m: &Measured<'_>) -> (Output, Option<Report>) {
+        let Measured { kind, volume_m3, sigma_m3, material, tonnage } = *m;
         let mut out = Output::default();
         let report = |t: &Target, rate: Option<(f64, f64)>| Report {
             heap: t.heap,
@@ -625,6 +636,8 @@ impl Guidance {
             kind,
             footprint_m2: t.footprint_m2,
             max_height_m: 0.0,
+            mass_t: tonnage.map(|t| t.mass_t),
+            mass_sigma_t: tonnage.map(|t| t.sigma_t),
             rate_m3_per_h: rate.map(|x| x.0),
             rate_sigma_m3_per_h: rate.map(|x| x.1),
         };
@@ -638,8 +651,7 @@ impl Guidance {
                 t.series.iter().map(|p| (p.at.us_since(t0) as f64 / 3.6e9, p.volume_m3, p.sigma_m3)).collect();
             let rate = talus_measure::site::history::rate(&pts);
             if t.announced.is_none() {
-                out.texts
-                    .push(format!("heap {}: {:.2} m3 +-{:.2} {}; monitoring", t.heap, volume_m3, sigma_m3, material));
+                out.texts.push(format!("{}; monitoring", report_text(m, t.heap)));
                 t.announced = Some(Trend { word: "steady", rate: 0.0, sigma: f64::INFINITY, at: now });
             }
             if let (Some(r), Some(last)) = (rate, t.announced)
@@ -657,7 +669,7 @@ impl Guidance {
         }
         let Some(t) = self.state.take_target() else { return (out, None) };
         let r = report(&t, None);
-        out.texts.push(format!("{} {}: {:.2} m3 +-{:.2} {}", kind.name(), t.heap, volume_m3, sigma_m3, material));
+        out.texts.push(report_text(m, t.heap));
         if let Some(ned) = t.ned_m {
             self.mark_done(ned, t.footprint_m2);
         }
@@ -1093,7 +1105,27 @@ pub fn match_radius(footprint_m2: f64) -> f64 {
     (0.6 * footprint_m2.max(0.0).sqrt()).max(1.0)
 }
 
-/// A report as one line of a summary: `heap 1: 4.128 m3 +- 0.097 gravel`.
+/// A report as one line of a summary: `heap 1: 4.128 m3 +- 0.097 gravel 6.6 t`.
 pub fn report_line(r: &Report) -> String {
-    format!("heap {}: {:.3} m3 +- {:.3} {}", r.heap, r.volume_m3, r.sigma_m3, r.material)
+    let mut s = format!("{} {}: {:.3} m3 +- {:.3}", r.kind.name(), r.heap, r.volume_m3, r.sigma_m3);
+    if !r.material.is_empty() {
+        s += &format!(" {}", r.material);
+    }
+    if let (Some(m), Some(sg)) = (r.mass_t, r.mass_sigma_t) {
+        s += &format!(" {m:.1} t +- {sg:.1}");
+    }
+    s
+}
+
+/// The STATUSTEXT of a measurement: `heap 2: 12.41 m3 +-0.22 gravel` (a material only when known; the
+/// tonnage is added by the companion, which knows the density).
+fn report_text(m: &Measured<'_>, heap: u32) -> String {
+    let mut s = format!("{} {heap}: {:.2} m3 +-{:.2}", m.kind.name(), m.volume_m3, m.sigma_m3);
+    if !m.material.is_empty() {
+        s += &format!(" {}", m.material);
+    }
+    if let Some(t) = m.tonnage {
+        s += &format!(" {:.1} t", t.mass_t);
+    }
+    s
 }

@@ -22,6 +22,42 @@ pub struct Options {
     pub provider: Option<String>,
     /// Confidence gate for detections (default: the model sidecar's, else 0.9).
     pub min_score: Option<f32>,
+    /// Bulk density for the tonnage, t/m^3 (default: the material's, from the built-in table).
+    pub density_t_m3: Option<f32>,
+}
+
+/// A bulk density and its relative 1-sigma.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Density {
+    pub t_m3: f64,
+    pub rel_sigma: f64,
+}
+
+impl Density {
+    /// A density the user gave (measured on site: 5 % 1-sigma).
+    pub fn given(t_m3: f32) -> Self {
+        Density { t_m3: f64::from(t_m3), rel_sigma: 0.05 }
+    }
+
+    /// A material's table density (10 %: moisture and grading).
+    pub fn of(m: Material) -> Self {
+        Density { t_m3: f64::from(m.density_t_m3()), rel_sigma: f64::from(talus_core::material::DENSITY_REL_SIGMA) }
+    }
+
+    /// The mass of `volume_m3 +- sigma_m3`, tonnes, with its 1-sigma (volume and density errors
+    /// independent).
+    pub fn tonnage(&self, volume_m3: f64, sigma_m3: f64) -> Tonnage {
+        let mass_t = volume_m3 * self.t_m3;
+        let sigma_t = (self.t_m3 * sigma_m3).hypot(volume_m3 * self.t_m3 * self.rel_sigma);
+        Tonnage { mass_t, sigma_t }
+    }
+}
+
+/// A heap's mass and its 1-sigma, tonnes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tonnage {
+    pub mass_t: f64,
+    pub sigma_t: f64,
 }
 
 impl Options {
@@ -60,6 +96,11 @@ impl Options {
         }
         if let Some(b) = self.baseline_m {
             cfg.noise.baseline_m = b;
+        }
+        if let Some(d) = self.density_t_m3
+            && !(d > 0.0 && d < 25.0)
+        {
+            return Err(InputError(format!("--density: {d} t/m3 is not a bulk density (0 .. 25)")).into());
         }
         if !cfg.noise.is_valid() {
             return Err(InputError("stereo noise: --sigma-disparity must be >= 0 and --baseline-m > 0".into()).into());
@@ -119,6 +160,14 @@ pub struct HeapJson {
     pub repose_source: &'static str,
     pub frames: u16,
     pub ground: GroundJson,
+    /// The bulk density used for the tonnage (t/m^3), when one is known (`--density`, the material).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub density_t_m3: Option<f64>,
+    /// Mass and its 1-sigma (volume and density uncertainty), tonnes.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mass_t: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mass_sigma_t: Option<f64>,
 }
 
 /// The whole result.
@@ -145,8 +194,14 @@ pub struct TelemetryJson {
     pub pitch_deg: f32,
 }
 
-fn heap_json(m: &HeapMeasurement, label: &str) -> HeapJson {
+fn heap_json(m: &HeapMeasurement, label: &str, density: Option<Density>) -> HeapJson {
+    // A pit's "mass" would be what was dug out; reported for heaps only.
+    let density = density.filter(|_| m.kind == talus_core::ObjectKind::Heap);
+    let tonnage = density.map(|d| d.tonnage(m.volume_m3, m.sigma_m3));
     HeapJson {
+        density_t_m3: density.map(|d| d.t_m3),
+        mass_t: tonnage.map(|t| t.mass_t),
+        mass_sigma_t: tonnage.map(|t| t.sigma_t),
         id: m.id,
         kind: m.kind.name(),
         label: if m.kind == talus_core::ObjectKind::Pit { "pit".to_string() } else { label.to_string() },
@@ -242,7 +297,12 @@ pub fn measure(
     };
     let heaps: Vec<HeapJson> = measured
         .iter()
-        .map(|m| heap_json(m, &label_of(m.id).map_or_else(|| label.clone(), |(name, _)| name)))
+        .map(|m| {
+            let material =
+                label_of(m.id).and_then(|(_, mat)| mat).or(opts.material.as_deref().and_then(Material::from_name));
+            let density = opts.density_t_m3.map(Density::given).or(material.map(Density::of));
+            heap_json(m, &label_of(m.id).map_or_else(|| label.clone(), |(name, _)| name), density)
+        })
         .collect();
     let report = Report {
         dataset: ds.root.display().to_string(),
@@ -330,8 +390,12 @@ pub fn table(r: &Report) -> String {
         "id", "kind", "volume m3", "volume L", "+-sigma L", "footprint m2", "max h m", "infill %", "ground"
     );
     for h in &r.heaps {
+        let tonnes = match (h.mass_t, h.mass_sigma_t) {
+            (Some(m), Some(sg)) => format!("  {m:.2} t +- {sg:.2} ({:.2} t/m3)", h.density_t_m3.unwrap_or(0.0)),
+            _ => String::new(),
+        };
         s += &format!(
-            "{:>4} {:>5} {:>12.6} {:>10.3} {:>10.3} {:>12.4} {:>10.3} {:>9.2} {:>14}\n",
+            "{:>4} {:>5} {:>12.6} {:>10.3} {:>10.3} {:>12.4} {:>10.3} {:>9.2} {:>14}{tonnes}\n",
             h.id,
             h.kind,
             h.volume_m3,

@@ -240,6 +240,9 @@ pub struct MeasureArgs {
     /// Angle of repose for the infill, degrees (default: mimicked from the heap's own slopes).
     #[arg(long)]
     pub repose_deg: Option<f32>,
+    /// Bulk density for the tonnage, t/m3 (default: the material's typical loose density).
+    #[arg(long)]
+    pub density: Option<f32>,
     /// Camera height above the ground, m: used only when the ground is not visible (and said so).
     #[arg(long)]
     pub camera_height: Option<f32>,
@@ -298,6 +301,7 @@ impl MeasureArgs {
             detector: self.detector.clone(),
             provider: self.provider.clone(),
             min_score: self.min_score,
+            density_t_m3: self.density,
         }
     }
 
