@@ -877,3 +877,68 @@ fn a_heap_larger_than_the_view_is_climbed_over_then_given_up_at_the_bound() {
     assert!(highest > 8.5, "climbed toward the bound: {highest}");
     assert!(texts.iter().any(|t| t.contains("does not fit in view")), "{texts:?}");
 }
+
+/// `udpin` is open to anyone: the companion's link locks to the peer that speaks as a flight
+/// controller (a HEARTBEAT from an autopilot) and ignores every other sender, also one that then sends
+/// an FC's heartbeat of its own while the FC is alive.
+#[test]
+fn udpin_locks_to_the_flight_controller_and_ignores_stray_senders() {
+    use std::net::UdpSocket;
+    use talus_fly::fc_link::FcLink;
+    use talus_fly::runner::Port;
+    let link = Link::open(LinkSpec::UdpIn("127.0.0.1:0".parse().unwrap()));
+    let addr = link.local_addr().unwrap();
+    let mut port = FcLink::new(link, None);
+    let (fc, stray) = (UdpSocket::bind("127.0.0.1:0").unwrap(), UdpSocket::bind("127.0.0.1:0").unwrap());
+    for s in [&fc, &stray] {
+        s.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
+    }
+    let gcs_hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        mavtype: MavType::MAV_TYPE_GCS,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        ..HEARTBEAT_DATA::default()
+    });
+    let fc_frame = Encoder::new(1, 1, None).encode(&heartbeat(), 0);
+    let recv_all = |port: &mut FcLink, t: u64| {
+        let mut got = Vec::new();
+        for k in 0..20 {
+            got.extend(port.recv(Micros(t + k)));
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        got
+    };
+    // A stray sender first: a ground station's heartbeat and garbage reach nobody.
+    stray.send_to(&Encoder::new(255, 190, None).encode(&gcs_hb, 0), addr).unwrap();
+    stray.send_to(b"not mavlink at all", addr).unwrap();
+    assert!(recv_all(&mut port, S).is_empty());
+    assert_eq!(port.fc(), None);
+    // The FC speaks: locked, answered.
+    fc.send_to(&fc_frame, addr).unwrap();
+    assert_eq!(recv_all(&mut port, 2 * S), fc_frame);
+    assert_eq!(port.fc(), Some(fc.local_addr().unwrap()));
+    port.send(Micros(2 * S), b"to the fc");
+    let mut buf = [0u8; 64];
+    assert_eq!(fc.recv_from(&mut buf).map(|(n, _)| buf[..n].to_vec()).unwrap(), b"to the fc");
+    // The stray sender now claims to be an FC: ignored while the FC is alive; answers go to the FC.
+    stray.send_to(&fc_frame, addr).unwrap();
+    fc.send_to(&fc_frame, addr).unwrap();
+    assert_eq!(recv_all(&mut port, 3 * S), fc_frame, "only the FC's datagram comes through");
+    port.send(Micros(3 * S), b"again");
+    assert!(stray.recv_from(&mut buf).is_err(), "the stray sender hears nothing");
+    assert_eq!(fc.recv_from(&mut buf).map(|(n, _)| buf[..n].to_vec()).unwrap(), b"again");
+    assert!(port.ignored >= 3);
+    assert!(port.take_log().iter().any(|l| l.contains("not the flight controller")));
+}
+
+/// A signal during a read (EINTR, as Ctrl-C at shutdown makes) is read again, not a link failure
+/// that reopens the link; a reset connection is one.
+#[test]
+fn an_interrupted_read_is_not_a_link_failure() {
+    use std::io::ErrorKind;
+    use talus_fly::link::{ReadError, read_error};
+    assert_eq!(read_error(ErrorKind::Interrupted), ReadError::Retry);
+    assert_eq!(read_error(ErrorKind::WouldBlock), ReadError::Nothing);
+    assert_eq!(read_error(ErrorKind::ConnectionRefused), ReadError::Nothing);
+    assert_eq!(read_error(ErrorKind::ConnectionReset), ReadError::Failed);
+    assert_eq!(read_error(ErrorKind::UnexpectedEof), ReadError::Failed);
+}

@@ -12,6 +12,7 @@ pub mod clock;
 pub mod codec;
 pub mod companion;
 pub mod config;
+pub mod fc_link;
 pub mod guidance;
 pub mod link;
 pub mod params;

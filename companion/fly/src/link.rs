@@ -7,6 +7,35 @@ use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream, ToSocketAddrs, UdpSocket};
 use std::time::{Duration, Instant};
 
+/// What a read error means for the link.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ReadError {
+    /// Read again (a signal interrupted the call: Ctrl-C at shutdown is not a link failure).
+    Retry,
+    /// Nothing more to read now (no data yet; a UDP peer that went away makes Linux report
+    /// ECONNREFUSED on the next read).
+    Nothing,
+    /// The transport failed: close it and reopen with back-off.
+    Failed,
+}
+
+/// Classifies a read error.
+pub fn read_error(kind: std::io::ErrorKind) -> ReadError {
+    use std::io::ErrorKind as K;
+    match kind {
+        K::Interrupted => ReadError::Retry,
+        K::WouldBlock | K::TimedOut | K::ConnectionRefused => ReadError::Nothing,
+        _ => ReadError::Failed,
+    }
+}
+
+/// Bytes as they arrived: one UDP datagram with its sender, or a stream's bytes (no sender).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Datagram {
+    pub from: Option<SocketAddr>,
+    pub bytes: Vec<u8>,
+}
+
 /// Where the FC is.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum LinkSpec {
@@ -152,8 +181,31 @@ impl Link {
         self.backoff = (self.backoff * 2).min(BACKOFF_MAX);
     }
 
-    /// Bytes available now (a serial port or TCP waits a few milliseconds at most; UDP never).
+    /// Bytes available now (a serial port or TCP waits a few milliseconds at most; UDP never). On
+    /// `udpin` the link follows whoever spoke last (a restarted peer on a new port is answered).
     pub fn recv(&mut self) -> Vec<u8> {
+        let mut out = Vec::new();
+        for d in self.recv_datagrams() {
+            if let Some(from) = d.from
+                && matches!(self.spec, LinkSpec::UdpIn(_))
+                && self.peer != Some(from)
+            {
+                self.set_peer(from);
+            }
+            out.extend_from_slice(&d.bytes);
+        }
+        out
+    }
+
+    /// Answers `peer` from now on (`udpin`).
+    pub fn set_peer(&mut self, peer: SocketAddr) {
+        self.peer = Some(peer);
+        self.log.push(format!("link {}: peer {peer}", self.spec));
+    }
+
+    /// What arrived, each UDP datagram with its sender (a stream link's bytes come as one piece with
+    /// no sender). Unlike [`Link::recv`] this never changes whom `udpin` answers.
+    pub fn recv_datagrams(&mut self) -> Vec<Datagram> {
         if self.inner.is_none() {
             if Instant::now() >= self.retry_at {
                 self.try_open();
@@ -161,47 +213,40 @@ impl Link {
             return Vec::new();
         }
         let mut out = Vec::new();
+        let mut stream = Vec::new();
         let mut buf = [0u8; 4096];
         loop {
             let r = match self.inner.as_mut() {
-                Some(Inner::Serial(p)) => match p.read(&mut buf) {
-                    Err(e) if e.kind() == std::io::ErrorKind::TimedOut => return out,
-                    r => r,
-                },
-                Some(Inner::Udp(s)) => match s.recv_from(&mut buf) {
-                    Ok((n, from)) => {
-                        // udpin follows whoever spoke last: a restarted peer (new port) is answered.
-                        if matches!(self.spec, LinkSpec::UdpIn(_)) && self.peer != Some(from) {
-                            self.peer = Some(from);
-                            self.log.push(format!("link {}: peer {from}", self.spec));
-                        }
-                        Ok(n)
-                    }
-                    Err(e) => Err(e),
-                },
+                Some(Inner::Serial(p)) => p.read(&mut buf).map(|n| (n, None)),
+                Some(Inner::Udp(s)) => s.recv_from(&mut buf).map(|(n, from)| (n, Some(from))),
                 Some(Inner::Tcp(s)) => match s.read(&mut buf) {
                     Ok(0) => Err(std::io::Error::new(std::io::ErrorKind::UnexpectedEof, "peer closed")),
-                    Err(e) if e.kind() == std::io::ErrorKind::TimedOut => return out,
-                    r => r,
+                    r => r.map(|n| (n, None)),
                 },
-                None => return out,
+                None => break,
             };
             match r {
-                Ok(n) => {
-                    out.extend_from_slice(&buf[..n]);
+                Ok((n, Some(from))) => out.push(Datagram { from: Some(from), bytes: buf[..n].to_vec() }),
+                Ok((n, None)) => {
+                    stream.extend_from_slice(&buf[..n]);
                     if matches!(self.inner, Some(Inner::Serial(_))) && n < buf.len() {
-                        return out;
+                        break;
                     }
                 }
-                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return out,
-                // A UDP peer that went away makes Linux report ECONNREFUSED on the next read: not fatal.
-                Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => return out,
-                Err(e) => {
-                    self.fail("read", e);
-                    return out;
-                }
+                Err(e) => match read_error(e.kind()) {
+                    ReadError::Retry => {}
+                    ReadError::Nothing => break,
+                    ReadError::Failed => {
+                        self.fail("read", e);
+                        break;
+                    }
+                },
             }
         }
+        if !stream.is_empty() {
+            out.push(Datagram { from: None, bytes: stream });
+        }
+        out
     }
 
     /// Sends one frame (dropped while closed, or on udpin before any peer spoke).
@@ -217,7 +262,13 @@ impl Link {
         };
         match r {
             Ok(()) => {}
-            Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::ConnectionRefused) => {}
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock
+                        | std::io::ErrorKind::ConnectionRefused
+                        | std::io::ErrorKind::Interrupted
+                ) => {}
             Err(e) => self.fail("write", e),
         }
     }

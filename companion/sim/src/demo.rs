@@ -92,7 +92,7 @@ pub fn run(o: DemoOptions) -> Result<DemoResult> {
     } else {
         StopAfter { reports: n, linger_s: 2.0 }
     });
-    let mut link = Link::open(LinkSpec::UdpOut(addr));
+    let mut link = talus_fly::fc_link::FcLink::new(Link::open(LinkSpec::UdpOut(addr)), None);
     let flown = run::fly(opts, &mut link);
     stop.store(true, Ordering::Relaxed);
     let fc_log = server.join().map_err(|_| anyhow::anyhow!("the simulated FC thread panicked"))??;

@@ -328,7 +328,7 @@ pub fn fly_scenario(rig: &Rig, name: &str) -> Result<(bool, String)> {
     opts.system_id = rig.system_id.unwrap_or(1);
     opts.duration_us = Some((s.max_time_s * 1e6) as u64);
     opts.stop_after_reports = Some(StopAfter { reports: n, linger_s: 1.0 });
-    let mut link = Link::open(rig.link.clone());
+    let mut link = talus_fly::fc_link::FcLink::new(Link::open(rig.link.clone()), opts.signing.clone());
     let summary = run::fly(opts, &mut link)?;
     let mut ok = summary.reports.len() == n;
     let mut detail = Vec::new();

@@ -222,7 +222,7 @@ fn fly(a: FlyArgs) -> Result<()> {
     opts.duration_us = a.duration.map(|d| (d * 1e6) as u64);
     opts.stop = stop_flag();
     opts.quiet = false;
-    let mut link = Link::open(link);
+    let mut link = talus_fly::fc_link::FcLink::new(Link::open(link), opts.signing.clone());
     let summary = talus_fly::run::fly(opts, &mut link)?;
     println!("{} heap(s) reported", summary.reports.len());
     for r in &summary.reports {
