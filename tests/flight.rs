@@ -443,9 +443,46 @@ fn companion() -> Companion {
             material: None,
             default_system_id: 1,
             signing: None,
+            signing_state: None,
         },
         Params::default(),
     )
+}
+
+/// A signed MAV_CMD_USER_1 recorded off the air cannot start a survey again after the companion
+/// restarts: with signing's stored memory it is an old timestamp of a known stream; without it (a
+/// lost card) it is more than a minute behind the companion's clock. A fresh command still works.
+#[test]
+fn a_recorded_signed_command_is_refused_after_a_restart() {
+    use talus_fly::codec::{SigningState, command_long};
+    let key = [7u8; 32];
+    let ours = Signing { key, link_id: 0, accept_unsigned: false };
+    let signed = |state: Option<SigningState>| {
+        let mut c = companion();
+        c.cfg.signing = Some(ours.clone());
+        c.cfg.signing_state = state;
+        Companion::new(c.cfg.clone(), c.params.clone())
+    };
+    let mut gcs = Encoder::new(255, 190, Some(Signing { link_id: 1, ..ours.clone() }));
+    let t1 = 1_800_000_000_000_000u64; // 2027
+    let user1 = gcs.encode(&command_long(MavCmd::MAV_CMD_USER_1, [0.0; 2], 1, COMPONENT_ID, 0), t1);
+    let mut c = signed(None);
+    c.on_bytes(Micros(t1), &user1);
+    assert!(c.params.survey_enabled(), "the live command is accepted");
+    let state = c.signing_state();
+    // Restarted 20 s later with the stored state: the replay is refused.
+    let mut c2 = signed(Some(state));
+    c2.on_bytes(Micros(t1 + 20 * S), &user1);
+    assert!(!c2.params.survey_enabled(), "a replay after a restart must not start the survey");
+    assert_eq!(c2.decode_stats().bad_signature, 1);
+    // Restarted without its memory two minutes later: refused by the one-minute window.
+    let mut c3 = signed(None);
+    c3.on_bytes(Micros(t1 + 120 * S), &user1);
+    assert!(!c3.params.survey_enabled());
+    // A fresh command from the ground station works.
+    let fresh = gcs.encode(&command_long(MavCmd::MAV_CMD_USER_1, [0.0; 2], 1, COMPONENT_ID, 0), t1 + 121 * S);
+    c3.on_bytes(Micros(t1 + 121 * S), &fresh);
+    assert!(c3.params.survey_enabled());
 }
 
 /// Messages in a batch of frames.

@@ -137,5 +137,7 @@ fn the_setup_files_are_well_formed() {
         .collect();
     assert_eq!(cmds, vec![(31010, 191), (31011, 191)]);
     let unit = std::fs::read_to_string(hil.join("systemd/talus.service")).unwrap();
-    assert!(unit.contains("ExecStart=/usr/local/bin/talus fly --config /etc/talus/talus.toml"));
+    // The config where the service may write it (parameters from the ground station are saved there).
+    assert!(unit.contains("ExecStart=/usr/local/bin/talus fly --config /var/lib/talus/talus.toml"));
+    assert!(unit.contains("User=talus") && unit.contains("StateDirectory=talus"));
 }

@@ -336,3 +336,35 @@ fn a_signing_key_mismatch_is_logged() {
     let out = c.poll(Micros(3_000_000));
     assert!(out.iter().all(|f| f[2] & 1 == 1));
 }
+
+/// Nothing beside the flight ends it: a config file that cannot be written (here a path under a file,
+/// which not even root can write), a recording whose folder cannot be made, a site log that is a
+/// device. Each is a log line and a STATUSTEXT warning; the heap is still measured and reported.
+#[test]
+fn write_failures_warn_and_the_flight_goes_on() {
+    use talus_sim::operator::ParamSet;
+    let _one = crate::support::exclusive();
+    let dir = tmp("nothing-fatal");
+    let file = dir.join("a-file");
+    std::fs::write(&file, "not a folder").unwrap();
+    let mut s = scenario::scenario("single", Autopilot::ArduPilot).unwrap();
+    s.param_set = Some(ParamSet { after_s: 1.0, name: "TAL_MAX_SPD", value: 1.2 });
+    let o = scenario::run_with(
+        &s,
+        |_| {},
+        |opts| {
+            opts.config_path = Some(file.join("talus.toml"));
+            opts.record = Some(file.join("flight"));
+            opts.site = Some("/dev/full".into());
+        },
+    )
+    .unwrap();
+    assert!(o.passed(), "{:?}", o.violations);
+    for want in ["cannot record", "parameter set but not saved", "not filed in the site log"] {
+        assert!(o.statustexts.iter().any(|t| t.contains(want)), "{want}: {:?}", o.statustexts);
+    }
+    for want in ["recording", "parameters not saved", "site log /dev/full"] {
+        assert!(o.log.iter().any(|l| l.contains(want)), "{want}: {:?}", o.log);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

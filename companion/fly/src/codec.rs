@@ -94,19 +94,51 @@ fn signature(key: &[u8; 32], frame_without_sig_value: &[u8]) -> [u8; 6] {
     out
 }
 
+/// A new signed stream may start at most this far behind our timestamp: one minute, in 10 us units.
+pub const SIGNING_WINDOW_TS: u64 = 6_000_000;
+
+/// What MAVLink 2 signing must remember across a restart so that a recorded frame cannot be replayed:
+/// the last accepted timestamp of every stream (`link/system/component`) and the newest timestamp
+/// seen or sent (our own timestamp never goes back below it).
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct SigningState {
+    pub newest_ts: u64,
+    pub streams: std::collections::BTreeMap<String, u64>,
+}
+
 /// Splits a byte stream into checked frames. Keeps partial frames between calls.
 #[derive(Default)]
 pub struct Decoder {
     buf: Vec<u8>,
     pub stats: DecodeStats,
     signing: Option<Signing>,
-    /// Last accepted signature timestamp per (link id, system, component): replays are refused.
-    stream_ts: std::collections::HashMap<(u8, u8, u8), u64>,
+    /// Last accepted signature timestamp per (link id, system, component), and our own timestamp:
+    /// replays are refused (see [`SigningState`]).
+    state: SigningState,
+    /// Our clock, as a signing timestamp (10 us since 2015), when the caller gave it.
+    now_ts: u64,
 }
 
 impl Decoder {
     pub fn new(signing: Option<Signing>) -> Self {
         Self { signing, ..Self::default() }
+    }
+
+    /// A decoder that goes on from a stored [`SigningState`] (after a restart).
+    pub fn with_state(signing: Option<Signing>, state: SigningState) -> Self {
+        Self { signing, state, ..Self::default() }
+    }
+
+    /// What a restart must keep to refuse replays.
+    pub fn signing_state(&self) -> &SigningState {
+        &self.state
+    }
+
+    /// Feeds bytes that arrived at `unix_us` (our clock) and returns the frames they complete. A
+    /// signed frame of a stream not seen before must be at most a minute behind our timestamp.
+    pub fn push_at(&mut self, unix_us: u64, bytes: &[u8]) -> Vec<Frame> {
+        self.now_ts = signing_timestamp(unix_us);
+        self.push(bytes)
     }
 
     /// Feeds bytes and returns the frames they complete.
@@ -191,13 +223,19 @@ impl Decoder {
                 ts_bytes[..6].copy_from_slice(&f[sig_at + 1..sig_at + 7]);
                 let ts = u64::from_le_bytes(ts_bytes);
                 let ok = signature(&s.key, &f[..sig_at + 7]) == f[sig_at + 7..sig_at + 13];
-                let key = (link, sys, comp);
-                let fresh = self.stream_ts.get(&key).is_none_or(|&last| ts > last);
+                let key = format!("{link}/{sys}/{comp}");
+                // Our timestamp: the larger of our clock and the newest we ever accepted or stored.
+                let ours = self.now_ts.max(self.state.newest_ts);
+                let fresh = match self.state.streams.get(&key) {
+                    Some(&last) => ts > last,
+                    None => ts + SIGNING_WINDOW_TS >= ours,
+                };
                 if !(ok && fresh) {
                     self.stats.bad_signature += 1;
                     return Ok(None);
                 }
-                self.stream_ts.insert(key, ts);
+                self.state.streams.insert(key, ts);
+                self.state.newest_ts = self.state.newest_ts.max(ts);
             } else if !s.accept_unsigned {
                 self.stats.unsigned_dropped += 1;
                 return Ok(None);
@@ -233,6 +271,16 @@ pub struct Encoder {
 impl Encoder {
     pub fn new(system_id: u8, component_id: u8, signing: Option<Signing>) -> Self {
         Self { system_id, component_id, seq: 0, signing, last_ts: 0 }
+    }
+
+    /// Our timestamps go on above `ts` (the newest of a stored [`SigningState`]).
+    pub fn resume_after(&mut self, ts: u64) {
+        self.last_ts = self.last_ts.max(ts);
+    }
+
+    /// The last signature timestamp we sent.
+    pub fn last_ts(&self) -> u64 {
+        self.last_ts
     }
 
     /// One frame; `unix_us` is the caller's clock (used only for signature timestamps).

@@ -4,7 +4,7 @@
 //! ground station shows. Real links, the SITL and a replay all drive this same object, so a recorded
 //! flight replays to the same bytes.
 
-use super::codec::{self, DecodeStats, Decoder, Encoder, Frame, Signing};
+use super::codec::{self, DecodeStats, Decoder, Encoder, Frame, Signing, SigningState};
 use super::guidance::{Guidance, Inputs, Measured, Output, Report, Setpoint};
 use super::params::Params;
 use super::perception::{self, Perception};
@@ -35,6 +35,8 @@ pub struct CompanionConfig {
     /// System id until the FC's heartbeat tells us its own.
     pub default_system_id: u8,
     pub signing: Option<Signing>,
+    /// Signing's memory from before a restart (replays are refused).
+    pub signing_state: Option<SigningState>,
 }
 
 /// One accepted inbound frame as received (kept for a recording).
@@ -98,6 +100,7 @@ pub struct Companion {
     /// Bench dry run: setpoints are computed, gated and logged, never sent.
     pub dry_run: bool,
     inbound: Vec<Inbound>,
+    warnings: Vec<String>,
     refused_logged_at: Option<Micros>,
     rates_asked_at: Option<Micros>,
     link_up: bool,
@@ -110,8 +113,12 @@ impl Companion {
     pub fn new(cfg: CompanionConfig, params: Params) -> Self {
         let signing = cfg.signing.clone();
         Self {
-            decoder: Decoder::new(signing.clone()),
-            encoder: Encoder::new(cfg.default_system_id, COMPONENT_ID, signing),
+            decoder: Decoder::with_state(signing.clone(), cfg.signing_state.clone().unwrap_or_default()),
+            encoder: {
+                let mut e = Encoder::new(cfg.default_system_id, COMPONENT_ID, signing);
+                e.resume_after(cfg.signing_state.as_ref().map_or(0, |s| s.newest_ts));
+                e
+            },
             guidance: Guidance::new(params.guidance()),
             cfg,
             params,
@@ -131,6 +138,7 @@ impl Companion {
             keep_inbound: false,
             dry_run: false,
             inbound: Vec::new(),
+            warnings: Vec::new(),
             refused_logged_at: None,
             rates_asked_at: None,
             link_up: false,
@@ -138,6 +146,12 @@ impl Companion {
             link_back_at: None,
             dry_logged_at: None,
         }
+    }
+
+    /// A warning for the ground station (a STATUSTEXT of severity WARNING at the next poll): what went
+    /// wrong beside the flight (a full card, a config file that cannot be written) without ending it.
+    pub fn warn(&mut self, text: impl Into<String>) {
+        self.warnings.push(text.into());
     }
 
     /// Events since the last call.
@@ -153,6 +167,13 @@ impl Companion {
     /// True once after a parameter changed through MAVLink (the runner persists them).
     pub fn take_params_changed(&mut self) -> bool {
         std::mem::take(&mut self.params_changed)
+    }
+
+    /// What signing must keep across a restart: the streams' last timestamps and our newest.
+    pub fn signing_state(&self) -> SigningState {
+        let mut s = self.decoder.signing_state().clone();
+        s.newest_ts = s.newest_ts.max(self.encoder.last_ts());
+        s
     }
 
     pub fn decode_stats(&self) -> DecodeStats {
@@ -184,7 +205,7 @@ impl Companion {
     pub fn on_bytes(&mut self, now: Micros, bytes: &[u8]) -> Vec<Vec<u8>> {
         self.start_at.get_or_insert(now);
         let mut out = Vec::new();
-        let frames = self.decoder.push(bytes);
+        let frames = self.decoder.push_at(now.0, bytes);
         for f in frames {
             self.on_frame_msg(now, &f, &mut out);
             if self.keep_inbound {
@@ -471,6 +492,9 @@ impl Companion {
     pub fn poll(&mut self, now: Micros) -> Vec<Vec<u8>> {
         self.start_at.get_or_insert(now);
         let mut out = Vec::new();
+        for w in std::mem::take(&mut self.warnings) {
+            self.text(now, MavSeverity::MAV_SEVERITY_WARNING, &w, &mut out);
+        }
         if self.last_hb_at.is_none_or(|t| now.us_since(t) >= 1_000_000) {
             self.last_hb_at = Some(now);
             let sees = self.last_frame_at.is_some_and(|t| now.us_since(t) < 2_000_000);

@@ -37,6 +37,9 @@ pub struct Settings {
     pub resolution: String,
     pub material: Option<String>,
     pub signing: Option<Signing>,
+    /// Where signing's memory is kept across restarts (`signing_state`, default: beside the key, with
+    /// `.state` appended).
+    pub signing_state_file: Option<PathBuf>,
     pub system_id: u8,
     pub site: Option<PathBuf>,
     pub params: Params,
@@ -70,10 +73,14 @@ impl Settings {
         }
         let accept_unsigned =
             o.accept_unsigned || table.get("accept_unsigned").and_then(|v| v.as_bool()).unwrap_or(false);
-        let signing = match o.signing_key.or_else(|| text("signing_key").map(PathBuf::from)) {
-            Some(p) => Some(Signing::load(&p, 0, accept_unsigned)?),
+        let key_path = o.signing_key.or_else(|| text("signing_key").map(PathBuf::from));
+        let signing = match &key_path {
+            Some(p) => Some(Signing::load(p, 0, accept_unsigned)?),
             None => None,
         };
+        let signing_state_file = key_path.map(|k| {
+            text("signing_state").map_or_else(|| PathBuf::from(format!("{}.state", k.display())), PathBuf::from)
+        });
         let system_id = o
             .system_id
             .or_else(|| table.get("system_id").and_then(|v| v.as_integer()).and_then(|v| u8::try_from(v).ok()))
@@ -85,6 +92,7 @@ impl Settings {
             resolution: o.resolution.or_else(|| text("resolution")).unwrap_or_else(|| "hd720".into()),
             material,
             signing,
+            signing_state_file,
             system_id,
             site: o.site.or_else(|| text("site").map(PathBuf::from)),
             params,

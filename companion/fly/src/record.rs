@@ -46,6 +46,9 @@ pub struct FlightMeta {
     pub params: std::collections::BTreeMap<String, f32>,
     pub link: String,
     pub source: String,
+    /// Signing's memory at the start (a replay starts from it, to sign alike).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub signing_state: Option<crate::codec::SigningState>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]

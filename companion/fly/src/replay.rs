@@ -122,6 +122,7 @@ pub fn replay(dir: &Path, key: Option<[u8; 32]>) -> Result<Replayed> {
         Frames::Feed { feed: Box::new(ReplayFrames { frames }), camera, rate_hz: 1.0, label: meta.source.clone() };
     let mut opts = FlyOptions::new(meta.link.clone(), feed, clock);
     opts.signing = signing;
+    opts.signing_state = meta.signing_state.clone();
     opts.material = meta.material.clone();
     opts.params = params;
     opts.system_id = meta.default_system_id;

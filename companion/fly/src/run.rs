@@ -5,7 +5,7 @@
 //! station back into the config file.
 
 use crate::clock::TICK_US;
-use crate::codec::Signing;
+use crate::codec::{Signing, SigningState};
 use crate::companion::{Companion, CompanionConfig, Event};
 use crate::guidance::Report;
 use crate::params::{DEFS, Params};
@@ -54,6 +54,11 @@ pub struct FlyOptions {
     pub stop_after_reports: Option<StopAfter>,
     /// Bench dry run: setpoints are computed, gated and logged, never sent.
     pub dry_run: bool,
+    /// Signing's memory from before (a replay passes the recorded one).
+    pub signing_state: Option<SigningState>,
+    /// Where signing's memory is kept across restarts: read at the start when `signing_state` is not
+    /// given, written every 10 s and at the end.
+    pub signing_state_file: Option<PathBuf>,
 }
 
 /// Stop once `reports` reports came, `linger_s` seconds after the last of them.
@@ -83,6 +88,8 @@ impl FlyOptions {
             quiet: true,
             stop_after_reports: None,
             dry_run: false,
+            signing_state: None,
+            signing_state_file: None,
         }
     }
 }
@@ -95,6 +102,7 @@ impl FlyOptions {
         o.site = s.site;
         o.config_path = s.config_path;
         o.signing = s.signing;
+        o.signing_state_file = s.signing_state_file;
         o.material = s.material;
         o.params = s.params;
         o.system_id = s.system_id;
@@ -147,6 +155,20 @@ fn file_report(path: &std::path::Path, flight: &str, r: &Report) -> Result<()> {
     talus_measure::site::file_hover(path, &hover).map(|_| ())
 }
 
+/// Reads signing's memory (JSON) from `path`.
+pub fn load_signing_state(path: &std::path::Path) -> Result<SigningState> {
+    let text = std::fs::read_to_string(path)?;
+    Ok(serde_json::from_str(&text)?)
+}
+
+/// Writes signing's memory to `path` (through a temporary file: a crash never leaves half of it).
+pub fn save_signing_state(path: &std::path::Path, s: &SigningState) -> Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, serde_json::to_string(s)? + "\n")?;
+    std::fs::rename(&tmp, path)?;
+    Ok(())
+}
+
 /// Flies until stopped (the stop flag, the time limit, enough reports, or the port finished).
 pub fn fly(opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
     let clock = opts.clock.clone();
@@ -162,6 +184,18 @@ pub fn fly(opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
         Frames::Feed { feed, camera, rate_hz, label } => (feed, camera, rate_hz, label),
     };
     let k = cam_json.intrinsics().map_err(|e| anyhow::anyhow!("camera: {e}"))?;
+    let mut warnings = Vec::new();
+    let signing_state = match (&opts.signing_state, &opts.signing_state_file) {
+        (Some(s), _) => Some(s.clone()),
+        (None, Some(p)) if opts.signing.is_some() && p.exists() => match load_signing_state(p) {
+            Ok(s) => Some(s),
+            Err(e) => {
+                warnings.push(format!("signing state {}: {e:#}; starting from the clock", p.display()));
+                None
+            }
+        },
+        _ => None,
+    };
     let mut comp = Companion::new(
         CompanionConfig {
             camera: k,
@@ -169,6 +203,7 @@ pub fn fly(opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
             material: opts.material.clone(),
             default_system_id: opts.system_id,
             signing: opts.signing.clone(),
+            signing_state: signing_state.clone(),
         },
         opts.params.clone(),
     );
@@ -188,8 +223,17 @@ pub fn fly(opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
                 params: DEFS.iter().map(|d| (d.name.to_string(), opts.params.get(d.name))).collect(),
                 link: opts.link_label.clone(),
                 source: label.clone(),
+                signing_state: signing_state.clone(),
             };
-            Some(Recorder::create(dir, cam_json.clone(), meta)?)
+            // No recording is no reason not to fly: say so and go on.
+            match Recorder::create(dir, cam_json.clone(), meta) {
+                Ok(r) => Some(r),
+                Err(e) => {
+                    warnings.push(format!("recording {}: {e:#}; flying without", dir.display()));
+                    comp.warn("talus: cannot record this flight; flying on");
+                    None
+                }
+            }
         }
         None => None,
     };
@@ -197,6 +241,11 @@ pub fn fly(opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
     let mut log = Vec::new();
     let (json, quiet) = (opts.log_json, opts.quiet);
     emit(json, quiet, &format!("talus fly: link {}, source {label}", opts.link_label), &mut log);
+    for w in warnings {
+        emit(json, quiet, &w, &mut log);
+    }
+    let mut signing_saved_at = t0;
+    let mut signing_save_failed = false;
     // One flight, one local frame: named by when it started.
     let flight_name = format!("fly-{}", talus_measure::site::utc(t0.0).replace(['-', ':'], "").replace(' ', "-"));
     let mut reports = Vec::new();
@@ -222,6 +271,7 @@ pub fn fly(opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
                     let filed = opts.site.as_deref().map(|p| file_report(p, &flight_name, &r).map_err(|e| (p, e)));
                     if let Some(Err((p, e))) = filed {
                         emit(json, quiet, &format!("site log {}: {e:#}", p.display()), &mut log);
+                        runner.companion.warn(format!("talus: heap {} not filed in the site log", r.heap));
                     }
                     reports.push(r);
                 }
@@ -230,8 +280,22 @@ pub fn fly(opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
         }
         if runner.companion.take_params_changed()
             && let Some(p) = &opts.config_path
+            && let Err(e) = crate::config::save_params(p, &runner.companion.params)
         {
-            crate::config::save_params(p, &runner.companion.params)?;
+            // The parameter applies all the same; only its persistence failed.
+            emit(json, quiet, &format!("parameters not saved: {e:#}"), &mut log);
+            runner.companion.warn("talus: parameter set but not saved (config not writable)");
+        }
+        if let (Some(p), Some(_)) = (&opts.signing_state_file, &opts.signing)
+            && t.us_since(signing_saved_at) >= 10_000_000
+        {
+            signing_saved_at = t;
+            if let Err(e) = save_signing_state(p, &runner.companion.signing_state())
+                && !std::mem::replace(&mut signing_save_failed, true)
+            {
+                emit(json, quiet, &format!("signing state {}: {e:#}", p.display()), &mut log);
+                runner.companion.warn("talus: signing state not saved; a restart cannot refuse old replays");
+            }
         }
         // This tick is complete (its outputs recorded): the replay must run up to it.
         last_t = t;
@@ -246,6 +310,13 @@ pub fn fly(opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
         t = t.plus_us(TICK_US);
     }
     let vehicle = runner.companion.vehicle.clone();
-    runner.finish(last_t)?;
+    if let (Some(p), Some(_)) = (&opts.signing_state_file, &opts.signing)
+        && let Err(e) = save_signing_state(p, &runner.companion.signing_state())
+    {
+        emit(json, quiet, &format!("signing state {}: {e:#}", p.display()), &mut log);
+    }
+    if let Err(e) = runner.finish(last_t) {
+        emit(json, quiet, &format!("recording not finished: {e:#}"), &mut log);
+    }
     Ok(FlySummary { reports, log, vehicle, setpoints, last_tick: last_t })
 }

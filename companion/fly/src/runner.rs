@@ -205,36 +205,47 @@ impl Runner {
             if q.iter().all(|&v| v == 0) {
                 continue;
             }
-            if let Some(r) = self.recorder.as_mut() {
-                r.frame(t, f.captured, &q, f.rgb.as_deref())?;
-            }
-            outs.extend(comp.on_depth(t, f.captured, &record::dequantize(&q)));
+            self.record(|r| r.frame(t, f.captured, &q, f.rgb.as_deref()));
+            outs.extend(self.companion.on_depth(t, f.captured, &record::dequantize(&q)));
         }
+        let comp = &mut self.companion;
         outs.extend(comp.poll(t));
-        if let Some(r) = self.recorder.as_mut() {
-            for i in comp.take_inbound() {
+        let inbound = comp.take_inbound();
+        self.record(|r| {
+            for i in &inbound {
                 r.mavlink(i.at, &i.raw)?;
             }
-            for o in &outs {
-                r.mavlink(t, o)?;
-            }
-        }
+            outs.iter().try_for_each(|o| r.mavlink(t, o))
+        });
+        let comp = &mut self.companion;
         for o in &outs {
             port.send(t, o);
         }
         self.log.extend(port.take_log());
         self.log.extend(self.feed.take_log());
         let events = comp.take_events();
-        if let Some(r) = self.recorder.as_mut() {
+        self.record(|r| {
             for ev in &events {
                 if let Event::Report(rep) = ev {
                     r.report(rep)?;
                 }
             }
-            r.flush()?;
-        }
-        port.after_tick(t, comp, &events);
+            r.flush()
+        });
+        port.after_tick(t, &self.companion, &events);
         Ok(events)
+    }
+
+    /// Writes to the recording, if there is one. A recording that cannot be written (a full card, a
+    /// pulled USB stick) is stopped with a warning to the ground station; the flight goes on.
+    fn record(&mut self, what: impl FnOnce(&mut Recorder) -> Result<()>) {
+        let Some(r) = self.recorder.as_mut() else { return };
+        if let Err(e) = what(r) {
+            self.recorder = None;
+            self.companion.keep_inbound = false;
+            self.log.push(format!("recording stopped: {e:#}"));
+            self.companion.warn("talus: recording stopped (write failed); flying on");
+        }
     }
 
     /// Ends the recording (if any) with `last_tick_us` as the last tick processed.

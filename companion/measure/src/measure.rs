@@ -376,7 +376,7 @@ fn onnx_detect(
     _: usize,
 ) -> Result<(Vec<u16>, String, Labels)> {
     Err(InputError(format!(
-        "--detector onnx:{}: this talus was built without ONNX support; build with `cargo build --release -p talus-companion --features onnx`",
+        "--detector onnx:{}: this talus was built without ONNX support; build with `cargo build --release -p talus --features onnx`",
         model.display()
     ))
     .into())

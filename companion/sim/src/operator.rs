@@ -46,6 +46,14 @@ pub struct Pause {
     pub resume_after_s: f64,
 }
 
+/// The ground station sets parameter `name` to `value` this long after the survey started.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ParamSet {
+    pub after_s: f64,
+    pub name: &'static str,
+    pub value: f32,
+}
+
 /// The operator, and what the operator believes.
 #[derive(Debug, Clone)]
 pub struct Operator {
@@ -55,7 +63,9 @@ pub struct Operator {
     take_off_alt_m: f64,
     takeover: Option<Takeover>,
     pause: Option<Pause>,
-    done: [bool; 6],
+    /// The ground station sets a parameter this long after the survey started.
+    pub param_set: Option<ParamSet>,
+    done: [bool; 7],
     retry_mode_us: u64,
     /// The survey is on as far as the operator knows.
     pub survey_on: bool,
@@ -84,7 +94,8 @@ impl Operator {
             take_off_alt_m,
             takeover,
             pause,
-            done: [false; 6],
+            param_set: None,
+            done: [false; 7],
             retry_mode_us: 0,
             survey_on: false,
             survey_started_us: None,
@@ -170,6 +181,18 @@ impl Operator {
                 self.resumed_us = Some(now_us);
                 self.changes_us.push(now_us);
             }
+        }
+        if let (Some(p), Some(t0)) = (self.param_set, self.survey_started_us)
+            && self.due(now_us, 6, (t0 - self.t0_us) as f64 * 1e-6 + p.after_s)
+        {
+            let set = mavlink::dialects::common::MavMessage::PARAM_SET(mavlink::dialects::common::PARAM_SET_DATA {
+                param_value: p.value,
+                target_system: 1,
+                target_component: 191,
+                param_id: p.name.into(),
+                param_type: mavlink::dialects::common::MavParamType::MAV_PARAM_TYPE_REAL32,
+            });
+            to_companion.push(fc.gcs_message(now_us, &set));
         }
         // A watchful operator puts the mode back after an FC failsafe (not during a takeover).
         let in_takeover = self.took_over_us.is_some() && self.handed_back_us.is_none_or(|h| now_us < h + 1_000_000);

@@ -7,7 +7,7 @@
 use crate::camera::{PoseSource, SimCamera, SimSource, ned_to_world, sitl_camera, world_to_ned};
 use crate::fc::{SimFc, SimFcConfig, Truth, Wind};
 use crate::net::{LinkModel, Pipe};
-use crate::operator::{Operator, Pause, Script, Takeover};
+use crate::operator::{Operator, ParamSet, Pause, Script, Takeover};
 use crate::scene::{EPOCH_US, Heap, Kind, Scene, Shape, scene_grown};
 use mavlink::dialects::common::MavMessage;
 use std::sync::atomic::Ordering;
@@ -41,6 +41,8 @@ pub struct Scenario {
     pub pause: Option<Pause>,
     /// The camera delivers nothing in these windows, seconds after the survey started.
     pub camera_stalls_s: Vec<(f64, f64)>,
+    /// The ground station sets a parameter during the survey.
+    pub param_set: Option<ParamSet>,
     /// Parameter overrides (name, value) set before the flight.
     pub params: Vec<(&'static str, f32)>,
     /// Heaps (by id) the survey must skip rather than measure (beyond the distance bound).
@@ -131,6 +133,7 @@ pub fn scenario(name: &str, kind: Autopilot) -> Option<Scenario> {
         takeover: None,
         pause: None,
         camera_stalls_s: Vec::new(),
+        param_set: None,
         params: Vec::new(),
         skip: Vec::new(),
         max_time_s: 90.0,
@@ -369,7 +372,14 @@ pub fn sitl_companion(cam: &SimCamera, params: Params) -> anyhow::Result<Compani
     });
     let measure = MeasureConfig { noise, ..MeasureConfig::default() };
     Ok(Companion::new(
-        CompanionConfig { camera: k, measure, material: Some("gravel".into()), default_system_id: 1, signing: None },
+        CompanionConfig {
+            camera: k,
+            measure,
+            material: Some("gravel".into()),
+            default_system_id: 1,
+            signing: None,
+            signing_state: None,
+        },
         params,
     ))
 }
@@ -594,7 +604,17 @@ impl World<'_> {
 }
 
 /// Runs a scenario to the end (all heaps reported and settled, or the time limit).
-pub fn run(s: &Scenario, mut on_log: impl FnMut(&str)) -> anyhow::Result<Outcome> {
+pub fn run(s: &Scenario, on_log: impl FnMut(&str)) -> anyhow::Result<Outcome> {
+    run_with(s, on_log, |_| {})
+}
+
+/// [`run`], with the flight's options changed by `tweak` first (a config file, a recording, a site
+/// log: what the tests break to see the flight go on).
+pub fn run_with(
+    s: &Scenario,
+    mut on_log: impl FnMut(&str),
+    tweak: impl FnOnce(&mut FlyOptions),
+) -> anyhow::Result<Outcome> {
     let cam = sitl_camera();
     let surface_scene = s.scene.clone();
     let surface = Box::new(move |n: f64, e: f64| {
@@ -612,7 +632,8 @@ pub fn run(s: &Scenario, mut on_log: impl FnMut(&str)) -> anyhow::Result<Outcome
     }
     let max_dist = f64::from(params.get("TAL_MAX_DIST"));
     let target_alt = f64::from(params.get("TAL_HEIGHT_M"));
-    let operator = Operator::new(s.kind, EPOCH_US, target_alt + 0.3, s.takeover, s.pause);
+    let mut operator = Operator::new(s.kind, EPOCH_US, target_alt + 0.3, s.takeover, s.pause);
+    operator.param_set = s.param_set;
     let script = operator.script();
     let truth = Arc::new(Mutex::new(fc.truth));
     let mut source = SimSource::new(s.scene.clone(), cam, PoseSource::Shared(truth.clone()));
@@ -680,8 +701,10 @@ pub fn run(s: &Scenario, mut on_log: impl FnMut(&str)) -> anyhow::Result<Outcome
     opts.material = Some("gravel".into());
     opts.params = params;
     opts.duration_us = Some((s.max_time_s * 1e6) as u64);
-    fly(opts, &mut world)?;
+    tweak(&mut opts);
+    let flown = fly(opts, &mut world)?;
     let World { mut out, fc, operator, sp_times, takeover_seen_us, sp_period_s, .. } = world;
+    out.log.extend(flown.log.iter().filter(|l| !out.log.contains(l)).cloned().collect::<Vec<_>>());
     out.frames = frames.load(Ordering::Relaxed);
     for l in &fc.log {
         out.log.push(l.clone());

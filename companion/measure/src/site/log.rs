@@ -114,6 +114,12 @@ fn decode(l: &str) -> Option<Record> {
 
 /// Reads the log at `path`; a missing file is an empty site.
 pub fn read(path: &Path) -> Result<Contents> {
+    // A device or a folder is no log (reading /dev/zero or /dev/full would never end).
+    if let Ok(m) = std::fs::metadata(path)
+        && !m.is_file()
+    {
+        return Err(talus_data::InputError(format!("{}: not a site log (not a regular file)", path.display())).into());
+    }
     match std::fs::read(path) {
         Ok(b) => Ok(parse(&b)),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Contents::default()),
