@@ -22,22 +22,19 @@ fn shipped_rig_files_parse() {
     assert!(n >= 3);
     let ci = Rig::load(&dir.join("ci-pty.toml")).unwrap();
     assert_eq!(ci.autopilot, Autopilot::Px4);
-    let all = talus_sim::scenario::SCENARIOS.len();
-    assert_eq!(ci.skip.len(), all - 1, "one scenario flies over the pty");
+    assert_eq!(ci.fly, ["single"], "one scenario flies over the pty");
+    // The ArduPilot bench rig has props off and a real airframe: it may fly nothing.
+    let bench = Rig::load(&dir.join("bench-ardupilot.toml")).unwrap();
+    assert!(bench.fly.is_empty(), "{:?}", bench.fly);
 }
 
 #[test]
 fn bad_rig_files_are_refused_with_the_reason() {
     let base = "name = \"r\"\nlink = \"serial:/dev/ttyTHS1:921600\"\nautopilot = \"px4\"\n";
     for (text, want) in [
-        (format!("{base}[[skip]]\nscenario = \"moon\"\nreason = \"no such place here\"\n"), "no scenario \"moon\""),
-        (format!("{base}[[skip]]\nscenario = \"wind\"\nreason = \"no\"\n"), "give a reason"),
-        (
-            format!(
-                "{base}[[skip]]\nscenario = \"wind\"\nreason = \"indoor bench\"\n[[skip]]\nscenario = \"wind\"\nreason = \"indoor bench\"\n"
-            ),
-            "listed twice",
-        ),
+        (format!("{base}fly = [\"moon\"]\n"), "no scenario \"moon\""),
+        (format!("{base}fly = [\"wind\", \"wind\"]\n"), "listed twice"),
+        (format!("{base}[[skip]]\nscenario = \"wind\"\nreason = \"indoor bench\"\n"), "skip lists are gone"),
         (base.replace("px4", "inav"), "ardupilot or px4"),
         (base.replace("serial:/dev/ttyTHS1:921600", "serial:/dev/ttyTHS1"), "serial link"),
         (format!("{base}speed = 3\n"), "unknown field"),
@@ -81,7 +78,7 @@ fn hil_runner_against_the_simulated_fc_over_a_pty_pair() {
         .replace("/tmp/talus-hil/companion", &our_end.display().to_string())
         .replace("\"ci-signing.key\"", &format!("{:?}", key.display().to_string()));
     std::fs::write(&rig, text).unwrap();
-    let out = talus().args(["hil", "--rig"]).arg(&rig).output().unwrap();
+    let out = talus().args(["hil", "--fly", "--rig"]).arg(&rig).output().unwrap();
     let _ = fc.kill();
     let _ = socat.kill();
     let _ = fc.wait();
@@ -114,7 +111,8 @@ fn the_setup_files_are_well_formed() {
     // QGC parameter files: vehicle, component, name, value, MAV_PARAM_TYPE per line.
     for (file, must) in [
         ("params/px4-talus.params", ["COM_OF_LOSS_T", "MAV_1_MODE"]),
-        ("params/ardupilot-talus.params", ["GUID_TIMEOUT", "SERIAL2_PROTOCOL"]),
+        ("params/ardupilot-4.4-4.6-talus.params", ["GUID_TIMEOUT", "SR2_EXTRA1"]),
+        ("params/ardupilot-4.7-talus.params", ["GUID_TIMEOUT", "MAV3_EXTRA1"]),
     ] {
         let text = std::fs::read_to_string(hil.join(file)).unwrap();
         let rows: Vec<Vec<&str>> =
@@ -125,6 +123,15 @@ fn the_setup_files_are_well_formed() {
         );
         for m in must {
             assert!(rows.iter().any(|r| r[2] == m), "{file}: {m}");
+        }
+        // Each ArduPilot file names its stream rates one way only: 4.7 has no SRn_, 4.4-4.6 no MAVn_
+        // (a name the firmware lacks fails to load; that is what the old single file did).
+        let names: Vec<&str> = rows.iter().map(|r| r[2]).collect();
+        if file.contains("4.7") {
+            assert!(names.iter().all(|n| !n.starts_with("SR")), "{file}: {names:?}");
+        }
+        if file.contains("4.4-4.6") {
+            assert!(names.iter().all(|n| !n.starts_with("MAV")), "{file}: {names:?}");
         }
     }
     let actions: serde_json::Value =
@@ -140,4 +147,45 @@ fn the_setup_files_are_well_formed() {
     // The config where the service may write it (parameters from the ground station are saved there).
     assert!(unit.contains("ExecStart=/usr/local/bin/talus fly --config /var/lib/talus/talus.toml"));
     assert!(unit.contains("User=talus") && unit.contains("StateDirectory=talus"));
+}
+
+/// `talus hil`'s bench against a simulated ArduCopter 4.7 on UDP: it reads back the parameters the
+/// companion relies on, says which stream-rate naming the FC has (so which parameter file loads), and
+/// reports a parameter the FC does not have as such.
+#[test]
+fn the_bench_reads_back_the_fc_parameters_and_their_naming() {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::{Arc, Mutex};
+    use talus_fly::clock::WallClock;
+    use talus_sim::server::{ServerOptions, serve};
+    let _one = crate::support::exclusive();
+    let s = talus_sim::scenario::scenario("single", Autopilot::ArduPilot).unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut so = ServerOptions::for_scenario(
+        &s,
+        LinkSpec::UdpIn("127.0.0.1:0".parse().unwrap()),
+        None,
+        Arc::new(WallClock::starting_at(0, 1.0)),
+        stop.clone(),
+        None,
+    );
+    so.bound = Some(tx);
+    so.truth = Arc::new(Mutex::new(Default::default()));
+    let server = std::thread::spawn(move || serve(so));
+    let addr = rx.recv_timeout(std::time::Duration::from_secs(5)).unwrap();
+    let rig = Rig::parse(
+        &format!("name = \"udp\"\nlink = \"udpout:{addr}\"\nautopilot = \"ardupilot\"\nbench_s = 4\n"),
+        Path::new("."),
+    )
+    .unwrap();
+    let checks = talus_sim::hil::bench(&rig, false, |_| {}).unwrap();
+    stop.store(true, Ordering::Relaxed);
+    server.join().unwrap().unwrap();
+    let get = |n: &str| checks.iter().find(|c| c.name == n).unwrap_or_else(|| panic!("{n}: {checks:?}"));
+    for n in ["param GUID_TIMEOUT", "param EK3_SRC1_VELXY", "param RNGFND1_ORIENT", "stream-rate names"] {
+        assert!(get(n).ok, "{:?}", get(n));
+    }
+    assert!(get("stream-rate names").detail.contains("ardupilot-4.7-talus.params"), "{:?}", get("stream-rate names"));
+    assert!(get("guidance dry run").detail.contains(", 0 sent"), "{:?}", get("guidance dry run"));
 }

@@ -280,6 +280,10 @@ impl SimFc {
                 ("GUID_TIMEOUT", self.cfg.guid_timeout_s as f32),
                 ("SERIAL2_PROTOCOL", 2.0),
                 ("SERIAL2_BAUD", 921.0),
+                ("EK3_SRC1_VELXY", 5.0),
+                ("RNGFND1_ORIENT", 25.0),
+                // As ArduCopter 4.7 names the stream rates of its third MAVLink port (SERIAL2).
+                ("MAV3_EXTRA1", 0.0),
             ],
             Autopilot::Px4 => {
                 vec![("COM_OF_LOSS_T", self.cfg.of_loss_s as f32), ("COM_OBL_RC_ACT", 5.0), ("MAV_1_MODE", 2.0)]

@@ -25,14 +25,6 @@ use talus_fly::run::{self, FlyOptions, Frames, StopAfter};
 use talus_fly::runner::Port;
 use talus_fly::vehicle::Autopilot;
 
-/// A scenario the rig cannot fly, and why.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Skip {
-    pub scenario: String,
-    pub reason: String,
-}
-
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RigFile {
@@ -45,8 +37,9 @@ struct RigFile {
     signing_key: Option<String>,
     #[serde(default = "default_bench_s")]
     bench_s: f64,
+    /// The scenarios this rig may fly (they send real setpoints); none unless listed.
     #[serde(default)]
-    skip: Vec<Skip>,
+    fly: Vec<String>,
 }
 
 fn default_bench_s() -> f64 {
@@ -62,12 +55,18 @@ pub struct Rig {
     pub system_id: Option<u8>,
     pub signing_key: Option<std::path::PathBuf>,
     pub bench_s: f64,
-    pub skip: Vec<Skip>,
+    /// The scenarios the rig may fly (an allow-list; run only with `--fly`).
+    pub fly: Vec<String>,
 }
 
 impl Rig {
     /// Parses and checks a rig file; `base` resolves a relative key path.
     pub fn parse(text: &str, base: &Path) -> Result<Rig, String> {
+        if text.lines().any(|l| l.trim_start().starts_with("[[skip]]")) {
+            return Err(
+                "skip lists are gone: list the scenarios this rig may fly in fly = [...] (none by default)".into()
+            );
+        }
         let f: RigFile = toml::from_str(text).map_err(|e| format!("not a rig file: {e}"))?;
         let link = LinkSpec::parse(&f.link)?;
         let autopilot =
@@ -75,17 +74,14 @@ impl Rig {
         if !(f.bench_s.is_finite() && (2.0..=600.0).contains(&f.bench_s)) {
             return Err(format!("bench_s = {}: between 2 and 600 seconds", f.bench_s));
         }
-        for s in &f.skip {
-            if !SCENARIOS.contains(&s.scenario.as_str()) {
-                return Err(format!("skip: no scenario {:?} (have {})", s.scenario, SCENARIOS.join(", ")));
-            }
-            if s.reason.trim().len() < 8 {
-                return Err(format!("skip {}: give a reason (a sentence, not {:?})", s.scenario, s.reason));
+        for s in &f.fly {
+            if !SCENARIOS.contains(&s.as_str()) {
+                return Err(format!("fly: no scenario {s:?} (have {})", SCENARIOS.join(", ")));
             }
         }
         let mut seen = std::collections::BTreeSet::new();
-        if let Some(d) = f.skip.iter().find(|s| !seen.insert(s.scenario.clone())) {
-            return Err(format!("skip: {} listed twice", d.scenario));
+        if let Some(d) = f.fly.iter().find(|s| !seen.insert(s.as_str())) {
+            return Err(format!("fly: {d} listed twice"));
         }
         Ok(Rig {
             name: f.name,
@@ -94,7 +90,7 @@ impl Rig {
             system_id: f.system_id,
             signing_key: f.signing_key.map(|k| base.join(k)),
             bench_s: f.bench_s,
-            skip: f.skip,
+            fly: f.fly,
         })
     }
 
@@ -125,6 +121,8 @@ fn wanted_params(kind: Autopilot) -> Vec<WantedParam> {
         Autopilot::ArduPilot | Autopilot::Other => vec![
             ("GUID_TIMEOUT", |v| v > 0.0 && v <= 3.0, "3 s: velocity commands must expire if we go quiet"),
             ("SERIAL2_PROTOCOL", |v| v == 2.0, "2 (MAVLink 2) on the companion's port"),
+            ("EK3_SRC1_VELXY", |v| v == 5.0, "5: optical flow gives the velocity (GPS-free)"),
+            ("RNGFND1_ORIENT", |v| v == 25.0, "25: the rangefinder looks down"),
         ],
         Autopilot::Px4 => vec![
             ("COM_OF_LOSS_T", |v| v > 0.0 && v <= 1.0, "1 s: OFFBOARD must fail safe quickly"),
@@ -132,6 +130,13 @@ fn wanted_params(kind: Autopilot) -> Vec<WantedParam> {
         ],
     }
 }
+
+/// The names ArduPilot gives the companion port's stream rates: `SR2_*` up to 4.6, `MAV3_*` from 4.7
+/// (MAV1 is SERIAL0), with the parameter file that loads cleanly on each.
+const STREAM_RATE_NAMES: [(&str, &str); 2] = [
+    ("SR2_EXTRA1", "hil/params/ardupilot-4.4-4.6-talus.params"),
+    ("MAV3_EXTRA1", "hil/params/ardupilot-4.7-talus.params"),
+];
 
 fn key_of(rig: &Rig) -> Result<Option<Signing>> {
     let Some(p) = &rig.signing_key else { return Ok(None) };
@@ -154,6 +159,9 @@ struct Tap {
     fc_frames: u64,
     fc_frames_signed: u64,
     system_id: Option<u8>,
+    /// What we put on the wire, decoded: the setpoints that actually went out.
+    sent_decoder: Decoder,
+    setpoints_sent: usize,
 }
 
 impl Port for Tap {
@@ -185,6 +193,13 @@ impl Port for Tap {
         bytes
     }
     fn send(&mut self, _now: Micros, frame: &[u8]) {
+        let setpoints = self
+            .sent_decoder
+            .push(frame)
+            .iter()
+            .filter(|f| matches!(f.msg, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_)))
+            .count();
+        self.setpoints_sent += setpoints;
         self.link.send(frame);
     }
     fn take_log(&mut self) -> Vec<String> {
@@ -234,7 +249,7 @@ pub fn bench(rig: &Rig, send_setpoints: bool, mut log: impl FnMut(&str)) -> Resu
         link,
         decoder: Decoder::new(signing.clone()),
         gcs: Encoder::new(255, 190, signing.clone()),
-        wanted: wanted.iter().map(|w| w.0).collect(),
+        wanted: wanted.iter().map(|w| w.0).chain(STREAM_RATE_NAMES.map(|s| s.0)).collect(),
         asked: false,
         count_from_us: None,
         count_wall: None,
@@ -243,6 +258,8 @@ pub fn bench(rig: &Rig, send_setpoints: bool, mut log: impl FnMut(&str)) -> Resu
         fc_frames: 0,
         fc_frames_signed: 0,
         system_id: None,
+        sent_decoder: Decoder::new(None),
+        setpoints_sent: 0,
     };
     let scene = scenario::scenario("single", rig.autopilot).context("scenario")?.scene;
     let source = SimSource::new(scene, sitl_camera(), PoseSource::Telemetry);
@@ -284,7 +301,23 @@ pub fn bench(rig: &Rig, send_setpoints: bool, mut log: impl FnMut(&str)) -> Resu
         checks.push(check(
             &format!("param {name}"),
             got.is_some_and(ok),
-            got.map_or_else(|| "not answered".to_string(), |v| format!("{v} (want {advice})")),
+            got.map_or_else(
+                || "the FC has no such parameter (another firmware? see hil/README.md)".to_string(),
+                |v| format!("{v} (want {advice})"),
+            ),
+        ));
+    }
+    if rig.autopilot == Autopilot::ArduPilot {
+        // Which naming the firmware uses tells which parameter file loads on it.
+        let found: Vec<_> = STREAM_RATE_NAMES.iter().filter(|(n, _)| tap.params.contains_key(*n)).collect();
+        checks.push(check(
+            "stream-rate names",
+            found.len() == 1,
+            match found.as_slice() {
+                [(n, file)] => format!("{} (load {file})", n.split('_').next().unwrap_or(n)),
+                [] => "neither SR2_* nor MAV3_* answered: is SERIAL2 the companion's MAVLink port?".into(),
+                _ => "both SR2_* and MAV3_*: an odd firmware".into(),
+            },
         ));
     }
     if signing.is_some() {
@@ -296,10 +329,11 @@ pub fn bench(rig: &Rig, send_setpoints: bool, mut log: impl FnMut(&str)) -> Resu
             format!("{signed}/{frames} FC frames signed with our key, {} bad signatures", s.bad_signature),
         ));
     }
-    let sent = if send_setpoints { flown.setpoints } else { 0 };
+    // Counted off the wire, not from a flag: a dry run must put no setpoint on the link.
+    let sent = tap.setpoints_sent;
     checks.push(check(
         "guidance dry run",
-        flown.setpoints > 0 && (send_setpoints || sent == 0),
+        flown.setpoints > 0 && (if send_setpoints { sent > 0 } else { sent == 0 }),
         format!(
             "{} setpoints computed, {sent} sent{}",
             flown.setpoints,
@@ -358,9 +392,10 @@ pub fn fly_scenario(rig: &Rig, name: &str) -> Result<(bool, String)> {
     Ok((ok, detail.join(", ")))
 }
 
-/// `talus hil --rig`: the bench checks, then (unless `bench_only`, and only when they passed) the
-/// scenarios the rig does not skip, each line written to `out`; fails naming what failed.
-pub fn run_rig(rig: &Rig, send_setpoints: bool, bench_only: bool, out: &mut dyn std::io::Write) -> Result<()> {
+/// `talus hil --rig`: the bench checks and the guidance dry run, then, only with `fly` (the command
+/// line's `--fly`) and only the scenarios the rig file allows, the scenarios, each line written to
+/// `out`; fails naming what failed.
+pub fn run_rig(rig: &Rig, send_setpoints: bool, fly: bool, out: &mut dyn std::io::Write) -> Result<()> {
     writeln!(out, "rig {} on {} ({})", rig.name, rig.link, rig.autopilot.key())?;
     let mut lines = Vec::new();
     let checks = bench(rig, send_setpoints, |l| lines.push(format!("    {l}")))?;
@@ -374,12 +409,13 @@ pub fn run_rig(rig: &Rig, send_setpoints: bool, bench_only: bool, out: &mut dyn 
             failed.push(c.name.clone());
         }
     }
-    if !bench_only && failed.is_empty() {
-        for name in SCENARIOS {
-            if let Some(s) = rig.skip.iter().find(|s| s.scenario == name) {
-                writeln!(out, "  scenario {name:<12} skip {}", s.reason)?;
-                continue;
-            }
+    match (fly, rig.fly.is_empty()) {
+        (false, false) => writeln!(out, "  scenarios {} send real setpoints: run them with --fly", rig.fly.join(", "))?,
+        (true, true) => writeln!(out, "  the rig file allows no scenario (fly = [...]): bench checks only")?,
+        _ => {}
+    }
+    if fly && failed.is_empty() {
+        for name in &rig.fly {
             let (ok, detail) = fly_scenario(rig, name)?;
             writeln!(out, "  scenario {name:<12} {:<4} {detail}", if ok { "ok" } else { "FAIL" })?;
             if !ok {

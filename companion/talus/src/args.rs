@@ -106,9 +106,9 @@ pub enum Command {
         /// Actually send the dry run's setpoints (props off!).
         #[arg(long)]
         send_setpoints: bool,
-        /// Only the bench checks, no scenarios.
+        /// Also fly the scenarios the rig file allows (`fly = [...]`): they send real setpoints.
         #[arg(long)]
-        bench_only: bool,
+        fly: bool,
     },
     /// Run the simulated flight controller as a UDP peer (for `talus fly --link udpout:...` and QGC).
     SimFc {

@@ -72,8 +72,8 @@ fn run(cli: Cli) -> Result<()> {
             demo::fly_and_print(o, &mut stdout)
         }
         Command::Fly(a) => fly(a),
-        Command::Hil { rig, send_setpoints, bench_only } => {
-            hil::run_rig(&hil::Rig::load(&rig)?, send_setpoints, bench_only, &mut stdout)
+        Command::Hil { rig, send_setpoints, fly } => {
+            hil::run_rig(&hil::Rig::load(&rig)?, send_setpoints, fly, &mut stdout)
         }
         Command::Replay { dir, out, key } => {
             let key = key.map(|p| Signing::load(&p, 0, false)).transpose()?.map(|s| s.key);
