@@ -25,6 +25,7 @@ fn ok_inputs(t: f64) -> Inputs {
         yaw_rad: 0.0,
         range_height_m: Some(6.0),
         state_confirmed: true,
+        copter: true,
     }
 }
 
@@ -74,13 +75,14 @@ fn centres_toward_the_heap_within_the_speed_bound() {
 #[test]
 fn every_condition_of_the_gate_stops_setpoints() {
     type Breaker = fn(&mut Inputs);
-    let cases: [(&str, Breaker, Block); 6] = [
+    let cases: [(&str, Breaker, Block); 7] = [
         ("disarmed", |i| i.armed = false, Block::NotArmed),
         ("not steering mode", |i| i.steering_mode = false, Block::NotSteeringMode),
         ("link down", |i| i.link_alive = false, Block::LinkDown),
         ("no position", |i| i.position = None, Block::NoPosition),
         ("state unconfirmed after an outage", |i| i.state_confirmed = false, Block::AwaitingHeartbeat),
         ("survey off", |i| i.survey_enabled = false, Block::SurveyOff),
+        ("not a copter", |i| i.copter = false, Block::NotACopter),
     ];
     for (name, breaker, block) in cases {
         let mut g = centring();
@@ -978,4 +980,44 @@ fn an_interrupted_read_is_not_a_link_failure() {
     assert_eq!(read_error(ErrorKind::ConnectionRefused), ReadError::Nothing);
     assert_eq!(read_error(ErrorKind::ConnectionReset), ReadError::Failed);
     assert_eq!(read_error(ErrorKind::UnexpectedEof), ReadError::Failed);
+}
+
+/// ArduPilot's custom_mode 4 is GUIDED only on copters (on a plane it is another mode): a vehicle that
+/// is not a multicopter gets no setpoint at all, and the ground station is told why.
+#[test]
+fn only_multicopters_are_steered() {
+    let run = |mavtype: MavType| {
+        let mut c = companion();
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            mavtype,
+            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
+            ..match heartbeat() {
+                MavMessage::HEARTBEAT(h) => h,
+                _ => unreachable!(),
+            }
+        });
+        let mut fc = Encoder::new(1, 1, None);
+        let mut gcs = Encoder::new(255, 190, None);
+        let user1 = talus_fly::codec::command_long(MavCmd::MAV_CMD_USER_1, [0.0; 2], 1, COMPONENT_ID, 0);
+        let mut sent = Vec::new();
+        for k in 1..40u64 {
+            let t = Micros(k * 100_000);
+            let mut out = c.on_bytes(t, &fc.encode(&hb, t.0));
+            if k == 2 {
+                out.extend(c.on_bytes(t, &gcs.encode(&user1, t.0)));
+            }
+            out.extend(c.poll(t));
+            sent.extend(decode(&out));
+        }
+        sent
+    };
+    let setpoints =
+        |m: &[MavMessage]| m.iter().filter(|m| matches!(m, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_))).count();
+    assert!(setpoints(&run(MavType::MAV_TYPE_QUADROTOR)) > 0, "a copter in GUIDED is held");
+    let plane = run(MavType::MAV_TYPE_FIXED_WING);
+    assert_eq!(setpoints(&plane), 0);
+    assert!(
+        plane.iter().any(|m| matches!(m, MavMessage::STATUSTEXT(t) if String::from_utf8_lossy(&t.text.to_vec()).contains("not a multicopter"))),
+        "told why"
+    );
 }

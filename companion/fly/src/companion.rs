@@ -249,6 +249,14 @@ impl Companion {
                         now,
                         format!("FC found: system {system_id}, {}, mode {}", autopilot.name(), self.vehicle.mode()),
                     );
+                    if !self.vehicle.is_copter() {
+                        let t = self.vehicle.mavtype.map_or("unknown".into(), |t| format!("{t:?}"));
+                        self.log(
+                            now,
+                            format!("the FC flies a {t}: Talus steers multicopters only and sends it no setpoint"),
+                        );
+                        self.warn("talus: not a multicopter; no setpoints will be sent");
+                    }
                     self.queue_rates();
                 }
                 VehicleEvent::Rebooted => {
@@ -349,6 +357,7 @@ impl Companion {
             yaw_rad: att.map_or(0.0, |a| f64::from(a.value[2])),
             range_height_m,
             state_confirmed: confirmed,
+            copter: self.vehicle.is_copter(),
         }
     }
 

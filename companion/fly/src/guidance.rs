@@ -97,6 +97,8 @@ pub struct Inputs {
     pub range_height_m: Option<f64>,
     /// The mode and arming above come from a heartbeat heard since the link last came back.
     pub state_confirmed: bool,
+    /// The FC flies a multicopter (the only vehicles Talus steers).
+    pub copter: bool,
 }
 
 /// A velocity setpoint in the heading frame (forward, right, down), m/s; yaw rate always 0.
@@ -126,6 +128,8 @@ pub enum Block {
     /// The camera's and the rangefinder's distance to the surface below disagree beyond their noise:
     /// one of them is wrong, and the hold height cannot be trusted.
     SensorsDisagree,
+    /// The FC flies something other than a multicopter.
+    NotACopter,
 }
 
 impl Block {
@@ -139,6 +143,7 @@ impl Block {
             Block::NoPosition => "no local position from the FC",
             Block::AwaitingHeartbeat => "waiting for the FC's heartbeat after the link came back",
             Block::SensorsDisagree => "camera and rangefinder disagree on the distance below",
+            Block::NotACopter => "the vehicle is not a multicopter; Talus steers copters only",
         }
     }
 }
@@ -429,6 +434,9 @@ impl Guidance {
         if !i.state_confirmed {
             return Err(Block::AwaitingHeartbeat);
         }
+        if !i.copter {
+            return Err(Block::NotACopter);
+        }
         if !i.armed {
             return Err(Block::NotArmed);
         }
@@ -465,6 +473,9 @@ impl Guidance {
         }
         if !i.state_confirmed {
             return Err(Block::AwaitingHeartbeat);
+        }
+        if !i.copter {
+            return Err(Block::NotACopter);
         }
         if !i.armed {
             return Err(Block::NotArmed);

@@ -109,6 +109,21 @@ pub fn mode_name(ap: Autopilot, custom_mode: u32) -> String {
     }
 }
 
+/// Whether a vehicle type hovers on rotors.
+pub fn is_copter(t: MavType) -> bool {
+    matches!(
+        t,
+        MavType::MAV_TYPE_QUADROTOR
+            | MavType::MAV_TYPE_HEXAROTOR
+            | MavType::MAV_TYPE_OCTOROTOR
+            | MavType::MAV_TYPE_TRICOPTER
+            | MavType::MAV_TYPE_COAXIAL
+            | MavType::MAV_TYPE_HELICOPTER
+            | MavType::MAV_TYPE_DODECAROTOR
+            | MavType::MAV_TYPE_DECAROTOR
+    )
+}
+
 /// A value and when it arrived (our clock, microseconds).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Stamped<T> {
@@ -151,6 +166,8 @@ pub struct Vehicle {
     pub system_id: Option<u8>,
     pub component_id: u8,
     pub autopilot: Option<Autopilot>,
+    /// What kind of vehicle the FC flies (from its first HEARTBEAT).
+    pub mavtype: Option<MavType>,
     pub custom_mode: u32,
     pub armed: bool,
     pub heartbeat: Option<Stamped<()>>,
@@ -183,6 +200,7 @@ impl Vehicle {
             self.system_id = Some(f.system_id);
             self.component_id = f.component_id;
             self.autopilot = Some(ap);
+            self.mavtype = Some(hb.mavtype);
             self.custom_mode = hb.custom_mode;
             self.armed = hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
             ev.push(VehicleEvent::Found { system_id: f.system_id, autopilot: ap });
@@ -249,6 +267,12 @@ impl Vehicle {
     /// Attitude and position at `t` (the last attitude sample not after it, at most 200 ms older).
     pub fn pose_at(&self, t: Micros) -> Option<PoseSample> {
         self.history.iter().rev().find(|h| h.at <= t).filter(|h| t.us_since(h.at) <= 200_000).copied()
+    }
+
+    /// A multicopter: the only vehicles Talus steers (ArduPilot's custom_mode 4 is GUIDED only on
+    /// copters; a plane or a rover would read another mode, and hover is what the survey needs).
+    pub fn is_copter(&self) -> bool {
+        self.mavtype.is_some_and(is_copter)
     }
 
     /// The mode in which the FC follows a companion's setpoints (GUIDED / OFFBOARD).
