@@ -958,8 +958,10 @@ impl Guidance {
             (h - self.required_height()).abs() < tol_h
                 || (t.in_view && h > self.clear_height() - tol_h && h < self.required_height() + tol_h)
         });
-        let still =
-            i.position.is_some_and(|p| f64::from(p.vel_ms[0]).hypot(f64::from(p.vel_ms[1])) < self.cfg.still_ms);
+        // As for centring, a hover already under way may wobble a little more before it is broken:
+        // a gust should not throw away the frames collected.
+        let still_ms = if already { 1.5 * self.cfg.still_ms } else { self.cfg.still_ms };
+        let still = i.position.is_some_and(|p| f64::from(p.vel_ms[0]).hypot(f64::from(p.vel_ms[1])) < still_ms);
         centred && height_ok && still && t.in_view
     }
 

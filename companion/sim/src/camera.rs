@@ -1,7 +1,7 @@
 //! The simulated depth camera: renders what a nadir stereo camera on the vehicle sees of a scene from
 //! a pose (NED position and attitude), with the stereo noise model applied in disparity.
 
-use crate::fc::Truth;
+use crate::fc::TruthTrack;
 use crate::render::{Pose, per_pixel};
 use crate::scene::{CameraSpec, EPOCH_US, Rng, Scene, StereoSpec, scene_grown};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -92,7 +92,7 @@ pub enum PoseSource {
     /// SITL or a bench rig has it.
     Telemetry,
     /// The simulator's true pose, shared in-process (`talus demo`, the SITL scenarios).
-    Shared(Arc<Mutex<Truth>>),
+    Shared(Arc<Mutex<TruthTrack>>),
 }
 
 /// The simulated camera as a depth source: renders the scene (its first heap grown at a rate, if
@@ -111,6 +111,12 @@ pub struct SimSource {
     pub stalls_us: Vec<(u64, u64)>,
     /// Frames rendered so far.
     pub frames: Arc<AtomicUsize>,
+    /// From exposure to delivery, microseconds: each frame's is drawn in this range (a real camera's
+    /// USB transfer and stereo matching take 30-80 ms). The frame is stamped with its exposure.
+    pub latency_us: (u64, u64),
+    /// Share of frames a real camera drops (a USB hiccup, a matcher too slow for the rate).
+    pub drop_rate: f64,
+    rng: Rng,
     first_us: Option<u64>,
 }
 
@@ -125,6 +131,9 @@ impl SimSource {
             from_us: 0,
             stalls_us: Vec::new(),
             frames: Arc::new(AtomicUsize::new(0)),
+            latency_us: (0, 0),
+            drop_rate: 0.0,
+            rng: Rng::new(0xCA_3E8A),
             first_us: None,
         }
     }
@@ -145,16 +154,25 @@ impl DepthSource for SimSource {
         if req.at.0 < self.from_us || self.stalls_us.iter().any(|&(a, b)| (a..b).contains(&req.at.0)) {
             return Ok(None);
         }
+        if self.drop_rate > 0.0 && self.rng.uniform() < self.drop_rate {
+            return Ok(None);
+        }
+        let (lo, hi) = self.latency_us;
+        let latency = lo + ((hi.saturating_sub(lo)) as f64 * self.rng.uniform()) as u64;
+        let exposed = req.at.0.saturating_sub(latency);
         let pose = match &self.pose {
-            PoseSource::Shared(t) => t.lock().ok().map(|t| (t.pos_ned_m, t.attitude_rad)),
+            PoseSource::Shared(t) => t.lock().ok().map(|t| {
+                let t = t.at(exposed);
+                (t.pos_ned_m, t.attitude_rad)
+            }),
             PoseSource::Telemetry => req.pose.map(|p| (p.ned_m, p.attitude_rad)),
         };
         let Some((pos, att)) = pose else { return Ok(None) };
         self.frames.fetch_add(1, Ordering::Relaxed);
-        let at_us = EPOCH_US + req.at.0.saturating_sub(first);
+        let at_us = EPOCH_US + exposed.saturating_sub(first);
         let scene = scene_grown(&self.scene, self.growth_m3_per_h, at_us);
         let (depth_m, rgb) = self.camera.render_rgbd(&scene, &camera_pose(pos, att), self.seed ^ req.at.0);
-        Ok(Some(CapturedFrame { captured: req.at, depth_m, rgb: Some(rgb) }))
+        Ok(Some(CapturedFrame { captured: talus_data::Micros(exposed), depth_m, rgb: Some(rgb) }))
     }
 }
 

@@ -5,7 +5,7 @@
 
 use crate::camera::sitl_camera;
 use crate::camera::{PoseSource, SimSource};
-use crate::fc::Truth;
+use crate::fc::TruthTrack;
 use crate::scenario;
 use crate::scene::EPOCH_US;
 use crate::server::{self, ServerOptions};
@@ -52,7 +52,7 @@ pub fn run(o: DemoOptions) -> Result<DemoResult> {
     let s = scenario::scenario(&o.scenario, o.kind).context("unknown scenario")?;
     let clock: Arc<dyn Clock> = Arc::new(WallClock::starting_at(EPOCH_US, o.speed));
     let stop = Arc::new(AtomicBool::new(false));
-    let truth = Arc::new(Mutex::new(Truth::default()));
+    let truth = Arc::new(Mutex::new(TruthTrack::default()));
     let (tx, rx) = std::sync::mpsc::channel();
     let mut params = Params::default();
     for (k, v) in &s.params {

@@ -37,6 +37,14 @@ pub struct SimFcConfig {
     pub wind: Option<Wind>,
     /// Random-walk rate of the position estimate's error, m per sqrt(s).
     pub drift_m_per_sqrt_s: f64,
+    /// Optical flow's error grows with the distance flown: random walk, m per sqrt(m) flown.
+    pub drift_per_sqrt_m: f64,
+    /// The attitude the FC reports: a constant bias (an imperfect level calibration) and noise, rad.
+    pub attitude_bias_rad: [f64; 2],
+    pub attitude_noise_rad: f64,
+    /// The rangefinder's noise: a constant part and a share of the range (1-sigma).
+    pub range_noise_m: f64,
+    pub range_noise_rel: f64,
     pub yaw_rad: f64,
     pub seed: u64,
     /// MAVLink 2 signing of everything the FC sends, and required of what it receives.
@@ -57,6 +65,11 @@ impl SimFcConfig {
             max_accel_ms2: 3.0,
             wind: None,
             drift_m_per_sqrt_s: 0.01,
+            drift_per_sqrt_m: 0.03,
+            attitude_bias_rad: [0.3f64.to_radians(), -0.2f64.to_radians()],
+            attitude_noise_rad: 0.1f64.to_radians(),
+            range_noise_m: 0.02,
+            range_noise_rel: 0.01,
             yaw_rad: 0.35,
             seed: 1,
             signing: None,
@@ -70,6 +83,30 @@ pub struct Truth {
     pub pos_ned_m: [f64; 3],
     pub vel_ned_ms: [f64; 3],
     pub attitude_rad: [f64; 3],
+}
+
+/// The vehicle's true state over the last second, as the simulator shares it with its camera: a camera
+/// exposes at one moment and delivers later, so it renders from the pose of that moment.
+#[derive(Debug, Clone, Default)]
+pub struct TruthTrack {
+    pub latest: Truth,
+    history: std::collections::VecDeque<(u64, Truth)>,
+}
+
+impl TruthTrack {
+    /// The state at `t_us`.
+    pub fn record(&mut self, t_us: u64, truth: Truth) {
+        self.latest = truth;
+        self.history.push_back((t_us, truth));
+        while self.history.front().is_some_and(|h| t_us.saturating_sub(h.0) > 1_000_000) {
+            self.history.pop_front();
+        }
+    }
+
+    /// The last state recorded at or before `t_us` (the oldest kept when `t_us` is older).
+    pub fn at(&self, t_us: u64) -> Truth {
+        self.history.iter().rev().find(|h| h.0 <= t_us).or(self.history.front()).map_or(self.latest, |h| h.1)
+    }
 }
 
 /// Setpoints the FC received, by the conditions they met.
@@ -424,7 +461,8 @@ impl SimFc {
         let a_r = -sy * acc[0] + cy * acc[1] + 9.81 * (-sy * lean[0] + cy * lean[1]);
         tr.attitude_rad[1] = -(a_f / 9.81).atan();
         tr.attitude_rad[0] = (a_r / 9.81).atan();
-        let ds = self.cfg.drift_m_per_sqrt_s * dt.sqrt();
+        let flown_m = tr.vel_ned_ms[0].hypot(tr.vel_ned_ms[1]) * dt;
+        let ds = (self.cfg.drift_m_per_sqrt_s.powi(2) * dt + self.cfg.drift_per_sqrt_m.powi(2) * flown_m).sqrt();
         self.drift_m[0] += ds * self.rng.gauss();
         self.drift_m[1] += ds * self.rng.gauss();
     }
@@ -472,9 +510,13 @@ impl SimFc {
             let msg = match id {
                 30 => MavMessage::ATTITUDE(ATTITUDE_DATA {
                     time_boot_ms: boot_ms,
-                    roll: t.attitude_rad[0] as f32,
-                    pitch: t.attitude_rad[1] as f32,
-                    yaw: t.attitude_rad[2] as f32,
+                    roll: (t.attitude_rad[0]
+                        + self.cfg.attitude_bias_rad[0]
+                        + self.cfg.attitude_noise_rad * self.rng.gauss()) as f32,
+                    pitch: (t.attitude_rad[1]
+                        + self.cfg.attitude_bias_rad[1]
+                        + self.cfg.attitude_noise_rad * self.rng.gauss()) as f32,
+                    yaw: (t.attitude_rad[2] + self.cfg.attitude_noise_rad * self.rng.gauss()) as f32,
                     rollspeed: 0.0,
                     pitchspeed: 0.0,
                     yawspeed: 0.0,
@@ -489,7 +531,9 @@ impl SimFc {
                     vz: t.vel_ned_ms[2] as f32,
                 }),
                 132 => {
-                    let r_cm = (self.range_m() * 100.0).round().clamp(0.0, 65535.0) as u16;
+                    let r = self.range_m();
+                    let noisy = r + (self.cfg.range_noise_m + self.cfg.range_noise_rel * r) * self.rng.gauss();
+                    let r_cm = (noisy * 100.0).round().clamp(0.0, 65535.0) as u16;
                     MavMessage::DISTANCE_SENSOR(DISTANCE_SENSOR_DATA {
                         time_boot_ms: boot_ms,
                         min_distance: 20,

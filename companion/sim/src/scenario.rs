@@ -5,7 +5,7 @@
 //! do (a setpoint outside the allowed conditions, the vehicle beyond the distance bound).
 
 use crate::camera::{PoseSource, SimCamera, SimSource, ned_to_world, sitl_camera, world_to_ned};
-use crate::fc::{SimFc, SimFcConfig, Truth, Wind};
+use crate::fc::{SimFc, SimFcConfig, TruthTrack, Wind};
 use crate::net::{LinkModel, Pipe};
 use crate::operator::{Operator, ParamSet, Pause, Script, Takeover};
 use crate::scene::{EPOCH_US, Heap, Kind, Scene, Shape, scene_grown};
@@ -395,7 +395,7 @@ struct TruthHeap {
 struct World<'a> {
     s: &'a Scenario,
     fc: SimFc,
-    truth: Arc<Mutex<Truth>>,
+    truth: Arc<Mutex<TruthTrack>>,
     up: Pipe,
     down: Pipe,
     gcs: Decoder,
@@ -447,7 +447,7 @@ impl Port for World<'_> {
             self.down.send(now, p);
         }
         if let Ok(mut t) = self.truth.lock() {
-            *t = self.fc.truth;
+            t.record(now, self.fc.truth);
         }
         if self.operator.survey_on && self.fc.armed && self.fc.in_steering_mode() {
             let c = self.clearance_m();
@@ -635,10 +635,13 @@ pub fn run_with(
     let mut operator = Operator::new(s.kind, EPOCH_US, target_alt + 0.3, s.takeover, s.pause);
     operator.param_set = s.param_set;
     let script = operator.script();
-    let truth = Arc::new(Mutex::new(fc.truth));
+    let truth = Arc::new(Mutex::new(TruthTrack::default()));
     let mut source = SimSource::new(s.scene.clone(), cam, PoseSource::Shared(truth.clone()));
     source.growth_m3_per_h = s.growth_m3_per_h;
     source.seed = s.seed;
+    // A camera as unkind as a real one: 30-80 ms from exposure to delivery, one frame in twenty lost.
+    source.latency_us = (30_000, 80_000);
+    source.drop_rate = 0.05;
     // Frames before the survey can start only cost time (the vehicle is still climbing).
     source.from_us = EPOCH_US + ((script.start_survey_s.min(script.steering_mode_s) - 1.0) * 1e6) as u64;
     let survey_start_us = EPOCH_US + (script.start_survey_s * 1e6) as u64;

@@ -2,7 +2,7 @@
 //! station port (QGroundControl listens on UDP 14550) that sees the vehicle and everything the
 //! companion sends, and the scripted operator. `talus demo` and `talus sim-fc` run it.
 
-use crate::fc::{SimFc, SimFcConfig, Truth, Wind};
+use crate::fc::{SimFc, SimFcConfig, TruthTrack, Wind};
 use crate::operator::Operator;
 use crate::scene::Scene;
 use anyhow::Result;
@@ -26,7 +26,7 @@ pub struct ServerOptions {
     pub wind: Option<Wind>,
     pub clock: Arc<dyn Clock>,
     pub stop: Arc<AtomicBool>,
-    pub truth: Arc<Mutex<Truth>>,
+    pub truth: Arc<Mutex<TruthTrack>>,
     /// The port actually bound is sent here once listening.
     pub bound: Option<std::sync::mpsc::Sender<SocketAddr>>,
     pub signing: Option<talus_fly::codec::Signing>,
@@ -93,7 +93,7 @@ pub fn serve(o: ServerOptions) -> Result<Vec<String>> {
             }
         }
         if let Ok(mut tr) = o.truth.lock() {
-            *tr = fc.truth;
+            tr.record(t, fc.truth);
         }
         t += TICK_US;
     }
@@ -120,7 +120,7 @@ impl ServerOptions {
             wind: s.wind,
             clock,
             stop,
-            truth: Arc::new(Mutex::new(Truth::default())),
+            truth: Arc::new(Mutex::new(TruthTrack::default())),
             bound: None,
             signing,
         }
