@@ -300,3 +300,29 @@ fn rgb_size_differs_from_frame() {
         "000000.rgb.png: RGB must be 8-bit RGB of the depth frame's size",
     );
 }
+
+/// A frame without depth (on the ground, in the climb) is left out and said so, not a reason to refuse
+/// the dataset; a flight recording without a heap report is explained in one line.
+#[test]
+fn frames_without_depth_are_skipped_and_said() {
+    let scene: Scene = golden_scene("0001_cone_mask");
+    let dir = tmp("skipframe");
+    write_scene(&dir, &scene, 2, true);
+    dataset::write_gray_png(&dir.join("frames/000000.depth.png"), 640, 360, &vec![0; 640 * 360], true).unwrap();
+    let out = run(&["measure", dir.to_str().unwrap(), "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["frames_used"], 1);
+    assert_eq!(v["skipped_frames"][0]["frame"], 0);
+    assert!(v["skipped_frames"][0]["why"].as_str().unwrap().contains("no pixel has depth"));
+    let text = String::from_utf8_lossy(&run(&["measure", dir.to_str().unwrap()]).stdout).into_owned();
+    assert!(text.contains("frame 000000 skipped: no pixel has depth"), "{text}");
+    // A recording (flight.json, frames.jsonl) that reported nothing: one line on how to measure it.
+    std::fs::write(dir.join("flight.json"), "{}").unwrap();
+    std::fs::write(dir.join("frames.jsonl"), "{\"index\":1,\"t_us\":5,\"captured_us\":5}\n").unwrap();
+    let out = run(&["measure", dir.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("no heap report") && err.trim_end().lines().count() == 1, "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -198,8 +198,21 @@ fn demo_survey_and_a_byte_identical_replay() {
     assert_eq!(std::fs::read(a.join("reports.json")).unwrap(), std::fs::read(rec.join("reports.json")).unwrap());
     // A recording is also a dataset: depth and RGB per frame, readable by `talus measure`.
     assert!(rec.join("frames/000000.depth.png").is_file() && rec.join("frames/000000.rgb.png").is_file());
+    // Measured offline hover by hover: the frames the flight fused for its report, the same heap.
     let m = run(&["measure", rec.to_str().unwrap(), "--json"]);
     assert!(m.status.success(), "{}", String::from_utf8_lossy(&m.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&m.stdout).unwrap();
+    let hovers = v["hovers"].as_array().unwrap();
+    assert_eq!(hovers.len(), 1, "{v}");
+    let heaps = hovers[0]["report"]["heaps"].as_array().unwrap();
+    let truth = talus_sim::scenario::scenario("single", Autopilot::ArduPilot).unwrap().scene.heaps[0].shape.volume_m3();
+    let best = heaps
+        .iter()
+        .map(|h| h["volume_m3"].as_f64().unwrap())
+        .min_by(|a, b| (a - truth).abs().total_cmp(&(b - truth).abs()))
+        .unwrap();
+    eprintln!("offline hover: {best:.3} m3 against {truth:.3}; {} object(s)", heaps.len());
+    assert!(((best - truth) / truth).abs() < 0.03, "{best} vs {truth}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -18,6 +18,7 @@ fn bad(path: &Path, what: impl std::fmt::Display) -> anyhow::Error {
 pub const MAX_SIDE_PX: u32 = 16_384;
 
 /// One frame as read from disk.
+#[derive(Debug, Clone)]
 pub struct Frame {
     pub index: u32,
     pub depth: Vec<u16>,
@@ -26,6 +27,7 @@ pub struct Frame {
 }
 
 /// A dataset folder, read and checked.
+#[derive(Debug, Clone)]
 pub struct Dataset {
     pub root: PathBuf,
     pub camera: CameraJson,
@@ -33,6 +35,15 @@ pub struct Dataset {
     pub frames: Vec<Frame>,
     /// `telemetry.tlog`, when the dataset has one.
     pub telemetry: Option<crate::tlog::Telemetry>,
+    /// Frames left out, and why (a recording's frames on the ground or in the climb have no depth).
+    pub skipped: Vec<SkippedFrame>,
+}
+
+/// A frame that could not be used, and why.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SkippedFrame {
+    pub index: u32,
+    pub why: String,
 }
 
 /// A decoded PNG: size, bit depth, channels, samples (8-bit widened to u16).
@@ -148,6 +159,7 @@ impl Dataset {
         if paths.is_empty() {
             return Err(bad(&frames_dir, "no frames (expected NNNNNN.depth.png)"));
         }
+        let (mut skipped, mut first_empty) = (Vec::new(), None);
         let mut frames = Vec::new();
         for (index, depth_path) in paths {
             let png = read_png(&depth_path)?;
@@ -170,7 +182,11 @@ impl Dataset {
                 ));
             }
             if png.data.iter().all(|&d| d == 0) {
-                return Err(bad(&depth_path, "no pixel has depth (all zero)"));
+                // Skipped, not fatal: a recording's frames on the ground have none; only a dataset
+                // without any frame with depth is refused (below).
+                skipped.push(SkippedFrame { index, why: "no pixel has depth (all zero)".into() });
+                first_empty.get_or_insert(depth_path.clone());
+                continue;
             }
             let stem = format!("{index:06}");
             let mask_path = frames_dir.join(format!("{stem}.mask.png"));
@@ -207,9 +223,14 @@ impl Dataset {
             };
             frames.push(Frame { index, depth: png.data, mask, rgb });
         }
+        if frames.is_empty()
+            && let Some(p) = first_empty
+        {
+            return Err(bad(&p, "no pixel has depth (all zero)"));
+        }
         let tlog = root.join("telemetry.tlog");
         let telemetry = if tlog.exists() { Some(crate::tlog::read(&tlog)?) } else { None };
-        Ok(Self { root: root.to_path_buf(), camera, intrinsics, frames, telemetry })
+        Ok(Self { root: root.to_path_buf(), camera, intrinsics, frames, telemetry, skipped })
     }
 }
 

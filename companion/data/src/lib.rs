@@ -6,6 +6,7 @@
 //! - [`dataset`]: dataset folders (16-bit PNG depth, masks, RGB, telemetry) read, checked, written.
 //! - [`wire`]: MAVLink frame boundaries and tlog records, the one framing parser.
 //! - [`tlog`]: what a hover's `telemetry.tlog` says (rangefinder, attitude, position, time, flight).
+//! - [`recording`]: what a flight recording says of its hovers (frame stamps, report times).
 //! - [`geometry`]: the frames of reference (camera, body, heading, local NED).
 //! - [`time`]: [`Micros`], a moment on the caller's clock.
 //! - [`source`]: the [`DepthSource`] seam and the [`Clock`] it stamps frames with.
@@ -15,6 +16,7 @@ pub mod camera;
 pub mod dataset;
 pub mod error;
 pub mod geometry;
+pub mod recording;
 pub mod source;
 pub mod time;
 pub mod tlog;

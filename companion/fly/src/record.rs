@@ -51,13 +51,7 @@ pub struct FlightMeta {
     pub signing_state: Option<crate::codec::SigningState>,
 }
 
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-pub(crate) struct FrameStamp {
-    pub(crate) index: u32,
-    /// The tick it was handed to the companion, and when it was captured.
-    pub(crate) t_us: Micros,
-    pub(crate) captured_us: Micros,
-}
+pub use talus_data::recording::FrameStamp;
 
 /// Depth as a recording stores it (and as the companion must see it, for the replay to match).
 pub fn quantize(depth_m: &[f32]) -> Vec<u16> {

@@ -19,7 +19,8 @@ pub struct Outputs {
     pub site: Option<(PathBuf, site::PlaceOverrides)>,
 }
 
-/// Measures `ds` and writes the result where `outputs` say; `progress(done, total)` as frames go.
+/// Measures `ds` and writes the result where `outputs` say; `progress(done, total)` as frames go. A
+/// flight recording is measured hover by hover (see [`hovers`]).
 pub fn measure(
     ds: &Dataset,
     opts: &Options,
@@ -27,6 +28,10 @@ pub fn measure(
     progress: impl FnMut(usize, usize),
     out: &mut dyn Write,
 ) -> Result<()> {
+    if talus_data::recording::is_recording(&ds.root) {
+        return measure_recording(ds, opts, outputs, out);
+    }
+    let ds = &measure::usable_frames(ds)?;
     let (cfg, _) = opts.config()?;
     let (r, measured, mask) = measure::measure(ds, opts, progress)?;
     if outputs.json {
@@ -47,6 +52,58 @@ pub fn measure(
         }
     }
     Ok(())
+}
+
+/// The hovers of a flight recording: for each heap report, the frames the flight fused for it (the
+/// last `TAL_FRAMES` handed over before the report), as a dataset of their own. Frames of a whole flight
+/// are not one hover: the vehicle moved between them.
+pub fn hovers(ds: &Dataset) -> Result<Vec<(talus_data::recording::ReportTime, Dataset)>> {
+    use talus_data::recording::{frames_per_measurement, read_stamps, report_times};
+    let stamps = read_stamps(&ds.root)?;
+    let n = frames_per_measurement(&ds.root);
+    let mut out = Vec::new();
+    for r in report_times(&ds.root) {
+        let before: Vec<u32> = stamps.iter().filter(|s| s.t_us <= r.at).map(|s| s.index).collect();
+        let wanted = &before[before.len().saturating_sub(n)..];
+        let mut h = ds.clone();
+        h.frames.retain(|f| wanted.contains(&f.index));
+        h.skipped.retain(|s| wanted.contains(&s.index));
+        if !h.frames.is_empty() {
+            out.push((r, h));
+        }
+    }
+    Ok(out)
+}
+
+/// A recording, measured hover by hover (each with its own detection and table); one JSON object with
+/// a `hovers` array under `--json`.
+fn measure_recording(ds: &Dataset, opts: &Options, outputs: &Outputs, out: &mut dyn Write) -> Result<()> {
+    let hovers = hovers(ds)?;
+    if hovers.is_empty() {
+        return Err(InputError(format!(
+            "{}: a flight recording with no heap report: its frames are a flight, not one hover; copy one hover's frames (frames.jsonl gives their times) into a dataset folder and measure that",
+            ds.root.display()
+        ))
+        .into());
+    }
+    let mut json = Vec::new();
+    for (r, h) in &hovers {
+        let (report, _, _) = measure::measure(h, opts, |_, _| {})?;
+        if outputs.json {
+            json.push(serde_json::json!({ "heap": r.heap, "at_us": r.at, "report": report }));
+        } else {
+            writeln!(out, "hover of heap {} (reported at {} us), frames {}:", r.heap, r.at.0, frame_list(h))?;
+            write!(out, "{}", measure::table(&report))?;
+        }
+    }
+    if outputs.json {
+        writeln!(out, "{}", serde_json::json!({ "recording": ds.root.display().to_string(), "hovers": json }))?;
+    }
+    Ok(())
+}
+
+fn frame_list(h: &Dataset) -> String {
+    h.frames.iter().map(|f| format!("{:06}", f.index)).collect::<Vec<_>>().join(", ")
 }
 
 /// A site's history from its log: the table (or JSON) and, when asked, the plot.

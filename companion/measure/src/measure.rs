@@ -182,6 +182,16 @@ pub struct Report {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub telemetry: Option<TelemetryJson>,
     pub heaps: Vec<HeapJson>,
+    /// Frames left out, and why.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub skipped_frames: Vec<SkippedJson>,
+}
+
+/// A frame left out of the measurement.
+#[derive(Debug, Clone, Serialize)]
+pub struct SkippedJson {
+    pub frame: u32,
+    pub why: String,
 }
 
 /// The tlog summary in the report.
@@ -233,6 +243,8 @@ pub fn measure(
     opts: &Options,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<(Report, Vec<HeapMeasurement>, Vec<u16>)> {
+    let usable = usable_frames(ds)?;
+    let ds = &usable;
     let (mut cfg, label) = opts.config()?;
     if let Some(b) = ds.camera.stereo_baseline_m
         && opts.baseline_m.is_none()
@@ -317,8 +329,31 @@ pub fn measure(
             pitch_deg: t.pitch_deg,
         }),
         heaps,
+        skipped_frames: ds.skipped.iter().map(|s| SkippedJson { frame: s.index, why: s.why.clone() }).collect(),
     };
     Ok((report, measured, mask))
+}
+
+/// The dataset without the frames that hold no usable depth (a recording's frames on the ground read
+/// nothing within the camera's range), each noted in `skipped`; a dataset with none left is refused.
+pub fn usable_frames(ds: &Dataset) -> Result<Dataset> {
+    let k = ds.intrinsics;
+    let mut out = ds.clone();
+    out.frames.clear();
+    for f in &ds.frames {
+        let empty = vec![0u16; f.depth.len()];
+        let r =
+            FrameRef { depth: Depth::U16 { data: &f.depth, units_per_m: ds.camera.depth_scale as f32 }, mask: &empty };
+        match pipeline::observation(k, &r) {
+            Ok(_) => out.frames.push(f.clone()),
+            Err(e) => out.skipped.push(talus_data::dataset::SkippedFrame { index: f.index, why: format!("{e:#}") }),
+        }
+    }
+    if out.frames.is_empty() {
+        let why = out.skipped.first().map_or("no frames".to_string(), |s| format!("frame {:06}: {}", s.index, s.why));
+        return Err(InputError(format!("{}: no frame can be measured ({why})", ds.root.display())).into());
+    }
+    Ok(out)
 }
 
 /// Runs the requested detector on the first frame: the id mask, the detector's name, and per id
@@ -406,6 +441,9 @@ pub fn table(r: &Report) -> String {
             100.0 * h.infilled_fraction,
             h.ground.mode
         );
+    }
+    for k in &r.skipped_frames {
+        s += &format!("frame {:06} skipped: {}\n", k.frame, k.why);
     }
     if r.heaps.is_empty() {
         s += "no heaps found\n";

@@ -496,7 +496,14 @@ pub fn capture_dataset(spec: &SourceSpec, calib: &StereoCalib, frames: usize) ->
     let frames = capture_frames(&mut cap, &mut depth, frames)?;
     let camera = depth.camera_json(SGBM_SIGMA_DISPARITY_PX);
     let intrinsics = camera.intrinsics().map_err(|e| anyhow::anyhow!("rectified intrinsics: {e}"))?;
-    Ok(talus_data::Dataset { root: spec.label().into(), camera, intrinsics, frames, telemetry: None })
+    Ok(talus_data::Dataset {
+        root: spec.label().into(),
+        camera,
+        intrinsics,
+        frames,
+        telemetry: None,
+        skipped: Vec::new(),
+    })
 }
 
 /// A live or recorded side-by-side camera as the flight side's depth source: each request grabs the
