@@ -326,3 +326,48 @@ fn frames_without_depth_are_skipped_and_said() {
     assert!(err.contains("no heap report") && err.trim_end().lines().count() == 1, "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A tlog torn mid-record, random bytes, or nothing but start bytes: read for whatever whole records
+/// it holds, never hung on (the old reader went back and forth on start bytes forever).
+#[test]
+fn torn_and_garbage_tlogs_never_hang_a_measurement() {
+    let _ = run(&["--version"]); // the binary built before anything is timed
+    let scene: Scene = golden_scene("0001_cone_mask");
+    let dir = tmp("garbage-tlog");
+    write_scene(&dir, &scene, 1, true);
+    let mut x = 0x2545_F491_4F6C_DD1Du64;
+    let random: Vec<u8> = (0..1_000_000)
+        .map(|_| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x as u8
+        })
+        .collect();
+    let mut torn =
+        talus_data::tlog::encode(&[(1, mavlink::dialects::common::MavMessage::ATTITUDE(Default::default()))]);
+    torn.extend_from_slice(
+        &talus_data::tlog::encode(&[(2, mavlink::dialects::common::MavMessage::ATTITUDE(Default::default()))])[..20],
+    );
+    for (name, bytes, decoded) in
+        [("torn", torn, Some(1)), ("random", random, None), ("start bytes", vec![0xFD; 200_000], Some(0))]
+    {
+        std::fs::write(dir.join("telemetry.tlog"), &bytes).unwrap();
+        let t = std::time::Instant::now();
+        let out = run(&["measure", dir.to_str().unwrap(), "--json"]);
+        let took = t.elapsed();
+        assert!(out.status.success(), "{name}: {}", String::from_utf8_lossy(&out.stderr));
+        // A hang, not a speed, is what this catches (the whole process takes ~0.2 s here; a loaded CI
+        // machine gets slack).
+        assert!(took < std::time::Duration::from_secs(3), "{name}: {took:?}");
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        if let Some(n) = decoded {
+            assert_eq!(v["telemetry"]["decoded"], n, "{name}: {v}");
+        }
+        // The reader alone, in-process: well under a second whatever the bytes.
+        let t = std::time::Instant::now();
+        let _ = talus_data::tlog::parse(&bytes);
+        assert!(t.elapsed() < std::time::Duration::from_secs(1), "{name}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -313,15 +313,19 @@ fn fuzz(seconds: u32) -> Result<()> {
     if !has {
         bail!("cargo-fuzz on nightly is needed: rustup toolchain install nightly && cargo install cargo-fuzz");
     }
-    step(
-        "fuzz measure",
-        Command::new("cargo").current_dir("core").args([
-            "+nightly",
-            "fuzz",
-            "run",
-            "measure",
-            "--",
-            &format!("-max_total_time={seconds}"),
-        ]),
-    )
+    // Every parser of outside bytes: frames and masks through talus-core, tlogs through talus-data.
+    for (dir, target) in [("core", "measure"), ("companion/data", "tlog")] {
+        step(
+            &format!("fuzz {target}"),
+            Command::new("cargo").current_dir(dir).args([
+                "+nightly",
+                "fuzz",
+                "run",
+                target,
+                "--",
+                &format!("-max_total_time={seconds}"),
+            ]),
+        )?;
+    }
+    Ok(())
 }
