@@ -62,6 +62,40 @@ pub trait DepthSource: Send {
     /// One frame for `req`: `Ok(None)` when there is none this time (no pose yet, a dropped frame),
     /// `Err` when the source is gone for good.
     fn capture(&mut self, req: &FrameRequest, clock: &dyn Clock) -> Result<Option<CapturedFrame>, SourceError>;
+    /// What the operator should hear since the last call (a camera lost and reopened).
+    fn take_news(&mut self) -> Vec<String> {
+        Vec::new()
+    }
+}
+
+/// When to try a lost device again: at once after a loss, then with a back-off that doubles from
+/// `min_us` to `max_us`, back to the start once it works.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Reopen {
+    min_us: u64,
+    max_us: u64,
+    wait_us: u64,
+    next: Option<Micros>,
+}
+
+impl Reopen {
+    pub fn new(min_us: u64, max_us: u64) -> Self {
+        Self { min_us, max_us, wait_us: min_us, next: None }
+    }
+    /// The device failed (or a try to open it did) at `now`.
+    pub fn failed(&mut self, now: Micros) {
+        self.next = Some(now.plus_us(self.wait_us));
+        self.wait_us = (self.wait_us * 2).min(self.max_us);
+    }
+    /// Whether to try to open it at `now` (always while it has not failed).
+    pub fn due(&self, now: Micros) -> bool {
+        self.next.is_none_or(|t| now >= t)
+    }
+    /// It works again.
+    pub fn worked(&mut self) {
+        self.wait_us = self.min_us;
+        self.next = None;
+    }
 }
 
 /// A dataset folder's frames, one per request, in order (then none): a recorded hover as a camera.
@@ -95,5 +129,27 @@ impl DepthSource for DatasetSource {
             depth_m: f.depth.iter().map(|&d| (f64::from(d) / scale) as f32).collect(),
             rgb: f.rgb,
         }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reopen_backs_off_and_resets() {
+        let mut r = Reopen::new(500_000, 4_000_000);
+        assert!(r.due(Micros(0)));
+        r.failed(Micros(0));
+        assert!(!r.due(Micros(400_000)) && r.due(Micros(500_000)));
+        r.failed(Micros(500_000));
+        assert!(!r.due(Micros(1_400_000)) && r.due(Micros(1_500_000)));
+        for k in 0..5 {
+            r.failed(Micros(10_000_000 * (k + 1)));
+        }
+        assert!(r.due(Micros(50_000_000 + 4_000_000)) && !r.due(Micros(50_000_000 + 3_999_999)), "capped");
+        r.worked();
+        r.failed(Micros(60_000_000));
+        assert!(r.due(Micros(60_500_000)));
     }
 }

@@ -56,13 +56,25 @@ pub trait FrameFeed {
     fn take_log(&mut self) -> Vec<String> {
         Vec::new()
     }
+    /// What the source said the operator should hear since the last call (a camera lost, back).
+    fn take_news(&mut self) -> Vec<String> {
+        Vec::new()
+    }
+}
+
+/// What the camera thread hands over.
+enum Fed {
+    Frame(CapturedFrame),
+    News(String),
+    Ended(String),
 }
 
 /// A camera on its own thread (real time): frames arrive when they are ready, never a backlog.
 pub struct ThreadedFeed {
     req_tx: mpsc::Sender<FrameRequest>,
-    rx: mpsc::Receiver<Result<CapturedFrame, String>>,
+    rx: mpsc::Receiver<Fed>,
     log: Vec<String>,
+    news: Vec<String>,
 }
 
 impl ThreadedFeed {
@@ -75,11 +87,15 @@ impl ThreadedFeed {
                 while let Ok(newer) = req_rx.try_recv() {
                     req = newer;
                 }
-                let sent = match source.capture(&req, &*clock) {
-                    Ok(Some(f)) => tx.send(Ok(f)).is_ok(),
+                let got = source.capture(&req, &*clock);
+                for n in source.take_news() {
+                    let _ = tx.send(Fed::News(n));
+                }
+                let sent = match got {
+                    Ok(Some(f)) => tx.send(Fed::Frame(f)).is_ok(),
                     Ok(None) => true,
                     Err(e) => {
-                        let _ = tx.send(Err(format!("camera {}: {e}; no more frames", source.label())));
+                        let _ = tx.send(Fed::Ended(format!("camera {}: {e}; no more frames", source.label())));
                         false
                     }
                 };
@@ -88,7 +104,7 @@ impl ThreadedFeed {
                 }
             }
         });
-        Self { req_tx, rx, log: Vec::new() }
+        Self { req_tx, rx, log: Vec::new(), news: Vec::new() }
     }
 }
 
@@ -100,14 +116,18 @@ impl FrameFeed for ThreadedFeed {
         let mut out = Vec::new();
         while let Ok(r) = self.rx.try_recv() {
             match r {
-                Ok(f) => out.push(f),
-                Err(e) => self.log.push(e),
+                Fed::Frame(f) => out.push(f),
+                Fed::News(n) => self.news.push(n),
+                Fed::Ended(e) => self.log.push(e),
             }
         }
         out
     }
     fn take_log(&mut self) -> Vec<String> {
         std::mem::take(&mut self.log)
+    }
+    fn take_news(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.news)
     }
 }
 
@@ -146,6 +166,9 @@ impl FrameFeed for InlineFeed {
     }
     fn take_log(&mut self) -> Vec<String> {
         std::mem::take(&mut self.log)
+    }
+    fn take_news(&mut self) -> Vec<String> {
+        self.source.take_news()
     }
 }
 
@@ -197,7 +220,13 @@ impl Runner {
             };
             self.feed.request(FrameRequest { at: t, pose });
         }
-        for f in self.feed.ready(t) {
+        let frames = self.feed.ready(t);
+        for n in self.feed.take_news() {
+            // Said to the pilot too: a camera that drops out takes the measurement with it.
+            self.log.push(n.clone());
+            self.companion.warn(n);
+        }
+        for f in frames {
             // The companion sees exactly what a recording keeps.
             let q = record::quantize(&f.depth_m);
             // A frame without any depth (on the ground, lens covered) tells the companion nothing and

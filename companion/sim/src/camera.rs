@@ -118,6 +118,9 @@ pub struct SimSource {
     pub drop_rate: f64,
     rng: Rng,
     first_us: Option<u64>,
+    /// In a stall now (the pilot hears when it starts and ends, as from a real camera).
+    stalled: bool,
+    news: Vec<String>,
 }
 
 impl SimSource {
@@ -135,6 +138,8 @@ impl SimSource {
             drop_rate: 0.0,
             rng: Rng::new(0xCA_3E8A),
             first_us: None,
+            stalled: false,
+            news: Vec::new(),
         }
     }
 }
@@ -151,7 +156,12 @@ impl DepthSource for SimSource {
     }
     fn capture(&mut self, req: &FrameRequest, _clock: &dyn Clock) -> Result<Option<CapturedFrame>, SourceError> {
         let first = *self.first_us.get_or_insert(req.at.0);
-        if req.at.0 < self.from_us || self.stalls_us.iter().any(|&(a, b)| (a..b).contains(&req.at.0)) {
+        let stalled = self.stalls_us.iter().any(|&(a, b)| (a..b).contains(&req.at.0));
+        if stalled != self.stalled {
+            self.stalled = stalled;
+            self.news.push(if stalled { "talus: camera sim lost; reopening" } else { "talus: camera sim back" }.into());
+        }
+        if req.at.0 < self.from_us || stalled {
             return Ok(None);
         }
         if self.drop_rate > 0.0 && self.rng.uniform() < self.drop_rate {
@@ -173,6 +183,9 @@ impl DepthSource for SimSource {
         let scene = scene_grown(&self.scene, self.growth_m3_per_h, at_us);
         let (depth_m, rgb) = self.camera.render_rgbd(&scene, &camera_pose(pos, att), self.seed ^ req.at.0);
         Ok(Some(CapturedFrame { captured: talus_data::Micros(exposed), depth_m, rgb: Some(rgb) }))
+    }
+    fn take_news(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.news)
     }
 }
 

@@ -767,6 +767,11 @@ fn survey_checks(s: &Scenario, max_dist: f64, out: &mut Outcome) {
     if !out.skipped_ok {
         out.violations.push("the heap beyond the bound was never reported as skipped".into());
     }
+    let heard = |word: &str| out.statustexts.iter().any(|t| t.contains("camera") && t.contains(word));
+    let camera_news = heard("lost") && heard("back");
+    if !s.camera_stalls_s.is_empty() && !camera_news {
+        out.violations.push("the ground station never heard that the camera was lost and came back".into());
+    }
     if out.stray_reports > 0 {
         out.violations.push(format!("{} report(s) matched no heap", out.stray_reports));
     }

@@ -509,10 +509,14 @@ pub fn capture_dataset(spec: &SourceSpec, calib: &StereoCalib, frames: usize) ->
 /// A live or recorded side-by-side camera as the flight side's depth source: each request grabs the
 /// next frame, stamped when grabbed (matching and SGBM take tens of milliseconds).
 pub struct StereoSource {
+    spec: SourceSpec,
+    calib: StereoCalib,
     label: String,
     depth: StereoDepth,
-    cap: Capture,
+    cap: Option<Capture>,
     camera: CameraJson,
+    reopen: talus_data::source::Reopen,
+    news: Vec<String>,
 }
 
 impl StereoSource {
@@ -520,7 +524,40 @@ impl StereoSource {
         let depth = StereoDepth::new(calib, SgbmParams::default())?;
         let camera = depth.camera_json(SGBM_SIGMA_DISPARITY_PX);
         let cap = Capture::open(&spec, (calib.width, calib.height))?;
-        Ok(Self { label: spec.label(), depth, cap, camera })
+        Ok(Self {
+            label: spec.label(),
+            spec,
+            calib: calib.clone(),
+            depth,
+            cap: Some(cap),
+            camera,
+            reopen: talus_data::source::Reopen::new(500_000, 5_000_000),
+            news: Vec::new(),
+        })
+    }
+
+    /// When the frame just grabbed was exposed, on our clock: the V4L2 buffer's timestamp (the kernel's
+    /// monotonic clock, which `/proc/uptime` also counts on a board that does not suspend), else now.
+    fn exposure(&mut self, clock: &dyn talus_data::Clock) -> talus_data::Micros {
+        let now = clock.now();
+        let Some(cap) = self.cap.as_ref().filter(|_| matches!(self.spec, SourceSpec::Uvc(_))) else { return now };
+        let stamp_ms = cap.cap.get(videoio::CAP_PROP_POS_MSEC).unwrap_or(0.0);
+        let uptime_us = std::fs::read_to_string("/proc/uptime")
+            .ok()
+            .and_then(|t| t.split_whitespace().next().and_then(|s| s.parse::<f64>().ok()))
+            .map(|s| (s * 1e6) as i64);
+        match uptime_us {
+            Some(up) if stamp_ms > 0.0 => {
+                let age_us = up - (stamp_ms * 1e3) as i64;
+                // A stamp from another clock (some drivers): trust only a plausible age.
+                if (0..2_000_000).contains(&age_us) {
+                    talus_data::Micros(now.0.saturating_sub(age_us as u64))
+                } else {
+                    now
+                }
+            }
+            _ => now,
+        }
     }
 }
 
@@ -539,15 +576,44 @@ impl talus_data::DepthSource for StereoSource {
         _req: &talus_data::FrameRequest,
         clock: &dyn talus_data::Clock,
     ) -> std::result::Result<Option<talus_data::CapturedFrame>, talus_data::SourceError> {
-        let m = match self.cap.read() {
-            Ok(Some(m)) => m,
-            Ok(None) => return Err(talus_data::SourceError("the video ended".into())),
-            Err(e) => return Err(talus_data::SourceError(format!("{e:#}"))),
+        let now = clock.now();
+        if self.cap.is_none() {
+            // Lost: try again with back-off (an unplugged and replugged camera, a USB reset).
+            if !self.reopen.due(now) {
+                return Ok(None);
+            }
+            match Capture::open(&self.spec, (self.calib.width, self.calib.height)) {
+                Ok(c) => {
+                    self.cap = Some(c);
+                    self.reopen.worked();
+                    self.news.push(format!("talus: camera {} back", self.label));
+                }
+                Err(_) => {
+                    self.reopen.failed(now);
+                    return Ok(None);
+                }
+            }
+        }
+        let read = self.cap.as_mut().map(Capture::read);
+        let m = match read {
+            Some(Ok(Some(m))) => m,
+            Some(Ok(None)) if matches!(self.spec, SourceSpec::Video(_)) => {
+                return Err(talus_data::SourceError("the video ended".into()));
+            }
+            Some(Ok(None)) | Some(Err(_)) | None => {
+                self.cap = None;
+                self.reopen.failed(now);
+                self.news.push(format!("talus: camera {} lost; reopening", self.label));
+                return Ok(None);
+            }
         };
-        let captured = clock.now();
+        let captured = self.exposure(clock);
         let Ok((d, rgb)) = self.depth.process(&m) else { return Ok(None) };
         let depth_m = d.iter().map(|&v| (f64::from(v) / 1000.0) as f32).collect();
         Ok(Some(talus_data::CapturedFrame { captured, depth_m, rgb: Some(rgb) }))
+    }
+    fn take_news(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.news)
     }
 }
 
