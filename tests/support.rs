@@ -12,7 +12,10 @@ pub fn talus() -> Command {
     static BIN: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
     let bin = BIN.get_or_init(|| {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let mut args = vec!["build", "--quiet", "-p", "talus", "--bin", "talus", "--message-format", "json"];
+        // The test profile: the libraries are already built that way for the tests, so only the binary's
+        // own crate compiles (a dev-profile build would compile the whole workspace a second time).
+        let mut args =
+            vec!["build", "--quiet", "--profile", "test", "-p", "talus", "--bin", "talus", "--message-format", "json"];
         if cfg!(feature = "onnx") {
             args.extend(["--features", "talus/onnx"]);
         }
