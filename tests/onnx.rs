@@ -132,3 +132,58 @@ fn errors_say_what_to_do() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The `single` SITL scenario with its heap made of iron ore (red in the simulator's images, which
+/// `redness.onnx` finds), flown with that model as the flight's detector.
+fn ore_flight(min_score: Option<f32>, record: Option<&Path>) -> talus_sim::scenario::Outcome {
+    use talus_fly::vehicle::Autopilot;
+    let mut s = talus_sim::scenario::scenario("single", Autopilot::ArduPilot).unwrap();
+    s.scene.heaps[0].material = "iron-ore".into();
+    let spec = format!("onnx:{}", model("redness.onnx").display());
+    talus_sim::scenario::run_with(
+        &s,
+        |_| {},
+        |o| {
+            o.detector = Some(talus_measure::detect::open_model(&spec, "cpu").unwrap());
+            if let Some(v) = min_score {
+                o.params.set("TAL_MIN_SCORE", v).unwrap();
+            }
+            o.record = record.map(Path::to_path_buf);
+        },
+    )
+    .unwrap()
+}
+
+#[test]
+fn a_flight_finds_its_heap_with_an_onnx_detector_and_replays_with_it() {
+    let dir = tmp("onnx-flight");
+    let rec = dir.join("flight");
+    let o = ore_flight(None, Some(&rec));
+    assert!(o.passed(), "{:?}", o.violations);
+    assert_eq!(o.heaps[0].reports.len(), 1);
+    assert!(
+        o.log.iter().any(|l| l.contains("detector onnx:") && l.contains("redness.onnx")),
+        "{:?}",
+        &o.log[..3.min(o.log.len())]
+    );
+    // The recording replays through the same detector, byte for byte; without it, one line says why not.
+    let spec = format!("onnx:{}", model("redness.onnx").display());
+    let out = run(&["replay", rec.to_str().unwrap(), "--detector", &spec]);
+    assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("identical to the recording"));
+    let out = run(&["replay", rec.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("give it (--detector"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn tal_min_score_gates_the_flights_detections() {
+    // The model's 0.93 is under a 0.95 gate: nothing is measured, the survey finds no heap.
+    let o = ore_flight(Some(0.95), None);
+    assert!(o.heaps[0].reports.is_empty(), "{:?}", o.heaps[0].reports);
+}

@@ -213,11 +213,11 @@ impl Dataset {
             };
             let rgb_path = frames_dir.join(format!("{stem}.rgb.png"));
             let rgb = if rgb_path.exists() {
-                let c = read_png(&rgb_path)?;
-                if (c.width, c.height) != (camera.width, camera.height) || c.channels < 3 || c.bits != 8 {
+                let (w, h, rgb) = read_rgb_png(&rgb_path)?;
+                if (w, h) != (camera.width, camera.height) {
                     return Err(bad(&rgb_path, "RGB must be 8-bit RGB of the depth frame's size"));
                 }
-                Some(c.data.chunks_exact(c.channels).flat_map(|p| [p[0] as u8, p[1] as u8, p[2] as u8]).collect())
+                Some(rgb)
             } else {
                 None
             };
@@ -260,6 +260,19 @@ pub fn write_gray_png(path: &Path, width: u32, height: u32, data: &[u16], bits16
 }
 
 /// Writes an 8-bit RGB PNG.
+/// An 8-bit RGB (or RGBA) PNG as width, height and RGB bytes.
+pub fn read_rgb_png(path: &Path) -> Result<(u32, u32, Vec<u8>)> {
+    let c = read_png(path)?;
+    if c.channels < 3 || c.bits != 8 {
+        return Err(bad(path, "RGB must be 8-bit RGB"));
+    }
+    Ok((
+        c.width,
+        c.height,
+        c.data.chunks_exact(c.channels).flat_map(|p| [p[0] as u8, p[1] as u8, p[2] as u8]).collect(),
+    ))
+}
+
 pub fn write_rgb_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<()> {
     let f = fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
     let mut enc = png::Encoder::new(BufWriter::new(f), width, height);

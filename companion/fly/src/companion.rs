@@ -15,6 +15,7 @@ use mavlink::dialects::common::{
 };
 use talus_core::{Intrinsics, MeasureConfig, Repose};
 use talus_data::Micros;
+use talus_measure::detect::{self, Detector};
 use talus_measure::measure::Density;
 use talus_measure::pipeline::{self, Depth, FrameRef};
 
@@ -107,6 +108,9 @@ pub struct Companion {
     link_was_lost: bool,
     link_back_at: Option<Micros>,
     dry_logged_at: Option<Micros>,
+    /// Heaps from a detector's instances (`TAL_MIN_SCORE` gates them) instead of the segmenter.
+    detector: Option<Box<dyn Detector + Send>>,
+    stale_logged_at: Option<Micros>,
 }
 
 impl Companion {
@@ -145,6 +149,8 @@ impl Companion {
             link_was_lost: false,
             link_back_at: None,
             dry_logged_at: None,
+            detector: None,
+            stale_logged_at: None,
         }
     }
 
@@ -380,17 +386,50 @@ impl Companion {
     /// A depth frame captured at `captured`, handed over at `now`: it is placed with the pose
     /// the vehicle had when it was captured, and its age counts toward perception freshness.
     pub fn on_depth(&mut self, now: Micros, captured: Micros, depth_m: &[f32]) -> Vec<Vec<u8>> {
+        self.on_frame(now, captured, depth_m, None)
+    }
+
+    /// Heaps come from `detector` from now on (frames then need their image).
+    pub fn set_detector(&mut self, detector: Box<dyn Detector + Send>) {
+        self.detector = Some(detector);
+    }
+
+    /// A depth frame (with its left image, when the camera gives one) exposed at `captured`.
+    pub fn on_frame(&mut self, now: Micros, captured: Micros, depth_m: &[f32], rgb: Option<&[u8]>) -> Vec<Vec<u8>> {
         self.start_at.get_or_insert(now);
         let mut out = Vec::new();
-        // Without attitude a heap cannot be placed relative to the vehicle.
-        let Some(pose) = self.vehicle.pose_at(captured.min(now)) else { return out };
-        let seg = perception::flight_segment_config();
         let at = captured.min(now);
+        // A frame older than guidance trusts would be placed with a pose that is no longer the vehicle's.
+        let max_age_us = (self.guidance.cfg.perception_max_age_s * 1e6) as u64;
+        if !now.within_us(at, max_age_us) {
+            if self.stale_logged_at.is_none_or(|t| now.us_since(t) > 5_000_000) {
+                self.stale_logged_at = Some(now);
+                self.log(now, format!("frame dropped: exposed {} ms ago", now.us_since(at) / 1000));
+            }
+            return out;
+        }
+        // Without attitude a heap cannot be placed relative to the vehicle.
+        let Some(pose) = self.vehicle.pose_at(at) else { return out };
+        let seg = perception::flight_segment_config();
+        let detected = match self.detect(depth_m, rgb) {
+            Ok(d) => d,
+            Err(e) => {
+                if self.refused_logged_at.is_none_or(|t| now.us_since(t) > 5_000_000) {
+                    self.refused_logged_at = Some(now);
+                    self.log(now, format!("frame refused: {e:#}"));
+                }
+                return out;
+            }
+        };
+        let heaps = match &detected {
+            Some(ids) => perception::Heaps::Detected(ids),
+            None => perception::Heaps::Segment(&seg),
+        };
         let (p, mask) = match perception::perceive(
             self.cfg.camera,
             depth_m,
             &self.cfg.measure.noise,
-            &seg,
+            heaps,
             at,
             pose.attitude_rad,
             pose.position,
@@ -432,6 +471,22 @@ impl Companion {
             self.measure(now, &mut out);
         }
         out
+    }
+
+    /// The detector's id mask for a frame (`None`: no detector, the segmenter finds the heaps).
+    fn detect(&mut self, depth_m: &[f32], rgb: Option<&[u8]>) -> anyhow::Result<Option<Vec<u16>>> {
+        let Some(d) = self.detector.as_mut() else { return Ok(None) };
+        let k = self.cfg.camera;
+        let Some(rgb) = rgb else {
+            anyhow::bail!("detector {} needs the camera's image, and this frame has none", d.name());
+        };
+        let empty = vec![0u16; depth_m.len()];
+        let f = FrameRef { depth: Depth::F32(depth_m), mask: &empty };
+        let obs = pipeline::observation(k, &f)?;
+        let frame = detect::Frame { width: k.width(), height: k.height(), rgb: Some(rgb), obs: &obs };
+        let instances = d.detect(&frame)?;
+        let (ids, _) = detect::to_id_mask(&instances, self.params.get("TAL_MIN_SCORE"), depth_m.len());
+        Ok(Some(ids))
     }
 
     fn measure(&mut self, now: Micros, out: &mut Vec<Vec<u8>>) {

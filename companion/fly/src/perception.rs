@@ -61,13 +61,21 @@ pub fn flight_segment_config() -> SegmentConfig {
 /// Pixels from the border a heap must keep to count as wholly in view.
 pub const EDGE_MARGIN_PX: usize = 3;
 
+/// Where a frame's heaps come from.
+pub enum Heaps<'a> {
+    /// The weight-free segmenter: heaps rising above the fitted ground.
+    Segment(&'a SegmentConfig),
+    /// A detector's instances as an id mask (0 = ground); the ground is fitted outside them.
+    Detected(&'a [u16]),
+}
+
 /// Perceives one frame taken at `at` with the vehicle at `attitude` (roll, pitch, yaw) and
 /// `position` (if known). Returns the perception and the instance mask (None: no ground in view).
 pub fn perceive(
     k: Intrinsics,
     depth_m: &[f32],
     noise: &StereoNoise,
-    seg: &SegmentConfig,
+    heaps: Heaps<'_>,
     at: Micros,
     attitude: [f32; 3],
     position: Option<LocalPosition>,
@@ -75,7 +83,14 @@ pub fn perceive(
     let empty = vec![0u16; depth_m.len()];
     let f = FrameRef { depth: Depth::F32(depth_m), mask: &empty };
     let obs = pipeline::observation(k, &f)?;
-    let Some((mask, g)) = segment::segment_with_ground(&obs, noise, seg) else {
+    let found = match heaps {
+        Heaps::Segment(seg) => segment::segment_with_ground(&obs, noise, seg),
+        Heaps::Detected(ids) if ids.len() == depth_m.len() => {
+            segment::ground_outside(&obs, ids, noise).map(|g| (ids.to_vec(), g))
+        }
+        Heaps::Detected(_) => None,
+    };
+    let Some((mask, g)) = found else {
         return Ok((
             Perception { at, heaps: Vec::new(), height_m: None, top_m: None, below_m: None, below_sigma_m: 0.0 },
             None,

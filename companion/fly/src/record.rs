@@ -49,6 +49,9 @@ pub struct FlightMeta {
     /// Signing's memory at the start (a replay starts from it, to sign alike).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub signing_state: Option<crate::codec::SigningState>,
+    /// The detector that found the heaps (none: the weight-free segmenter); a replay needs it too.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detector: Option<String>,
 }
 
 pub use talus_data::recording::FrameStamp;

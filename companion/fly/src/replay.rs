@@ -19,6 +19,7 @@ use talus_data::Micros;
 use talus_data::dataset::{self, CameraJson, InputError};
 use talus_data::source::{CapturedFrame, FrameRequest};
 use talus_data::wire::frame_component;
+use talus_measure::detect::Detector;
 
 /// What a replay produced.
 #[derive(Debug, Clone, PartialEq)]
@@ -58,16 +59,16 @@ impl Port for ReplayPort {
 
 /// The recorded depth frames, each at the tick it was handed over at.
 struct ReplayFrames {
-    frames: std::collections::VecDeque<(FrameStamp, Vec<u16>)>,
+    frames: std::collections::VecDeque<(FrameStamp, Vec<u16>, Option<Vec<u8>>)>,
 }
 
 impl FrameFeed for ReplayFrames {
     fn request(&mut self, _req: FrameRequest) {}
     fn ready(&mut self, now: Micros) -> Vec<CapturedFrame> {
         let mut out = Vec::new();
-        while self.frames.front().is_some_and(|(s, _)| s.t_us <= now) {
-            if let Some((s, d)) = self.frames.pop_front() {
-                out.push(CapturedFrame { captured: s.captured_us, depth_m: dequantize(&d), rgb: None });
+        while self.frames.front().is_some_and(|(s, _, _)| s.t_us <= now) {
+            if let Some((s, d, rgb)) = self.frames.pop_front() {
+                out.push(CapturedFrame { captured: s.captured_us, depth_m: dequantize(&d), rgb });
             }
         }
         out
@@ -75,8 +76,9 @@ impl FrameFeed for ReplayFrames {
 }
 
 /// Replays a recording through the same runner that flew it: the recorded inbound frames and depth
-/// frames at their ticks, in simulated time.
-pub fn replay(dir: &Path, key: Option<[u8; 32]>) -> Result<Replayed> {
+/// frames at their ticks, in simulated time. A flight that ran a detector replays with it (`detector`,
+/// its images read back too).
+pub fn replay(dir: &Path, key: Option<[u8; 32]>, detector: Option<Box<dyn Detector + Send>>) -> Result<Replayed> {
     let bad = |what: &str| anyhow::Error::from(InputError(format!("{}: {what}", dir.display())));
     let meta: FlightMeta = serde_json::from_str(
         &std::fs::read_to_string(dir.join("flight.json"))
@@ -96,10 +98,26 @@ pub fn replay(dir: &Path, key: Option<[u8; 32]>) -> Result<Replayed> {
     };
     let mut inbound =
         records.into_iter().filter(|e| frame_component(&e.frame) != COMPONENT_ID).collect::<Vec<_>>().into_iter();
+    match (&meta.detector, &detector) {
+        (Some(d), None) => bail!(InputError(format!(
+            "{}: the flight found its heaps with detector {d}; give it (--detector onnx:<model>) to replay it",
+            dir.display()
+        ))),
+        (None, Some(_)) => bail!(InputError(format!(
+            "{}: the flight ran the weight-free segmenter; replay it without --detector",
+            dir.display()
+        ))),
+        _ => {}
+    }
     let mut frames = std::collections::VecDeque::with_capacity(stamps.len());
     for s in stamps {
         let (_, _, d) = dataset::read_depth_png(&dir.join(format!("frames/{:06}.depth.png", s.index)))?;
-        frames.push_back((s, d));
+        // The detector saw the image; the segmenter only the depth (and its replays stay quick).
+        let rgb = match detector {
+            Some(_) => Some(dataset::read_rgb_png(&dir.join(format!("frames/{:06}.rgb.png", s.index)))?.2),
+            None => None,
+        };
+        frames.push_back((s, d, rgb));
     }
     let cam_text = std::fs::read_to_string(dir.join("camera.json")).context("camera.json")?;
     let camera: CameraJson = serde_json::from_str(&cam_text).context("camera.json")?;
@@ -127,6 +145,7 @@ pub fn replay(dir: &Path, key: Option<[u8; 32]>) -> Result<Replayed> {
     opts.params = params;
     opts.system_id = meta.default_system_id;
     opts.duration_us = Some(t_end.us_since(meta.t0_us));
+    opts.detector = detector;
     let next = inbound.next();
     let mut port = ReplayPort { inbound, next, outbound: Vec::new() };
     let flown = fly(opts, &mut port)?;
@@ -164,8 +183,13 @@ impl ReplayCheck {
 
 /// Replays `dir` and compares it with what was recorded; with `out`, writes the replay's outbound
 /// tlog and reports there.
-pub fn check_replay(dir: &Path, key: Option<[u8; 32]>, out: Option<&Path>) -> Result<ReplayCheck> {
-    let r = replay(dir, key)?;
+pub fn check_replay(
+    dir: &Path,
+    key: Option<[u8; 32]>,
+    detector: Option<Box<dyn Detector + Send>>,
+    out: Option<&Path>,
+) -> Result<ReplayCheck> {
+    let r = replay(dir, key, detector)?;
     if let Some(o) = out {
         std::fs::create_dir_all(o).with_context(|| format!("creating {}", o.display()))?;
         std::fs::write(o.join("outbound.tlog"), &r.outbound_tlog)?;

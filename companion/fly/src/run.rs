@@ -59,6 +59,8 @@ pub struct FlyOptions {
     /// Where signing's memory is kept across restarts: read at the start when `signing_state` is not
     /// given, written every 10 s and at the end.
     pub signing_state_file: Option<PathBuf>,
+    /// Heaps from this detector (gated by `TAL_MIN_SCORE`) instead of the weight-free segmenter.
+    pub detector: Option<Box<dyn talus_measure::detect::Detector + Send>>,
 }
 
 /// Stop once `reports` reports came, `linger_s` seconds after the last of them.
@@ -90,6 +92,7 @@ impl FlyOptions {
             dry_run: false,
             signing_state: None,
             signing_state_file: None,
+            detector: None,
         }
     }
 }
@@ -170,7 +173,7 @@ pub fn save_signing_state(path: &std::path::Path, s: &SigningState) -> Result<()
 }
 
 /// Flies until stopped (the stop flag, the time limit, enough reports, or the port finished).
-pub fn fly(opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
+pub fn fly(mut opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
     let clock = opts.clock.clone();
     let (feed, cam_json, rate_hz, label): (Box<dyn FrameFeed>, _, _, _) = match opts.frames {
         Frames::Camera(s) => {
@@ -208,6 +211,10 @@ pub fn fly(opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
         opts.params.clone(),
     );
     comp.dry_run = opts.dry_run;
+    let detector_name = opts.detector.as_ref().map(|d| d.name().to_string());
+    if let Some(d) = opts.detector.take() {
+        comp.set_detector(d);
+    }
     let t0 = Micros(clock.now().0.div_ceil(TICK_US) * TICK_US);
     let recorder = match &opts.record {
         Some(dir) => {
@@ -224,6 +231,7 @@ pub fn fly(opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
                 link: opts.link_label.clone(),
                 source: label.clone(),
                 signing_state: signing_state.clone(),
+                detector: detector_name.clone(),
             };
             // No recording is no reason not to fly: say so and go on.
             match Recorder::create(dir, cam_json.clone(), meta) {
@@ -240,7 +248,8 @@ pub fn fly(opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
     let mut runner = Runner::new(comp, feed, rate_hz, t0, recorder);
     let mut log = Vec::new();
     let (json, quiet) = (opts.log_json, opts.quiet);
-    emit(json, quiet, &format!("talus fly: link {}, source {label}", opts.link_label), &mut log);
+    let heaps_by = detector_name.as_deref().map_or(String::new(), |d| format!(", detector {d}"));
+    emit(json, quiet, &format!("talus fly: link {}, source {label}{heaps_by}", opts.link_label), &mut log);
     for w in warnings {
         emit(json, quiet, &w, &mut log);
     }

@@ -235,7 +235,7 @@ impl Runner {
                 continue;
             }
             self.record(|r| r.frame(t, f.captured, &q, f.rgb.as_deref()));
-            outs.extend(self.companion.on_depth(t, f.captured, &record::dequantize(&q)));
+            outs.extend(self.companion.on_frame(t, f.captured, &record::dequantize(&q), f.rgb.as_deref()));
         }
         let comp = &mut self.companion;
         outs.extend(comp.poll(t));

@@ -83,6 +83,15 @@ pub fn segment_with_ground(
     }
 }
 
+/// The whole-frame ground fitted outside `mask`'s heaps (a detector's instances): `None` when too
+/// little bare ground is left to fit.
+pub fn ground_outside(obs: &Observation<'_>, mask: &[u16], noise: &StereoNoise) -> Option<ground::GroundFit> {
+    let full = PixelRect { u0: 0, v0: 0, u1: obs.width(), v1: obs.height() };
+    let o =
+        Mask::from_u16(obs.width(), obs.height(), mask).and_then(|m| Observation::new(*obs.camera(), *obs.depth(), m));
+    ground::fit_window(&o.ok()?, full, noise, &FitConfig::default()).ok()
+}
+
 /// One pass: heights over the plane of `g`, smoothed, flooded for heaps and pits, each grown onto
 /// the ground; the instance mask at full resolution.
 fn label(obs: &Observation<'_>, g: &ground::GroundFit, noise: &StereoNoise, cfg: &SegmentConfig) -> Vec<u16> {

@@ -40,18 +40,37 @@ pub fn camera_pose(pos_ned_m: [f64; 3], attitude_rad: [f64; 3]) -> Pose {
     }
 }
 
+/// The ground's colour, and that of heaps of no particular colour (a detector must not find heaps
+/// by colour alone: most yards are grey on brown).
+const SOIL: [f64; 3] = [0.62, 0.55, 0.40];
+const GREY: [f64; 3] = [0.72, 0.70, 0.66];
+
+/// A heap's colour by material: iron ore is red (a colour detector's flight, see `tests/data/onnx`),
+/// coal black; the rest grey.
+fn tint(material: &str) -> [f64; 3] {
+    match talus_core::Material::from_name(material) {
+        Some(talus_core::Material::IronOre) => [0.95, 0.40, 0.30],
+        Some(talus_core::Material::Coal | talus_core::Material::Lignite) => [0.20, 0.20, 0.22],
+        _ => GREY,
+    }
+}
+
 impl SimCamera {
     /// Renders the left image as RGB with depth: heaps in their material's colour, ground in soil
     /// tones, both with the surface texture the stereo renderer uses.
     pub fn render_rgbd(&self, scene: &Scene, pose: &Pose, seed: u64) -> (Vec<f32>, Vec<u8>) {
         let k = self.spec;
         let caster = scene.caster();
+        let tints: Vec<(u16, [f64; 3])> = scene.heaps.iter().map(|h| (h.id, tint(&h.material))).collect();
         let px = per_pixel(k.width, k.height, |u, v| {
             let dir = pose.world([(f64::from(u) - k.cx) / k.fx, (f64::from(v) - k.cy) / k.fy, 1.0]);
             let Some((t, id)) = caster.cast(pose.centre_m, dir) else { return (0.0f32, [135u8, 170, 215]) };
             let (x, y) = (pose.centre_m[0] + t * dir[0], pose.centre_m[1] + t * dir[1]);
             let a = crate::render::albedo(x, y, 0.02) / 255.0;
-            let tint = if id == 0 { [0.62, 0.55, 0.40] } else { [0.72, 0.70, 0.66] };
+            let tint = match id {
+                0 => SOIL,
+                _ => tints.iter().find(|t| t.0 == id).map_or(GREY, |t| t.1),
+            };
             let rgb = tint.map(|c| (255.0 * c * (0.55 + 0.6 * a)).clamp(0.0, 255.0) as u8);
             (if t > scene.max_range_m { 0.0 } else { self.noisy(t, u, v, seed) }, rgb)
         });

@@ -97,6 +97,9 @@ pub enum Command {
         /// The signing key of a signed flight.
         #[arg(long)]
         key: Option<PathBuf>,
+        /// The detector of a flight that ran one (onnx:<model.onnx>).
+        #[arg(long)]
+        detector: Option<String>,
     },
     /// Check a bench rig (hil/rigs/<name>.toml): link, heartbeat, FC parameters, message rates,
     /// signing, a guidance dry run, then the SITL scenarios the rig does not skip.
@@ -182,9 +185,14 @@ pub struct FlyArgs {
     /// Stereo capture resolution per eye: hd2k, hd1080, hd720 or vga (default hd720, or the config's).
     #[arg(long)]
     pub resolution: Option<String>,
-    /// Heap detector: geometric (the weight-free segmenter).
+    /// Heap detector: geometric (the weight-free segmenter) or onnx:<model.onnx> (a sidecar
+    /// <model>.json beside it; needs the onnx feature and the left image, so a stereo or sim source).
+    /// TAL_MIN_SCORE gates its detections.
     #[arg(long, default_value = "geometric")]
     pub detector: String,
+    /// ONNX Runtime execution provider for --detector onnx: cpu, cuda or tensorrt.
+    #[arg(long, default_value = "cpu")]
+    pub provider: String,
     /// TOML config: link, source, calib, resolution, material, signing_key, accept_unsigned,
     /// system_id, site, and [params]
     /// (parameters set from the ground station are saved back here).

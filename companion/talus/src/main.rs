@@ -75,9 +75,10 @@ fn run(cli: Cli) -> Result<()> {
         Command::Hil { rig, send_setpoints, fly } => {
             hil::run_rig(&hil::Rig::load(&rig)?, send_setpoints, fly, &mut stdout)
         }
-        Command::Replay { dir, out, key } => {
+        Command::Replay { dir, out, key, detector } => {
             let key = key.map(|p| Signing::load(&p, 0, false)).transpose()?.map(|s| s.key);
-            let check = talus_fly::replay::check_replay(&dir, key, out.as_deref())?;
+            let detector = flight_detector(detector.as_deref().unwrap_or("geometric"), "cpu")?;
+            let check = talus_fly::replay::check_replay(&dir, key, detector, out.as_deref())?;
             print!("{}", check.summary(&dir));
             if !(check.same_bytes && check.same_reports) {
                 anyhow::bail!("the replay does not reproduce the recording");
@@ -204,13 +205,7 @@ fn fly(a: FlyArgs) -> Result<()> {
         site: a.site,
         monitor: a.monitor,
     })?;
-    if a.detector != "geometric" {
-        return Err(InputError(format!(
-            "--detector {}: in flight only the geometric segmenter runs so far (ONNX models need RGB frames, which the flight sources do not deliver yet)",
-            a.detector
-        ))
-        .into());
-    }
+    let detector = flight_detector(&a.detector, &a.provider)?;
     let camera: Box<dyn DepthSource> = match settings.source.strip_prefix("sim:") {
         Some(name) => Box::new(talus_sim::scenario::sim_source(name)?),
         None => stereo_source(&settings.source, settings.calib.as_deref(), &settings.resolution)?,
@@ -218,6 +213,7 @@ fn fly(a: FlyArgs) -> Result<()> {
     let link = settings.link.clone();
     let mut opts = talus_fly::run::FlyOptions::from_settings(settings, talus_fly::run::Frames::Camera(camera));
     opts.record = a.record;
+    opts.detector = detector;
     opts.log_json = a.log_json;
     opts.duration_us = a.duration.map(|d| (d * 1e6) as u64);
     opts.stop = stop_flag();
@@ -229,6 +225,11 @@ fn fly(a: FlyArgs) -> Result<()> {
         println!("{}", talus_fly::guidance::report_line(r));
     }
     Ok(())
+}
+
+/// `geometric` (the flight's own segmenter: no detector object) or a model.
+fn flight_detector(spec: &str, provider: &str) -> Result<Option<Box<dyn talus_measure::detect::Detector + Send>>> {
+    if spec == "geometric" { Ok(None) } else { talus_measure::detect::open_model(spec, provider).map(Some) }
 }
 
 fn sim_fc(autopilot: &str, scenario: &str, listen: &str, gcs: &str, speed: f64, key: Option<&Path>) -> Result<()> {

@@ -6,6 +6,9 @@ Each model derives its masks from the image's colour, so the expected instances 
                  instances: red region (label 1, score 0.97), green region (label 2, 0.95),
                  blue region (label 1, 0.30: below the 0.9 gate)
   maskrcnn_empty.onnx  the same layout with no detections (N = 0)
+  redness.onnx   Mask R-CNN layout, one instance (label 1, score 0.93) whose mask is where red exceeds
+                 green by 0.2: the simulator's iron-ore heaps, never its soil, sky or grey heaps (the
+                 flight tests' detector; 0.93 sits between the default TAL_MIN_SCORE 0.9 and 0.95)
   yoloseg.onnx   YOLOv8-seg layout: images [1,3,64,64] -> output0 [1,4+2+32,3], output1 [1,32,16,16]
                  anchor 0: whole-image box, class 0, score 0.96, mask = red region
                  anchor 1: right-half box, class 1, score 0.93, mask = green region within it
@@ -68,6 +71,37 @@ def maskrcnn(empty):
     return helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], ir_version=9)
 
 
+def redness():
+    nodes = [
+        const("ax0", np.array([0], dtype=np.int64)),
+        const("r_s", np.array([0], dtype=np.int64)),
+        const("r_e", np.array([1], dtype=np.int64)),
+        const("g_e", np.array([2], dtype=np.int64)),
+        helper.make_node("Slice", ["image", "r_s", "r_e", "ax0"], ["red"]),
+        helper.make_node("Slice", ["image", "r_e", "g_e", "ax0"], ["green"]),
+        helper.make_node("Sub", ["red", "green"], ["excess"]),
+        const("gate", np.array(0.2, dtype=np.float32)),
+        helper.make_node("Greater", ["excess", "gate"], ["ore"]),
+        helper.make_node("Cast", ["ore"], ["ore_f"], to=TensorProto.FLOAT),
+        helper.make_node("Unsqueeze", ["ore_f", "ax0"], ["masks"]),
+        const("boxes", np.array([[0, 0, 1, 1]], dtype=np.float32)),
+        const("labels", np.array([1], dtype=np.int64)),
+        const("scores", np.array([0.93], dtype=np.float32)),
+    ]
+    graph = helper.make_graph(
+        nodes,
+        "maskrcnn_redness",
+        [helper.make_tensor_value_info("image", TensorProto.FLOAT, [3, "H", "W"])],
+        [
+            helper.make_tensor_value_info("boxes", TensorProto.FLOAT, [1, 4]),
+            helper.make_tensor_value_info("labels", TensorProto.INT64, [1]),
+            helper.make_tensor_value_info("scores", TensorProto.FLOAT, [1]),
+            helper.make_tensor_value_info("masks", TensorProto.FLOAT, [1, 1, "H", "W"]),
+        ],
+    )
+    return helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], ir_version=9)
+
+
 def yoloseg():
     nc, npr, a, s, ps = 2, 32, 3, 64, 16
     pred = np.zeros((1, 4 + nc + npr, a), dtype=np.float32)
@@ -103,7 +137,7 @@ def yoloseg():
     return helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], ir_version=9)
 
 
-for name, model in [("maskrcnn", maskrcnn(False)), ("maskrcnn_empty", maskrcnn(True)), ("yoloseg", yoloseg())]:
+for name, model in [("maskrcnn", maskrcnn(False)), ("maskrcnn_empty", maskrcnn(True)), ("yoloseg", yoloseg()), ("redness", redness())]:
     onnx.checker.check_model(model)
     onnx.save(model, f"{name}.onnx")
     print("wrote", name + ".onnx")

@@ -96,3 +96,29 @@ pub fn to_id_mask(instances: &[Instance], min_score: f32, pixels: usize) -> (Vec
     }
     (ids, kept)
 }
+
+/// An instance-segmentation model (`onnx:<model.onnx>`, its sidecar beside it) on `provider`
+/// (`cpu`, `cuda`, `tensorrt`) as a detector, for a flight or a replay.
+#[cfg(feature = "onnx")]
+pub fn open_model(spec: &str, provider: &str) -> Result<Box<dyn Detector + Send>> {
+    let model = model_path(spec)?;
+    let d = onnx::OnnxDetector::load(model, onnx::Provider::parse(provider)?)?;
+    Ok(Box::new(d))
+}
+
+/// Without ONNX Runtime built in, a model cannot run: says how to build one that can.
+#[cfg(not(feature = "onnx"))]
+pub fn open_model(spec: &str, _provider: &str) -> Result<Box<dyn Detector + Send>> {
+    let model = model_path(spec)?;
+    Err(talus_data::InputError(format!(
+        "--detector onnx:{}: this talus was built without ONNX support; build with `cargo build --release -p talus --features onnx`",
+        model.display()
+    ))
+    .into())
+}
+
+fn model_path(spec: &str) -> Result<&std::path::Path> {
+    spec.strip_prefix("onnx:").map(std::path::Path::new).ok_or_else(|| {
+        talus_data::InputError(format!("--detector: {spec:?} is not geometric or onnx:<model.onnx>")).into()
+    })
+}
