@@ -289,3 +289,45 @@ impl Vehicle {
         self.last_rx.is_some_and(|t| now.within_us(t, max_age_us))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::MavlinkVersion;
+    use mavlink::dialects::common::{ATTITUDE_DATA, HEARTBEAT_DATA, MavState};
+
+    fn frame(msg: MavMessage) -> Frame {
+        Frame {
+            version: MavlinkVersion::V2,
+            system_id: 1,
+            component_id: 1,
+            sequence: 0,
+            signed: false,
+            msg,
+            raw: Vec::new(),
+        }
+    }
+
+    fn attitude(time_boot_ms: u32) -> Frame {
+        frame(MavMessage::ATTITUDE(ATTITUDE_DATA { time_boot_ms, ..ATTITUDE_DATA::default() }))
+    }
+
+    /// The FC's boot clock is its own: one near u32::MAX (49 days up, or a corrupt value) must neither
+    /// overflow nor read as a reboot; going back by more than a second does.
+    #[test]
+    fn boot_times_near_the_end_of_u32_never_overflow() {
+        let mut v = Vehicle::default();
+        let hb = HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_STANDBY,
+            mavlink_version: 3,
+        };
+        v.update(Micros(0), &frame(MavMessage::HEARTBEAT(hb)));
+        assert!(v.update(Micros(1), &attitude(u32::MAX - 10)).is_empty());
+        assert!(v.update(Micros(2), &attitude(u32::MAX)).is_empty());
+        assert_eq!(v.update(Micros(3), &attitude(5)), vec![VehicleEvent::Rebooted]);
+    }
+}
