@@ -527,7 +527,7 @@ impl StereoSource {
         Ok(Self {
             label: spec.label(),
             spec,
-            calib: calib.clone(),
+            calib: *calib,
             depth,
             cap: Some(cap),
             camera,
