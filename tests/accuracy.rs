@@ -18,6 +18,8 @@ pub fn scene_of(kind: Kind, shape: Shape, tilt_deg: f64, slope: [f64; 2], noise:
         holes: vec![],
         depth_scale: 1000.0,
         max_range_m: 15.0,
+        swells: Vec::new(),
+        noise_corr_px: 0.0,
     };
     let c = s.look_point_m();
     s.heaps[0].centre_m = [c[0] + 0.02, c[1] - 0.03];

@@ -219,10 +219,8 @@ fn synth_then_measure_round_trip_and_report() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let truth: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
-    // Without the masks the geometric segmenter must find both heaps.
-    for f in 0..3 {
-        std::fs::remove_file(dir.join(format!("frames/{f:06}.mask.png"))).unwrap();
-    }
+    // No masks unless asked: the geometric segmenter must find both heaps.
+    assert!(!dir.join("frames/000000.mask.png").exists());
     let pic = dir.join("report.png");
     let out = run(&["measure", dir.to_str().unwrap(), "--json", "--report", pic.to_str().unwrap()]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -240,6 +238,59 @@ fn synth_then_measure_round_trip_and_report() {
     let out = run(&["synth", dir.to_str().unwrap(), "--preset", "nope"]);
     assert_eq!(out.status.code(), Some(2));
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A yard preset synthesised without masks and measured as a user would: every pile found as one heap
+/// within `limit` (relative), every container an object, nothing else reported.
+fn field_yard(preset: &str, limit: f64) {
+    let dir = tmp(preset);
+    let out = run(&["synth", dir.to_str().unwrap(), "--preset", preset]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
+    let out = run(&["measure", dir.to_str().unwrap(), "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let found = v["heaps"].as_array().unwrap();
+    let of =
+        |kind: &str, list: &[serde_json::Value]| list.iter().filter(|h| h["kind"] == kind).cloned().collect::<Vec<_>>();
+    let (true_heaps, true_objects) =
+        (of("heap", truth["heaps"].as_array().unwrap()), of("object", truth["heaps"].as_array().unwrap()));
+    let (heaps, objects) = (of("heap", found), of("object", found));
+    assert_eq!(heaps.len(), true_heaps.len(), "{preset}: heaps {v}");
+    assert_eq!(objects.len(), true_objects.len(), "{preset}: objects {v}");
+    assert_eq!(found.len(), heaps.len() + objects.len(), "{preset}: phantoms {v}");
+    // Match each true pile to the measured heap nearest in volume (ids are the segmenter's own).
+    for t in &true_heaps {
+        let tv = t["volume_m3"].as_f64().unwrap();
+        let err = heaps
+            .iter()
+            .map(|h| (h["volume_m3"].as_f64().unwrap() - tv) / tv)
+            .min_by(|a, b| a.abs().total_cmp(&b.abs()))
+            .unwrap();
+        assert!(err.abs() <= limit, "{preset}: pile {} off by {:.2} %", t["id"], 100.0 * err);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_rough_pile_from_8_m_is_one_heap_within_1_percent() {
+    field_yard("field-rough-8m", 0.01);
+}
+
+#[test]
+fn a_container_beside_a_pile_is_an_object_and_the_pile_within_1_percent() {
+    field_yard("field-container-12m", 0.01);
+}
+
+#[test]
+fn a_coal_pile_from_30_m_within_1_percent() {
+    field_yard("field-coal-30m", 0.01);
+}
+
+#[test]
+fn three_piles_on_a_sloped_yard_from_15_m_are_all_found() {
+    field_yard("field-three-15m", 0.03);
 }
 
 /// No ground in view: the tlog's rangefinder becomes the (declared) ground; without it, a clear error.

@@ -16,7 +16,7 @@ fn main() {
     let dir = std::env::temp_dir().join("talus-bench-pipeline");
     let mut p = synth::preset("test-bed-25l", 1).expect("preset");
     p.frames = 1;
-    synth::write(&p, 1, &dir).expect("write dataset");
+    synth::write(&p, 1, &dir, true).expect("write dataset");
     // Segmentation is part of the path here: drop the synthesized mask.
     let _ = std::fs::remove_file(dir.join("frames/000000.mask.png"));
     let cfg = MeasureConfig::default();

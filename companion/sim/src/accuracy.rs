@@ -90,7 +90,7 @@ pub fn test_bed(dir: &Path, out: &mut dyn Write) -> Result<()> {
         let name = format!("test-bed-{litres}l");
         let dir = dir.join(&name);
         let p = synth::preset(&name, 1)?;
-        synth::write(&p, 1, &dir)?;
+        synth::write(&p, 1, &dir, true)?;
         let ev = evaluate(&dir, &opts, p.scene.camera_height_m)?;
         let ds = &ev.dataset;
         report::write(
@@ -155,7 +155,7 @@ pub fn table(seeds: u64, dir: &Path, out: &mut dyn Write) -> Result<()> {
         for s in 1..=seeds {
             let dir = dir.join(format!("{name}-{s}"));
             let p = synth::preset(name, s)?;
-            synth::write(&p, s, &dir)?;
+            synth::write(&p, s, &dir, true)?;
             let ev = evaluate(&dir, &measure::Options::default(), p.scene.camera_height_m)?;
             for Row { id, truth: t, measured: v, sigma: sg, seed: sv } in ev.rows {
                 let e = (v - t) / t;

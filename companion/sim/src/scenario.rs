@@ -100,6 +100,8 @@ fn yard_scene(heaps: Vec<Heap>) -> Scene {
         holes: vec![],
         depth_scale: 1000.0,
         max_range_m: 40.0,
+        swells: Vec::new(),
+        noise_corr_px: 0.0,
     }
 }
 

@@ -88,7 +88,7 @@ const PIT_DEPTH_M: f64 = 0.06;
 fn shape(o: &TruthObject, v: f64) -> Shape {
     let t = REPOSE_DEG.to_radians().tan();
     match o.kind {
-        Kind::Heap => {
+        Kind::Heap | Kind::Object => {
             let h = (3.0 * v * t * t / std::f64::consts::PI).cbrt();
             Shape::Cone { radius_m: h / t, height_m: h }
         }
@@ -131,6 +131,8 @@ pub fn site_at(hours: f64) -> (Scene, Vec<(&'static str, Kind, f64)>) {
         holes: vec![],
         depth_scale: 1000.0,
         max_range_m: 15.0,
+        swells: Vec::new(),
+        noise_corr_px: 0.0,
     };
     (scene, truth)
 }

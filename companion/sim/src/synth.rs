@@ -1,6 +1,6 @@
 //! Scene presets and writing a synthesized scene as a dataset folder with `truth.json`.
 
-use crate::scene::{CameraSpec, Heap, HoleSpec, Kind, Scene, Shape, StereoSpec};
+use crate::scene::{CameraSpec, Heap, HoleSpec, Kind, Scene, Shape, StereoSpec, Swell};
 use anyhow::{Context, Result};
 use serde::Serialize;
 use std::path::Path;
@@ -17,8 +17,8 @@ pub struct Preset {
     pub mask_erode_px: i32,
 }
 
-/// Names `talus synth --preset` accepts.
-pub const PRESETS: [&str; 13] = [
+/// Names `talus synth --preset` accepts: the lab's, then the yard's (`field-*`).
+pub const PRESETS: [&str; 18] = [
     "test-bed-4l",
     "test-bed-5l",
     "test-bed-10l",
@@ -32,7 +32,72 @@ pub const PRESETS: [&str; 13] = [
     "windrow-vga",
     "yard",
     "pits",
+    "field-rough-8m",
+    "field-three-15m",
+    "field-container-12m",
+    "field-swell-720p",
+    "field-coal-30m",
 ];
+
+/// The field presets: yard piles from survey heights, what `cargo xtask accuracy` holds to the field
+/// targets.
+pub const FIELD_PRESETS: [&str; 5] =
+    ["field-rough-8m", "field-three-15m", "field-container-12m", "field-swell-720p", "field-coal-30m"];
+
+/// A ZED 2-class camera over a yard: 12 cm baseline, 84 deg across (f 1060 px at 1080p), 0.1 px of
+/// disparity noise correlated over the matcher's 5 px window, looking straight down from `height_m`.
+fn field_scene(width: u32, height: u32, height_m: f64, heaps: Vec<Heap>) -> Scene {
+    Scene {
+        camera: CameraSpec::centred(width, height, 84.3),
+        camera_height_m: height_m,
+        tilt_x_deg: 0.0,
+        tilt_y_deg: 0.0,
+        ground_slope: [0.0, 0.0],
+        heaps,
+        noise: Some(StereoSpec { sigma_disparity_px: 0.1, baseline_m: 0.12 }),
+        holes: vec![],
+        depth_scale: 1000.0,
+        max_range_m: 3.0 * height_m,
+        swells: Vec::new(),
+        noise_corr_px: 5.0,
+    }
+}
+
+/// A yard pile: a cone of `m3` at the material's repose, on an irregular footprint, rough.
+fn yard_pile(id: u16, centre_m: [f64; 2], m3: f64, material: Material, seed: u64) -> Heap {
+    let deg = f64::from(material.repose_deg());
+    let t = deg.to_radians().tan();
+    let mut rng = crate::scene::Rng::new(seed ^ u64::from(id).wrapping_mul(0x51_7CC1));
+    // Radius of the cone of that volume; the footprint a hexagon-ish polygon around it (its volume is
+    // whatever the polygon gives: the truth is computed, not assumed).
+    let r = (3.0 * m3 / (std::f64::consts::PI * t)).cbrt();
+    let vertices_m: Vec<[f64; 2]> = (0..7)
+        .map(|k| {
+            let a = f64::from(k) / 7.0 * std::f64::consts::TAU + 0.3 * (rng.uniform() - 0.5);
+            let rr = r * (1.0 + 0.25 * (rng.uniform() - 0.5));
+            [rr * a.cos(), rr * a.sin()]
+        })
+        .collect();
+    let base = Shape::Irregular { vertices_m, repose_deg: deg };
+    let shape = Shape::Rough {
+        base: Box::new(base),
+        amplitude_m: 0.04 * r,
+        wavelength_m: 0.6 * r,
+        phase: rng.uniform() * std::f64::consts::TAU,
+    };
+    Heap { id, centre_m, shape, material: material.name().into(), kind: Kind::Heap }
+}
+
+/// A 20 ft shipping container (6.06 x 2.44 x 2.59 m), walls rising over 5 cm.
+fn container(id: u16, centre_m: [f64; 2]) -> Heap {
+    Heap {
+        id,
+        centre_m,
+        shape: Shape::Block { half_x_m: 3.03, half_y_m: 1.22, height_m: 2.59, edge_m: 0.05 },
+        material: "container".into(),
+        kind: Kind::Object,
+    }
+}
 
 fn repose_cone(litres: f64, deg: f64) -> Shape {
     let t = deg.to_radians().tan();
@@ -52,6 +117,8 @@ fn zed_720p_scene(heaps: Vec<Heap>) -> Scene {
         holes: vec![],
         depth_scale: 1000.0,
         max_range_m: 15.0,
+        swells: Vec::new(),
+        noise_corr_px: 0.0,
     }
 }
 
@@ -149,6 +216,62 @@ pub fn preset(name: &str, seed: u64) -> Result<Preset> {
             s.holes = vec![HoleSpec { u: k.cx + k.fx * x / z, v: k.cy - k.fy * y / z, radius_px: k.fx * 0.08 / z }];
             p(s, 3, 0)
         }
+        "field-rough-8m" => {
+            // One rough 28 m3 gravel pile from 8 m on a gently sloped yard.
+            let mut s = field_scene(
+                1920,
+                1080,
+                8.0,
+                vec![yard_pile(1, [jitter(0.3), jitter(0.3)], 28.0, Material::Gravel, seed)],
+            );
+            s.ground_slope = [0.015, -0.01];
+            p(s, 5, 0)
+        }
+        "field-three-15m" => {
+            // Three 20-30 m3 piles from 15 m on a sloped, swelling yard; two of them touching.
+            let piles = vec![
+                yard_pile(1, [-7.0 + jitter(0.3), 2.5 + jitter(0.3)], 22.0, Material::Gravel, seed),
+                yard_pile(2, [-0.6 + jitter(0.2), -1.0], 30.0, Material::CrushedStone, seed),
+                yard_pile(3, [4.4 + jitter(0.2), -1.2], 25.0, Material::CrushedStone, seed),
+            ];
+            let mut s = field_scene(1920, 1080, 15.0, piles);
+            s.ground_slope = [0.03, 0.01];
+            s.swells = vec![Swell { centre_m: [6.0, 6.0], sigma_m: 7.0, height_m: 0.35 }];
+            p(s, 5, 0)
+        }
+        "field-container-12m" => {
+            // A 40 m3 sand pile beside a shipping container, from 12 m.
+            let piles = vec![
+                yard_pile(1, [-3.5 + jitter(0.3), jitter(0.3)], 40.0, Material::DrySand, seed),
+                container(2, [5.0, 1.0 + jitter(0.3)]),
+            ];
+            let mut s = field_scene(1920, 1080, 12.0, piles);
+            s.ground_slope = [-0.01, 0.02];
+            p(s, 5, 0)
+        }
+        "field-swell-720p" => {
+            // A 720p camera at 10 m over a yard that swells and dips under two piles.
+            let piles = vec![
+                yard_pile(1, [-3.0 + jitter(0.3), 1.0], 15.0, Material::Gravel, seed),
+                yard_pile(2, [3.2 + jitter(0.3), -0.8], 35.0, Material::DrySand, seed),
+            ];
+            let mut s = field_scene(1280, 720, 10.0, piles);
+            s.swells = vec![
+                Swell { centre_m: [-2.0, -4.0], sigma_m: 5.0, height_m: 0.4 },
+                Swell { centre_m: [5.0, 4.0], sigma_m: 4.0, height_m: -0.3 },
+            ];
+            p(s, 5, 0)
+        }
+        "field-coal-30m" => {
+            // A 1500 m3 coal pile from 30 m: sigma_z 0.7 m a pixel.
+            let s = field_scene(
+                1920,
+                1080,
+                30.0,
+                vec![yard_pile(1, [jitter(1.0), jitter(1.0)], 1500.0, Material::Coal, seed)],
+            );
+            p(s, 5, 0)
+        }
         _ => return Err(InputError(format!("unknown preset {name:?}; presets: {}", PRESETS.join(", "))).into()),
     })
 }
@@ -209,21 +332,40 @@ fn erode(mask: &[u16], w: usize, h: usize, r: i32) -> Vec<u16> {
     out
 }
 
-/// Renders the preset's frames into `out` as a dataset, with `scene.json` and `truth.json`.
-pub fn write(preset: &Preset, seed: u64, out: &Path) -> Result<()> {
+/// Renders the preset's frames into `out` as a dataset, with `scene.json` and `truth.json`; with
+/// `masks`, each frame's heap masks too (the renderer's truth: without them `talus measure` detects the
+/// heaps itself, as it would on a user's data). Objects (containers) are never masked as heaps.
+pub fn write(preset: &Preset, seed: u64, out: &Path, masks: bool) -> Result<()> {
     let s = &preset.scene;
     let frames_dir = out.join("frames");
     std::fs::create_dir_all(&frames_dir).with_context(|| format!("creating {}", frames_dir.display()))?;
     let k = s.camera;
     dataset::write_camera(out, &s.camera_json())?;
-    for f in 0..preset.frames {
-        let frame = s.render(seed.wrapping_mul(1000).wrapping_add(u64::from(f)));
+    let seeds: Vec<u64> = (0..preset.frames).map(|f| seed.wrapping_mul(1000).wrapping_add(u64::from(f))).collect();
+    let objects: Vec<u16> = s.heaps.iter().filter(|h| h.kind == Kind::Object).map(|h| h.id).collect();
+    let write_frame = |f: usize, frame: crate::scene::Frame| -> Result<()> {
         let depth: Vec<u16> =
             frame.depth_m.iter().map(|&z| (f64::from(z) * s.depth_scale).round().clamp(0.0, 65535.0) as u16).collect();
         dataset::write_gray_png(&frames_dir.join(format!("{f:06}.depth.png")), k.width, k.height, &depth, true)?;
-        let mask = erode(&frame.mask, k.width as usize, k.height as usize, preset.mask_erode_px);
-        let wide = mask.iter().any(|&m| m > 255);
-        dataset::write_gray_png(&frames_dir.join(format!("{f:06}.mask.png")), k.width, k.height, &mask, wide)?;
+        if masks {
+            let heaps_only: Vec<u16> = frame.mask.iter().map(|&m| if objects.contains(&m) { 0 } else { m }).collect();
+            let mask = erode(&heaps_only, k.width as usize, k.height as usize, preset.mask_erode_px);
+            let wide = mask.iter().any(|&m| m > 255);
+            dataset::write_gray_png(&frames_dir.join(format!("{f:06}.mask.png")), k.width, k.height, &mask, wide)?;
+        }
+        Ok(())
+    };
+    // PNG compression is most of the time at 1080p: one frame per core.
+    let frames = s.render_hover(&seeds);
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let mut frames: Vec<_> = frames.into_iter().enumerate().collect();
+    while !frames.is_empty() {
+        let batch: Vec<_> = frames.drain(..cores.min(frames.len())).collect();
+        std::thread::scope(|sc| {
+            let jobs: Vec<_> = batch.into_iter().map(|(f, frame)| sc.spawn(move || write_frame(f, frame))).collect();
+            jobs.into_iter()
+                .try_for_each(|j| j.join().unwrap_or_else(|_| Err(anyhow::anyhow!("writing a frame panicked"))))
+        })?;
     }
     std::fs::write(out.join("scene.json"), serde_json::to_string_pretty(s)? + "\n")?;
     let truth = Truth {
@@ -297,6 +439,7 @@ pub fn write_preset(
     preset: &str,
     seed: u64,
     stereo: Option<talus_stereo::calib::Resolution>,
+    masks: bool,
     say: &mut dyn std::io::Write,
 ) -> Result<()> {
     if preset == "changing-site" {
@@ -313,8 +456,9 @@ pub fn write_preset(
         return Ok(());
     }
     let p = self::preset(preset, seed)?;
-    write(&p, seed, out)?;
-    writeln!(say, "wrote {} ({} frames, truth.json)", out.display(), p.frames)?;
+    write(&p, seed, out, masks)?;
+    let with = if masks { ", the renderer's masks" } else { "" };
+    writeln!(say, "wrote {} ({} frames{with}, truth.json)", out.display(), p.frames)?;
     if let Some(res) = stereo {
         let (conf, video) = write_stereo(&p, seed, out, res, p.frames)?;
         writeln!(say, "stereo: {} and {}", video.display(), conf.display())?;

@@ -42,9 +42,12 @@ pub enum Command {
     Synth {
         /// Output folder.
         out: PathBuf,
-        /// Scene preset (test-bed-4l .. test-bed-25l, irregular-masks, holes, tilt-slope, two-heaps,
-        /// windrow-vga, yard, pits), or `changing-site`: a site that changes over six hours, one
-        /// dataset per hover of four flights (for `talus measure --site` and `talus history`).
+        /// Scene preset: the lab's (test-bed-4l .. test-bed-25l, irregular-masks, holes, tilt-slope,
+        /// two-heaps, windrow-vga, yard, pits), the yard's (field-rough-8m, field-three-15m,
+        /// field-container-12m, field-swell-720p, field-coal-30m: 1080p/720p from 8-30 m, rough piles,
+        /// sloped and swelling ground, a container, correlated stereo noise), or `changing-site`: a site
+        /// that changes over six hours, one dataset per hover of four flights (for `talus measure
+        /// --site` and `talus history`).
         #[arg(long)]
         preset: String,
         /// Seed for placement and noise.
@@ -54,6 +57,10 @@ pub enum Command {
         /// `stereo/sbs.avi` and the rig's `stereo/SN<serial>.conf` (needs the opencv feature).
         #[arg(long)]
         stereo: Option<String>,
+        /// Also write the renderer's heap masks (the truth; without them `measure` detects the heaps
+        /// as it would on your data).
+        #[arg(long)]
+        masks: bool,
     },
     /// The built-in default: a whole survey. A simulated flight controller and camera and the companion
     /// fly over a yard of heaps through loopback UDP; the flight prints as it goes, then each heap's

@@ -54,9 +54,9 @@ fn run(cli: Cli) -> Result<()> {
             println!("wrote {} ({} frames from {})", out.display(), ds.frames.len(), ds.root.display());
             Ok(())
         }
-        Command::Synth { out, preset, seed, stereo } => {
+        Command::Synth { out, preset, seed, stereo, masks } => {
             let res = stereo.as_deref().map(talus_stereo::calib::Resolution::parse).transpose().map_err(InputError)?;
-            synth::write_preset(&out, &preset, seed, res, &mut stdout)
+            synth::write_preset(&out, &preset, seed, res, masks, &mut stdout)
         }
         Command::Demo { autopilot, scenario, speed, gcs, record, site, test_bed, out } => {
             if test_bed {
