@@ -137,7 +137,7 @@ impl From<&talus_core::GroundFit> for GroundJson {
 #[derive(Debug, Clone, Serialize)]
 pub struct HeapJson {
     pub id: u16,
-    /// `heap` or `pit`.
+    /// `heap`, `pit`, or `object` (a container, a truck: measured, never in the totals).
     pub kind: &'static str,
     pub label: String,
     /// The object's volume: above the ground for a heap, below it for a pit.
@@ -204,16 +204,16 @@ pub struct TelemetryJson {
     pub pitch_deg: f32,
 }
 
-fn heap_json(m: &HeapMeasurement, label: &str, density: Option<Density>) -> HeapJson {
+fn heap_json(m: &HeapMeasurement, label: &str, object: bool, density: Option<Density>) -> HeapJson {
     // A pit's "mass" would be what was dug out; reported for heaps only.
-    let density = density.filter(|_| m.kind == talus_core::ObjectKind::Heap);
+    let density = density.filter(|_| m.kind == talus_core::ObjectKind::Heap && !object);
     let tonnage = density.map(|d| d.tonnage(m.volume_m3, m.sigma_m3));
     HeapJson {
         density_t_m3: density.map(|d| d.t_m3),
         mass_t: tonnage.map(|t| t.mass_t),
         mass_sigma_t: tonnage.map(|t| t.sigma_t),
         id: m.id,
-        kind: m.kind.name(),
+        kind: if object { "object" } else { m.kind.name() },
         label: if m.kind == talus_core::ObjectKind::Pit { "pit".to_string() } else { label.to_string() },
         volume_m3: m.volume_m3,
         volume_l: m.volume_m3 * 1e3,
@@ -283,7 +283,7 @@ pub fn measure(
     let label_of = |id: u16| labels.get(usize::from(id).wrapping_sub(1)).cloned();
     let cfg_for = |id: u16| {
         let mut c = cfg;
-        if let Some((_, Some(m))) = label_of(id) {
+        if let Some(Label { material: Some(m), .. }) = label_of(id) {
             c.repose = talus_core::Repose::Material(m);
         }
         c
@@ -310,10 +310,12 @@ pub fn measure(
     let heaps: Vec<HeapJson> = measured
         .iter()
         .map(|m| {
+            let l = label_of(m.id);
             let material =
-                label_of(m.id).and_then(|(_, mat)| mat).or(opts.material.as_deref().and_then(Material::from_name));
+                l.as_ref().and_then(|l| l.material).or(opts.material.as_deref().and_then(Material::from_name));
             let density = opts.density_t_m3.map(Density::given).or(material.map(Density::of));
-            heap_json(m, &label_of(m.id).map_or_else(|| label.clone(), |(name, _)| name), density)
+            let object = l.as_ref().is_some_and(|l| l.object);
+            heap_json(m, &l.map_or_else(|| label.clone(), |l| l.name), object, density)
         })
         .collect();
     let report = Report {
@@ -358,7 +360,16 @@ pub fn usable_frames(ds: &Dataset) -> Result<Dataset> {
 
 /// Runs the requested detector on the first frame: the id mask, the detector's name, and per id
 /// (1-based) its class name and material.
-type Labels = Vec<(String, Option<Material>)>;
+type Labels = Vec<Label>;
+
+/// What the detector said an instance is.
+#[derive(Debug, Clone)]
+struct Label {
+    name: String,
+    material: Option<Material>,
+    /// Not a heap: a container, a truck (the segmenter's flat tops, a model's object classes).
+    object: bool,
+}
 fn detect(ds: &Dataset, opts: &Options, cfg: &MeasureConfig) -> Result<(Vec<u16>, String, Labels)> {
     let k = ds.intrinsics;
     let first = &ds.frames[0];
@@ -376,8 +387,12 @@ fn detect(ds: &Dataset, opts: &Options, cfg: &MeasureConfig) -> Result<(Vec<u16>
         let inst = g
             .detect(&frame)
             .map_err(|e| InputError(format!("{}: frame {:06}: {e}", ds.root.display(), first.index)))?;
-        let (ids, _) = crate::detect::to_id_mask(&inst, opts.min_score.unwrap_or(0.0), pixels);
-        return Ok((ids, "geometric".into(), Vec::new()));
+        let (ids, kept) = crate::detect::to_id_mask(&inst, opts.min_score.unwrap_or(0.0), pixels);
+        let labels = kept
+            .iter()
+            .map(|i| Label { name: i.label.clone(), material: None, object: i.label == crate::detect::OBJECT })
+            .collect();
+        return Ok((ids, "geometric".into(), labels));
     }
     let Some(model) = spec.strip_prefix("onnx:") else {
         return Err(InputError(format!("--detector: {spec:?} is not geometric or onnx:<model.onnx>")).into());
@@ -399,7 +414,14 @@ fn onnx_detect(
     let inst = d.detect(frame)?;
     let gate = opts.min_score.unwrap_or(d.sidecar().score_threshold);
     let (ids, kept) = crate::detect::to_id_mask(&inst, gate, pixels);
-    let labels = kept.iter().map(|i| (i.label.clone(), d.sidecar().material(&i.label))).collect();
+    let labels = kept
+        .iter()
+        .map(|i| Label {
+            name: i.label.clone(),
+            material: d.sidecar().material(&i.label),
+            object: d.sidecar().is_object(&i.label),
+        })
+        .collect();
     Ok((ids, d.name().to_string(), labels))
 }
 
@@ -448,7 +470,9 @@ pub fn table(r: &Report) -> String {
     if r.heaps.is_empty() {
         s += "no heaps found\n";
     } else {
-        let (fill, cut) = r.heaps.iter().fold((0.0, 0.0), |(f, c), h| (f + h.fill_m3, c + h.cut_m3));
+        // Objects are not stock: out of the totals.
+        let (fill, cut) =
+            r.heaps.iter().filter(|h| h.kind != "object").fold((0.0, 0.0), |(f, c), h| (f + h.fill_m3, c + h.cut_m3));
         s += &format!(
             "fill {fill:.6} m3, cut {cut:.6} m3, net {:+.6} m3 (above the ground minus below it)\n",
             fill - cut

@@ -42,7 +42,11 @@ pub trait Detector {
     fn name(&self) -> &str;
 }
 
-/// The weight-free segmenter as a detector: heaps rising above the fitted ground, score 1.
+/// The label of an instance that is not a heap (a container, a truck), from the segmenter.
+pub const OBJECT: &str = "object";
+
+/// The weight-free segmenter as a detector: heaps rising above the fitted ground, score 1; flat-topped
+/// objects labelled [`OBJECT`].
 pub struct Geometric {
     pub noise: StereoNoise,
     pub config: SegmentConfig,
@@ -50,15 +54,16 @@ pub struct Geometric {
 
 impl Detector for Geometric {
     fn detect(&mut self, frame: &Frame<'_>) -> Result<Vec<Instance>> {
-        let Some(ids) = segment::segment(frame.obs, &self.noise, &self.config) else {
+        let Some(s) = segment::segment_all(frame.obs, &self.noise, &self.config) else {
             return Err(talus_data::InputError("no ground plane found to segment heaps against".into()).into());
         };
-        let n = ids.iter().copied().max().unwrap_or(0);
+        let n = s.ids.iter().copied().max().unwrap_or(0);
         let w = frame.width as usize;
         Ok((1..=n)
             .map(|id| {
-                let mask: Vec<u8> = ids.iter().map(|&m| u8::from(m == id)).collect();
-                Instance { bbox: bbox(&mask, w), mask, score: 1.0, label: "heap".into() }
+                let mask: Vec<u8> = s.ids.iter().map(|&m| u8::from(m == id)).collect();
+                let label = if s.objects.contains(&id) { OBJECT } else { "heap" };
+                Instance { bbox: bbox(&mask, w), mask, score: 1.0, label: label.into() }
             })
             .collect())
     }

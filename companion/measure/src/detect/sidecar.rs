@@ -29,6 +29,9 @@ pub struct Sidecar {
     /// Class name -> material name (talus-core's table), for the angle of repose.
     #[serde(default)]
     pub materials: BTreeMap<String, String>,
+    /// Classes that are not heaps (`["container", "truck"]`): reported as objects, never in totals.
+    #[serde(default)]
+    pub objects: Vec<String>,
     /// Model input size [height, width]; from the model when it is fixed.
     pub input: Option<[u32; 2]>,
     /// Instances below this confidence are not measured (default 0.9, the seed paper's gate).
@@ -64,6 +67,7 @@ impl Default for Sidecar {
             layout: None,
             classes: Vec::new(),
             materials: BTreeMap::new(),
+            objects: Vec::new(),
             input: None,
             score_threshold: default_score(),
             mask_threshold: default_mask(),
@@ -120,5 +124,10 @@ impl Sidecar {
             .get(class)
             .and_then(|m| talus_core::Material::from_name(m))
             .or_else(|| talus_core::Material::from_name(class))
+    }
+
+    /// Whether instances of `class` are objects (the sidecar's `objects`), not heaps.
+    pub fn is_object(&self, class: &str) -> bool {
+        self.objects.iter().any(|o| o == class)
     }
 }

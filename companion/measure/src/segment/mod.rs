@@ -6,8 +6,25 @@
 //! neighbouring region; where two regions meet, the lower one survives as its own heap only if its peak
 //! stands at least `prominence_m` above the saddle (a watershed that ignores noise bumps).
 
+pub mod yard;
+
 use talus_core::ground::{self, FitConfig};
 use talus_core::{Mask, Observation, PixelRect, StereoNoise};
+
+/// Views whose median range is beyond this (a drone over a yard, not the lab's bench) are segmented
+/// by the yard segmenter ([`yard`]): piles of cubic metres under decimetres of correlated noise.
+pub const YARD_RANGE_M: f32 = 3.0;
+
+/// One frame segmented.
+#[derive(Debug, Clone)]
+pub struct Segmentation {
+    /// Instance ids (0 = ground), numbered by centroid column.
+    pub ids: Vec<u16>,
+    /// Ids that are objects (a container, a truck: flat tops and walls), not heaps or pits.
+    pub objects: Vec<u16>,
+    /// The whole-frame ground fit, outside what was found.
+    pub ground: ground::GroundFit,
+}
 
 /// Segmenter settings.
 #[derive(Debug, Clone, Copy)]
@@ -43,16 +60,47 @@ impl Default for SegmentConfig {
 /// Instance mask (0 = ground, 1.. = heaps and pits ordered left to right) for one frame, or `None`
 /// when the ground cannot be found.
 pub fn segment(obs: &Observation<'_>, noise: &StereoNoise, cfg: &SegmentConfig) -> Option<Vec<u16>> {
-    segment_with_ground(obs, noise, cfg).map(|(m, _)| m)
+    segment_all(obs, noise, cfg).map(|s| s.ids)
 }
 
-/// [`segment`], also returning the whole-frame ground fit it used (the flight side takes the camera's
-/// height above ground from it).
+/// The bench segmenter with `cfg` at any range, also returning the whole-frame ground fit it used (the
+/// flight side takes the camera's height above ground from it, with its own thresholds; see
+/// `docs/method.md` for why flight has not moved to the yard segmenter yet).
 pub fn segment_with_ground(
     obs: &Observation<'_>,
     noise: &StereoNoise,
     cfg: &SegmentConfig,
 ) -> Option<(Vec<u16>, ground::GroundFit)> {
+    bench(obs, noise, cfg)
+}
+
+/// [`segment_with_ground`], also saying which ids are objects: the yard segmenter beyond
+/// [`YARD_RANGE_M`], the bench's below.
+pub fn segment_all(obs: &Observation<'_>, noise: &StereoNoise, cfg: &SegmentConfig) -> Option<Segmentation> {
+    let full = PixelRect { u0: 0, v0: 0, u1: obs.width(), v1: obs.height() };
+    if median_depth_m(obs).is_some_and(|z| z > YARD_RANGE_M) {
+        let g = ground::fit_window(obs, full, noise, &FitConfig::default()).ok()?;
+        let y = yard::segment(obs, &g, cfg);
+        // The ground once more without what was found: the height the flight holds comes from it.
+        let ground = if y.ids.iter().any(|&i| i != 0) { ground_outside(obs, &y.ids, noise).unwrap_or(g) } else { g };
+        return Some(Segmentation { ids: y.ids, objects: y.objects, ground });
+    }
+    bench(obs, noise, cfg).map(|(ids, ground)| Segmentation { ids, objects: Vec::new(), ground })
+}
+
+/// The median range of the pixels with depth (a sample of every seventh).
+fn median_depth_m(obs: &Observation<'_>) -> Option<f32> {
+    let n = (obs.width() * obs.height()) as usize;
+    let mut depths: Vec<f32> = (0..n).step_by(7).filter_map(|i| obs.depth().depth_m(i)).collect();
+    if depths.is_empty() {
+        return None;
+    }
+    let mid = depths.len() / 2;
+    Some(*depths.select_nth_unstable_by(mid, f32::total_cmp).1)
+}
+
+/// The bench segmenter: centimetre heaps at a metre.
+fn bench(obs: &Observation<'_>, noise: &StereoNoise, cfg: &SegmentConfig) -> Option<(Vec<u16>, ground::GroundFit)> {
     let full = PixelRect { u0: 0, v0: 0, u1: obs.width(), v1: obs.height() };
     let g = ground::fit_window(obs, full, noise, &FitConfig::default()).ok()?;
     let first = label(obs, &g, noise, cfg);
@@ -124,13 +172,26 @@ fn label(obs: &Observation<'_>, g: &ground::GroundFit, noise: &StereoNoise, cfg:
     keep.sort_by(|a, b| a.0.total_cmp(&b.0));
     let ids: std::collections::HashMap<(bool, u32), u16> =
         keep.iter().enumerate().map(|(i, &(_, pit, r))| ((pit, r), (i + 1) as u16)).collect();
-    let mut small: Vec<u16> = heap_label
+    let small: Vec<u16> = heap_label
         .iter()
         .zip(&pit_label)
         .map(|(&hl, &pl)| ids.get(&(false, hl)).or_else(|| ids.get(&(true, pl))).copied().unwrap_or(0))
         .collect();
     let grow_px = (cfg.dilate_m * k.focal_px() / g.plane.distance_m() / step as f32).ceil() as usize;
-    // City-block distance to the nearest heap, carrying its label: one forward and one backward pass.
+    let small = grow_labels(small, w, h, grow_px);
+    // Back to full resolution: each pixel takes its block's label.
+    let mut out = vec![0u16; fw * fh];
+    for v in 0..fh {
+        for u in 0..fw {
+            out[v * fw + u] = small[(v / step) * w + u / step];
+        }
+    }
+    out
+}
+
+/// Each label grown by `grow_px` (city-block) onto the unlabelled pixels around it, the nearest label
+/// winning: one forward and one backward pass.
+fn grow_labels(mut small: Vec<u16>, w: usize, h: usize, grow_px: usize) -> Vec<u16> {
     let mut dist: Vec<u32> = small.iter().map(|&l| if l != 0 { 0 } else { u32::MAX / 2 }).collect();
     for v in 0..h {
         for u in 0..w {
@@ -159,14 +220,7 @@ fn label(obs: &Observation<'_>, g: &ground::GroundFit, noise: &StereoNoise, cfg:
             *l = 0;
         }
     }
-    // Back to full resolution: each pixel takes its block's label.
-    let mut out = vec![0u16; fw * fh];
-    for v in 0..fh {
-        for u in 0..fw {
-            out[v * fw + u] = small[(v / step) * w + u / step];
-        }
-    }
-    out
+    small
 }
 
 /// The thresholds at this frame's range: a smoothed height must stand 4 sigma of the smoothed noise

@@ -1,0 +1,241 @@
+//! The yard segmenter: piles of cubic metres seen from 8-30 m, where a pixel's depth noise is
+//! decimetres and correlated over the matcher's block.
+//!
+//! Decisions are made on a grid of cells (about 320 across) holding the median height of their pixels
+//! over the fitted ground, smoothed at the pile's scale. The noise is measured on that grid (the spread
+//! of each cell against its neighbours), never assumed: a camera's noise model is rarely the one its
+//! matcher delivers. Every threshold is then a multiple of the measured noise. A candidate rising above
+//! the plane is measured again against a base fitted to the ring of ground around it, so a swell of the
+//! yard or its slope is never a heap; what remains must stand tall enough for its width (no stockpile
+//! is flatter than a few degrees), hold a volume well beyond the noise's, and have a positive one. A
+//! region that is mostly flat top (a container, a truck, a shed) is an object, not a heap.
+
+use super::{SegmentConfig, box_mean, flood};
+use talus_core::Observation;
+use talus_core::ground::GroundFit;
+
+/// What the yard segmenter found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Yard {
+    /// Instance ids at full resolution (0 = ground), numbered by centroid column.
+    pub ids: Vec<u16>,
+    /// The ids that are objects (flat-topped, walled), not heaps or pits.
+    pub objects: Vec<u16>,
+    /// The measured noise of one smoothed cell height, metres.
+    pub sigma_m: f32,
+}
+
+/// Cells across the working grid, at most: cells of 6-8 px at 720p-1080p, wider than a matcher's
+/// correlated block, so neighbouring cells' noise is nearly independent.
+const GRID_CELLS: u32 = 240;
+/// Smoothing radius on the grid, cells.
+const SMOOTH_CELLS: usize = 2;
+/// A ring this many cells wide around a candidate is its base.
+const RING_CELLS: usize = 3;
+/// No heap is flatter than this: its height over its equivalent radius (about 7 degrees).
+const MIN_RISE: f32 = 0.12;
+/// A region with this share of its cells within 15 % of its top is a flat-topped object.
+const PLATEAU_SHARE: f32 = 0.4;
+
+/// Segments a far view (see the module docs) against the whole-frame fit `g`.
+pub fn segment(obs: &Observation<'_>, g: &GroundFit, cfg: &SegmentConfig) -> Yard {
+    let k = obs.camera();
+    let (fw, fh) = (obs.width() as usize, obs.height() as usize);
+    let c = obs.width().div_ceil(GRID_CELLS).max(2) as usize;
+    let (w, h) = (fw.div_ceil(c), fh.div_ceil(c));
+    // Cell heights: the median of the pixels with depth (a cell with less than a quarter has none).
+    let mut cell = vec![f32::NAN; w * h];
+    let mut buf = Vec::with_capacity(c * c);
+    for gv in 0..h {
+        for gu in 0..w {
+            buf.clear();
+            for v in gv * c..((gv + 1) * c).min(fh) {
+                for u in gu * c..((gu + 1) * c).min(fw) {
+                    if let Some(z) = obs.depth().depth_m(v * fw + u) {
+                        buf.push(g.plane.height_m(k.back_project(u as f32, v as f32, z)));
+                    }
+                }
+            }
+            if buf.len() * 4 >= c * c {
+                let mid = buf.len() / 2;
+                cell[gv * w + gu] = *buf.select_nth_unstable_by(mid, f32::total_cmp).1;
+            }
+        }
+    }
+    let sigma_cell = cell_noise(&cell, w, h, 2);
+    let smooth = box_mean(&cell, w, h, SMOOTH_CELLS);
+    // The smoothed heights' noise, measured on them too (against boxes that do not overlap): cells
+    // still correlated after the median keep it above sigma_cell / 5.
+    let sigma = cell_noise(&smooth, w, h, 2 * SMOOTH_CELLS + 1).max(sigma_cell / (2 * SMOOTH_CELLS + 1) as f32);
+    let scaled = SegmentConfig {
+        min_height_m: cfg.min_height_m.max(4.0 * sigma),
+        prominence_m: cfg.prominence_m.max(5.0 * sigma),
+        min_peak_m: cfg.min_peak_m.max(6.0 * sigma),
+        ..*cfg
+    };
+    // A cell's ground footprint at the plane's distance (nadir-ish views; the measurement does the
+    // exact geometry).
+    let cell_m = c as f32 * g.plane.distance_m() / k.focal_px();
+    let cell_m2 = cell_m * cell_m;
+    let (heap_label, heaps) = flood(&smooth, w, c, &scaled);
+    let sunk: Vec<f32> = smooth.iter().map(|&x| -x).collect();
+    let (pit_label, pits) = flood(&sunk, w, c, &scaled);
+    // Every candidate's cells, so that rings leave the others out.
+    let mut taken = vec![false; w * h];
+    for (i, t) in taken.iter_mut().enumerate() {
+        *t = heaps.iter().any(|r| r.1 == heap_label[i]) || pits.iter().any(|r| r.1 == pit_label[i]);
+    }
+    struct Found {
+        centroid_u: f64,
+        cells: Vec<usize>,
+        object: bool,
+    }
+    let mut found = Vec::new();
+    for (pit, label, list) in [(false, &heap_label, &heaps), (true, &pit_label, &pits)] {
+        for &(_, root) in list.iter() {
+            let region: Vec<usize> = (0..w * h).filter(|&i| label[i] == root).collect();
+            let sign = if pit { -1.0 } else { 1.0 };
+            let Some(base) = ring_base(&smooth, w, h, &region, &taken) else { continue };
+            // Heights over the local base; the region shrinks to what stands above it.
+            let rel = |i: usize| sign * (smooth[i] - base.at(i % w, i / w));
+            let cells: Vec<usize> = region.iter().copied().filter(|&i| rel(i) > scaled.min_height_m).collect();
+            if cells.is_empty() {
+                continue;
+            }
+            let peak = cells.iter().map(|&i| rel(i)).fold(0.0f32, f32::max);
+            let volume: f32 = cells.iter().map(|&i| rel(i)).sum::<f32>() * cell_m2;
+            // The cells' own noise and the base's (its mean from the ring, spread over the whole
+            // region), doubled for what correlation between cells leaves.
+            let n = cells.len() as f32;
+            let sigma_volume = 2.0 * sigma_cell * cell_m2 * (n + n * n / base.cells as f32).sqrt();
+            let area = cells.len() as f32 * cell_m2;
+            let radius = (area / std::f32::consts::PI).sqrt();
+            let big = cells.len() * c * c >= cfg.min_pixels;
+            let keep = big && peak >= scaled.min_peak_m && volume > 5.0 * sigma_volume && peak >= MIN_RISE * radius;
+            if !keep {
+                continue;
+            }
+            let plateau = cells.iter().filter(|&&i| rel(i) > 0.85 * peak).count() as f32 / cells.len() as f32;
+            let centroid_u = cells.iter().map(|&i| (i % w) as f64).sum::<f64>() / cells.len() as f64;
+            found.push(Found { centroid_u, cells, object: !pit && plateau >= PLATEAU_SHARE });
+        }
+    }
+    found.sort_by(|a, b| a.centroid_u.total_cmp(&b.centroid_u));
+    let mut small = vec![0u16; w * h];
+    let mut objects = Vec::new();
+    for (n, f) in found.iter().enumerate() {
+        let id = (n + 1) as u16;
+        for &i in &f.cells {
+            small[i] = id;
+        }
+        if f.object {
+            objects.push(id);
+        }
+    }
+    // Grown onto the ground by the toe below the threshold (as high as the threshold on a 45 degree
+    // flank), then back to full resolution.
+    let grow = ((scaled.min_height_m.max(cfg.dilate_m)) / cell_m).ceil() as usize;
+    let small = super::grow_labels(small, w, h, grow);
+    let mut ids = vec![0u16; fw * fh];
+    for v in 0..fh {
+        for u in 0..fw {
+            ids[v * fw + u] = small[(v / c) * w + u / c];
+        }
+    }
+    Yard { ids, objects, sigma_m: sigma }
+}
+
+/// The noise of one cell's height: each cell against the mean of its eight neighbours `d` cells away
+/// (beyond any correlation a matcher leaves between nearby cells; slopes cancel,
+/// so heaps and a tilted yard hardly count), robustly (the median absolute residual).
+fn cell_noise(cell: &[f32], w: usize, h: usize, d: usize) -> f32 {
+    let mut r = Vec::with_capacity(w * h);
+    let di = d as i64;
+    for v in d..h.saturating_sub(d) {
+        for u in d..w.saturating_sub(d) {
+            let x = cell[v * w + u];
+            let mut sum = 0.0;
+            let mut all = x.is_finite();
+            for (du, dv) in [(-1i64, -1i64), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1)] {
+                let y = cell[((v as i64 + dv * di) as usize) * w + (u as i64 + du * di) as usize];
+                all &= y.is_finite();
+                sum += y;
+            }
+            if all {
+                r.push((x - sum / 8.0).abs());
+            }
+        }
+    }
+    if r.is_empty() {
+        return 0.0;
+    }
+    let mid = r.len() / 2;
+    let mad = *r.select_nth_unstable_by(mid, f32::total_cmp).1;
+    // For independent cells the residual's variance is 9/8 of a cell's.
+    1.4826 * mad / (9.0f32 / 8.0).sqrt()
+}
+
+/// A plane over the grid (height = a + b u + c v), fitted to the ring of free cells around a region.
+struct Base {
+    a: f32,
+    b: f32,
+    c: f32,
+    /// Ring cells it was fitted to.
+    cells: usize,
+}
+
+impl Base {
+    fn at(&self, u: usize, v: usize) -> f32 {
+        self.a + self.b * u as f32 + self.c * v as f32
+    }
+}
+
+/// Least squares over the ring (cells within `RING_CELLS` of the region, in no candidate), once more
+/// without the residuals beyond three times their median: `None` with too few ring cells to fit.
+fn ring_base(smooth: &[f32], w: usize, h: usize, region: &[usize], taken: &[bool]) -> Option<Base> {
+    let mut near = vec![false; w * h];
+    for &i in region {
+        let (u, v) = ((i % w) as i64, (i / w) as i64);
+        let r = RING_CELLS as i64;
+        for dv in -r..=r {
+            for du in -r..=r {
+                let (x, y) = (u + du, v + dv);
+                if x >= 0 && y >= 0 && (x as usize) < w && (y as usize) < h {
+                    near[y as usize * w + x as usize] = true;
+                }
+            }
+        }
+    }
+    let ring: Vec<usize> = (0..w * h).filter(|&i| near[i] && !taken[i] && smooth[i].is_finite()).collect();
+    let fit = |cells: &[usize]| -> Option<Base> {
+        if cells.len() < 12 {
+            return None;
+        }
+        // Normal equations in centred coordinates.
+        let n = cells.len() as f64;
+        let (mu, mv) = cells.iter().fold((0.0, 0.0), |(a, b), &i| (a + (i % w) as f64, b + (i / w) as f64));
+        let (mu, mv) = (mu / n, mv / n);
+        let (mut suu, mut suv, mut svv, mut sz, mut suz, mut svz) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        for &i in cells {
+            let (u, v, z) = ((i % w) as f64 - mu, (i / w) as f64 - mv, f64::from(smooth[i]));
+            suu += u * u;
+            suv += u * v;
+            svv += v * v;
+            sz += z;
+            suz += u * z;
+            svz += v * z;
+        }
+        let det = suu * svv - suv * suv;
+        let (b, c) =
+            if det.abs() > 1e-9 { ((suz * svv - svz * suv) / det, (svz * suu - suz * suv) / det) } else { (0.0, 0.0) };
+        let a = sz / n - b * mu - c * mv;
+        Some(Base { a: a as f32, b: b as f32, c: c as f32, cells: cells.len() })
+    };
+    let first = fit(&ring)?;
+    let mut res: Vec<f32> = ring.iter().map(|&i| (smooth[i] - first.at(i % w, i / w)).abs()).collect();
+    let mid = res.len() / 2;
+    let cut = 3.0 * *res.select_nth_unstable_by(mid, f32::total_cmp).1;
+    let kept: Vec<usize> =
+        ring.iter().copied().filter(|&i| (smooth[i] - first.at(i % w, i / w)).abs() <= cut.max(1e-6)).collect();
+    fit(&kept).or(Some(first))
+}
