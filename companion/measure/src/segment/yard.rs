@@ -1,7 +1,7 @@
 //! The yard segmenter: piles of cubic metres seen from 8-30 m, where a pixel's depth noise is
 //! decimetres and correlated over the matcher's block.
 //!
-//! Decisions are made on a grid of cells (about 320 across) holding the median height of their pixels
+//! Decisions are made on a grid of cells (at most 240 across) holding the median height of their pixels
 //! over the fitted ground, smoothed at the pile's scale. The noise is measured on that grid (the spread
 //! of each cell against its neighbours), never assumed: a camera's noise model is rarely the one its
 //! matcher delivers. Every threshold is then a multiple of the measured noise. A candidate rising above
