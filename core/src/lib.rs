@@ -30,6 +30,7 @@
 #[macro_use]
 mod fmt;
 
+pub mod base;
 pub mod camera;
 pub mod frame;
 pub mod grid;
@@ -41,6 +42,7 @@ pub mod measure;
 pub mod noise;
 pub mod selftest;
 
+pub use base::{BaseFit, BaseSurface};
 pub use camera::{CameraError, Intrinsics};
 pub use frame::{DepthFrame, FrameError, Mask, Observation, PixelRect};
 pub use grid::{Aggregate, Cell, GridConfig, GridPlan, HeapGrid, ObjectKind};

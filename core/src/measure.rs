@@ -3,6 +3,7 @@
 //! [`HeapGrid::finish`] cannot fail; [`measure_heap`] is the one-frame path (ground, plan, grid, finish)
 //! and fails only when no ground or no grid can be had, with the reason.
 
+use crate::base::{BaseFit, BaseSurface};
 use crate::frame::Observation;
 use crate::grid::{
     Aggregate, Cell, F_FILLED, F_GAP, F_HEAP, F_HOLE, F_REGION, GridConfig, GridPlan, HeapGrid, ObjectKind, PlanError,
@@ -30,6 +31,8 @@ pub struct MeasureConfig {
     pub infill_rel_sigma: f32,
     /// 1-sigma relative scale error of the depth (calibration of focal length and baseline).
     pub scale_rel_sigma: f32,
+    /// The surface heights are measured from (see [`crate::base`]).
+    pub base: BaseSurface,
 }
 
 impl Default for MeasureConfig {
@@ -42,6 +45,7 @@ impl Default for MeasureConfig {
             noise: StereoNoise::ZED_MINI,
             infill_rel_sigma: 0.25,
             scale_rel_sigma: 0.0,
+            base: BaseSurface::Plane,
         }
     }
 }
@@ -132,6 +136,8 @@ pub struct HeapMeasurement {
     pub repose_source: ReposeSource,
     /// The first frame's ground.
     pub ground: GroundFit,
+    /// The base heights were measured from, and its fit to the ring of ground around the toe.
+    pub base: BaseFit,
     /// Frames fused.
     pub frames: u16,
     /// Heap pixels with depth, over all frames.
@@ -219,6 +225,8 @@ impl HeapGrid<'_> {
         }
         // 2-3. Region (own cells + toe ring), then single-cell gaps.
         infill::grow_region(cells, nx, area, plan.toe_cells());
+        let reach = i32::try_from(plan.toe_cells().saturating_mul(5) / 4).unwrap_or(i32::MAX / 4);
+        let base = crate::base::apply(cells, nx, area, reach, cfg.base);
         let gaps = infill::fill_gaps(cells, nx, ny, area);
         // 4. Repose-bounded infill of everything still unseen.
         let (deg, source) = repose_deg(&cfg.repose, cells, &plan);
@@ -328,8 +336,16 @@ impl HeapGrid<'_> {
         let footprint_area = f64::from(footprint) * area;
         let boundary_cells = 2.0 * math::sqrt_f64(core::f64::consts::PI * footprint_area) / cell_m.max(1e-9);
         let v_edge = boundary_cells * area * s_inv * math::sqrt_f64(mean_sq);
-        let sigma_m3 =
-            math::sqrt_f64(var_noise + v_ground * v_ground + v_infill * v_infill + v_scale * v_scale + v_edge * v_edge);
+        // The base's own uncertainty: its mean height under everything integrated.
+        let v_base = f64::from(area_cells) * area * base.sigma_mean_m;
+        let sigma_m3 = math::sqrt_f64(
+            var_noise
+                + v_ground * v_ground
+                + v_infill * v_infill
+                + v_scale * v_scale
+                + v_edge * v_edge
+                + v_base * v_base,
+        );
 
         // 7. Centroid on the base plane, back in the first frame's camera and pixels.
         let (ground, centroid_cam_m, centroid_px) = match self.reference {
@@ -371,6 +387,7 @@ impl HeapGrid<'_> {
             repose_deg: deg,
             repose_source: source,
             ground,
+            base,
             frames: sums.frames,
             heap_pixels: sums.heap_px,
             hole_pixels: sums.hole_px,
