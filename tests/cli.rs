@@ -207,6 +207,9 @@ fn unknown_material_and_bad_angle() {
     let out = run(&["measure", "/nonexistent", "--repose-deg", "95"]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--repose-deg: 95 is not an angle"));
+    let out = run(&["measure", "/nonexistent", "--base", "tin"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--base: unknown base \"tin\""));
     let out = run(&["measure", "/nonexistent"]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent: not a dataset folder"));

@@ -24,6 +24,22 @@ pub struct Options {
     pub min_score: Option<f32>,
     /// Bulk density for the tonnage, t/m^3 (default: the material's, from the built-in table).
     pub density_t_m3: Option<f32>,
+    /// The base surface: `plane` (default), `ring` or `lowest` (see `talus_core::base`).
+    pub base: Option<String>,
+}
+
+/// `--base` read (`None`: the default, the plane).
+fn base_of(name: Option<&str>) -> Result<Option<talus_core::BaseSurface>> {
+    use talus_core::BaseSurface as B;
+    Ok(match name {
+        None => None,
+        Some("plane") => Some(B::Plane),
+        Some("ring") => Some(B::Ring),
+        Some("lowest") => Some(B::Lowest),
+        Some(other) => {
+            return Err(InputError(format!("--base: unknown base {other:?}; known: plane, ring, lowest")).into());
+        }
+    })
 }
 
 /// A bulk density and its relative 1-sigma.
@@ -105,8 +121,21 @@ impl Options {
         if !cfg.noise.is_valid() {
             return Err(InputError("stereo noise: --sigma-disparity must be >= 0 and --baseline-m > 0".into()).into());
         }
+        if let Some(b) = base_of(self.base.as_deref())? {
+            cfg.base = b;
+        }
         Ok((cfg, label))
     }
+}
+
+/// The base surface as JSON.
+#[derive(Debug, Clone, Serialize)]
+pub struct BaseJson {
+    /// `plane`, `ring` or `lowest`.
+    pub surface: &'static str,
+    /// RMS of the ring of ground around the toe about the base, metres.
+    pub rms_m: f32,
+    pub ring_cells: u32,
 }
 
 /// The plane as JSON.
@@ -160,6 +189,8 @@ pub struct HeapJson {
     pub repose_source: &'static str,
     pub frames: u16,
     pub ground: GroundJson,
+    /// The base the volume stands on and its fit to the ring of ground around the toe.
+    pub base: BaseJson,
     /// The bulk density used for the tonnage (t/m^3), when one is known (`--density`, the material).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub density_t_m3: Option<f64>,
@@ -233,6 +264,7 @@ fn heap_json(m: &HeapMeasurement, label: &str, object: bool, density: Option<Den
         repose_source: m.repose_source.name(),
         frames: m.frames,
         ground: GroundJson::from(&m.ground),
+        base: BaseJson { surface: m.base.surface.name(), rms_m: m.base.rms_m, ring_cells: m.base.ring_cells },
     }
 }
 

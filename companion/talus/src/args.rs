@@ -283,6 +283,10 @@ pub struct MeasureArgs {
     /// Measure only detections at least this confident (default: the sidecar's, else 0.9).
     #[arg(long)]
     pub min_score: Option<f32>,
+    /// The surface volumes stand on: plane (the fitted ground, default), ring (a quadratic fitted to
+    /// the ring of ground around each toe) or lowest (level with the ring's lowest cell).
+    #[arg(long)]
+    pub base: Option<String>,
     /// Append the results to this site log (one file per site; `talus history` reads it): each
     /// heap and pit gets its site id, matched by place and size in the flight controller's local
     /// frame (from the dataset's telemetry.tlog, or --position and --yaw-deg).
@@ -317,6 +321,7 @@ impl MeasureArgs {
             provider: self.provider.clone(),
             min_score: self.min_score,
             density_t_m3: self.density,
+            base: self.base.clone(),
         }
     }
 
