@@ -12,6 +12,13 @@ use talus_measure::{measure, report};
 struct TruthHeap {
     pub id: u16,
     volume_m3: f64,
+    /// `heap`, `pit` or `object`.
+    #[serde(default = "heap_kind")]
+    kind: String,
+}
+
+fn heap_kind() -> String {
+    "heap".into()
 }
 #[derive(serde::Deserialize)]
 struct Truth {
@@ -39,6 +46,10 @@ pub struct Evaluation {
     pub report: measure::Report,
     pub dataset: Dataset,
     pub mask: Vec<u16>,
+    /// Heaps or pits reported that match no true one, and objects reported as heaps.
+    pub phantoms: usize,
+    /// True objects (containers) not reported as objects.
+    pub objects_missed: usize,
 }
 
 pub fn evaluate(dir: &Path, opts: &measure::Options, camera_height_m: f64) -> Result<Evaluation> {
@@ -46,11 +57,36 @@ pub fn evaluate(dir: &Path, opts: &measure::Options, camera_height_m: f64) -> Re
     let t = truth(dir)?;
     let (r, _, mask) = measure::measure(&ds, opts, |_, _| {})?;
     let m = ds.camera.intrinsic_matrix;
-    let rows = t
-        .heaps
-        .iter()
-        .map(|th| {
-            let got = r.heaps.iter().find(|h| h.id == th.id);
+    // With the renderer's masks, ids are the truth's; a detector numbers its own, so each true heap
+    // takes the unclaimed measurement of its kind nearest in volume.
+    let by_id = r.segmentation == "mask";
+    let mut claimed = vec![false; r.heaps.len()];
+    let mut matched = Vec::new();
+    for th in t.heaps.iter().filter(|th| th.kind != "object") {
+        let i = if by_id {
+            r.heaps.iter().position(|h| h.id == th.id)
+        } else {
+            r.heaps
+                .iter()
+                .enumerate()
+                .filter(|(i, h)| !claimed[*i] && h.kind == th.kind)
+                .min_by(|a, b| (a.1.volume_m3 - th.volume_m3).abs().total_cmp(&(b.1.volume_m3 - th.volume_m3).abs()))
+                .map(|(i, _)| i)
+        };
+        if let Some(i) = i {
+            claimed[i] = true;
+        }
+        matched.push((th, i.map(|i| &r.heaps[i])));
+    }
+    let objects_true = t.heaps.iter().filter(|th| th.kind == "object").count();
+    let objects_found = r.heaps.iter().filter(|h| h.kind == "object").count();
+    let phantoms = r.heaps.iter().zip(&claimed).filter(|(h, c)| !**c && h.kind != "object").count()
+        + objects_found.saturating_sub(objects_true);
+    let objects_missed = objects_true.saturating_sub(objects_found);
+    let rows = matched
+        .into_iter()
+        .map(|(th, got)| {
+            let seed_id = got.map_or(th.id, |h| h.id);
             Row {
                 id: th.id,
                 truth: th.volume_m3,
@@ -60,7 +96,7 @@ pub fn evaluate(dir: &Path, opts: &measure::Options, camera_height_m: f64) -> Re
                     &ds.frames[0].depth,
                     ds.camera.depth_scale,
                     &mask,
-                    th.id,
+                    seed_id,
                     m[0],
                     m[4],
                     camera_height_m,
@@ -68,7 +104,7 @@ pub fn evaluate(dir: &Path, opts: &measure::Options, camera_height_m: f64) -> Re
             }
         })
         .collect();
-    Ok(Evaluation { rows, report: r, dataset: ds, mask })
+    Ok(Evaluation { rows, report: r, dataset: ds, mask, phantoms, objects_missed })
 }
 
 /// `talus demo --test-bed`: the seed paper's test bed synthesized under `dir`, measured, each heap
@@ -137,31 +173,45 @@ struct PresetSummary {
     worst: f64,
     seed_mean: f64,
     n: usize,
+    /// Field presets: phantoms and containers not reported as objects.
+    phantoms: usize,
+    objects_missed: usize,
 }
+
+/// Field presets whose targets are open work (issue 14: a base under piles on swelling ground, and
+/// touching piles at 15 m): their rows are printed and marked `open`, not held.
+const FIELD_OPEN: [&str; 2] = ["field-three-15m", "field-swell-720p"];
 
 /// The accuracy table over every preset (`cargo xtask accuracy`), synthesized under `dir`; fails when
 /// a target is missed.
 pub fn table(seeds: u64, dir: &Path, out: &mut dyn Write) -> Result<()> {
     writeln!(
         out,
-        "{:<16} {:>4} {:>3} {:>13} {:>13} {:>9} {:>9} {:>10}",
+        "{:<19} {:>4} {:>3} {:>13} {:>13} {:>9} {:>9} {:>10}",
         "preset", "seed", "id", "truth m3", "measured m3", "error %", "sigma %", "seed err %"
     )?;
     // Per heap: truth within 2 sigma.
     let mut inside_2sigma: Vec<bool> = Vec::new();
+    // The field's sigma is not yet honest (issue 14: correlated noise, the base): reported apart.
+    let mut field_2sigma: Vec<bool> = Vec::new();
     let mut per_preset: Vec<PresetSummary> = Vec::new();
     for name in synth::PRESETS {
         let (mut sum, mut worst, mut seed_sum, mut n) = (0.0, 0.0f64, 0.0, 0usize);
+        let (mut phantoms, mut objects_missed) = (0, 0);
+        // Field presets are measured as a user's yard would be: no masks, the detector finds the piles.
+        let field = synth::FIELD_PRESETS.contains(&name);
         for s in 1..=seeds {
             let dir = dir.join(format!("{name}-{s}"));
             let p = synth::preset(name, s)?;
-            synth::write(&p, s, &dir, true)?;
+            synth::write(&p, s, &dir, !field)?;
             let ev = evaluate(&dir, &measure::Options::default(), p.scene.camera_height_m)?;
+            phantoms += ev.phantoms;
+            objects_missed += ev.objects_missed;
             for Row { id, truth: t, measured: v, sigma: sg, seed: sv } in ev.rows {
                 let e = (v - t) / t;
                 writeln!(
                     out,
-                    "{name:<16} {s:>4} {id:>3} {t:>13.6} {v:>13.6} {:>+9.3} {:>9.3} {:>+10.2}",
+                    "{name:<19} {s:>4} {id:>3} {t:>13.6} {v:>13.6} {:>+9.3} {:>9.3} {:>+10.2}",
                     100.0 * e,
                     100.0 * sg / t,
                     100.0 * (sv - t) / t
@@ -170,29 +220,58 @@ pub fn table(seeds: u64, dir: &Path, out: &mut dyn Write) -> Result<()> {
                 worst = worst.max(e.abs());
                 seed_sum += ((sv - t) / t).abs();
                 n += 1;
-                inside_2sigma.push((v - t).abs() <= 2.0 * sg);
+                if field {
+                    field_2sigma.push((v - t).abs() <= 2.0 * sg);
+                } else {
+                    inside_2sigma.push((v - t).abs() <= 2.0 * sg);
+                }
             }
         }
-        per_preset.push(PresetSummary { name, mean: sum / n as f64, worst, seed_mean: seed_sum / n as f64, n });
+        per_preset.push(PresetSummary {
+            name,
+            mean: sum / n as f64,
+            worst,
+            seed_mean: seed_sum / n as f64,
+            n,
+            phantoms,
+            objects_missed,
+        });
     }
     writeln!(
         out,
-        "\n{:<16} {:>4} {:>12} {:>11} {:>16} {:>8}",
+        "\n{:<19} {:>4} {:>12} {:>11} {:>16} {:>8}",
         "preset", "n", "mean |err| %", "max |err| %", "seed mean |err| %", "target"
     )?;
     let mut ok = true;
-    for PresetSummary { name, mean, worst, seed_mean, n } in &per_preset {
-        let (target_mean, target_max) =
-            if name.starts_with("test-bed") { (0.002, 0.006) } else { (0.007, f64::INFINITY) };
-        let pass = *mean < target_mean && *worst < target_max;
-        ok &= pass;
+    for PresetSummary { name, mean, worst, seed_mean, n, phantoms, objects_missed } in &per_preset {
+        let field = synth::FIELD_PRESETS.contains(name);
+        // Field: every pile found (a missed one is a -100 % row), mean <= 1 %, max <= 2 %, no phantom,
+        // every container an object.
+        let (target_mean, target_max) = if name.starts_with("test-bed") {
+            (0.002, 0.006)
+        } else if field {
+            (0.01, 0.02)
+        } else {
+            (0.007, f64::INFINITY)
+        };
+        let pass = *mean <= target_mean && *worst <= target_max && *phantoms == 0 && *objects_missed == 0;
+        let open = !pass && FIELD_OPEN.contains(name);
+        ok &= pass || open;
+        let extra =
+            if field { format!("  phantoms {phantoms}, containers missed {objects_missed}") } else { String::new() };
         writeln!(
             out,
-            "{name:<16} {n:>4} {:>12.3} {:>11.3} {:>16.2} {:>8}",
+            "{name:<19} {n:>4} {:>12.3} {:>11.3} {:>16.2} {:>8}{extra}",
             100.0 * mean,
             100.0 * worst,
             100.0 * seed_mean,
-            if pass { "met" } else { "MISSED" }
+            if pass {
+                "met"
+            } else if open {
+                "open"
+            } else {
+                "MISSED"
+            }
         )?;
     }
     let bed = || per_preset.iter().filter(|p| p.name.starts_with("test-bed"));
@@ -210,6 +289,12 @@ pub fn table(seeds: u64, dir: &Path, out: &mut dyn Write) -> Result<()> {
         100.0 * share
     )?;
     ok &= share >= 0.9;
+    writeln!(
+        out,
+        "field presets: truth within 2 sigma {}/{} (reported, not yet held: the sigma does not yet count correlated stereo noise)",
+        field_2sigma.iter().filter(|&&x| x).count(),
+        field_2sigma.len()
+    )?;
     if !ok {
         anyhow::bail!("accuracy targets missed");
     }
