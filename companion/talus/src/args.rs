@@ -140,7 +140,8 @@ pub enum Command {
     },
     /// Closed-loop SITL missions: simulated FC + camera + the companion, in simulated time.
     Sitl {
-        /// One scenario (default: all): single, yard, takeover, link-drop, lossy, half-view, wind, fence.
+        /// One scenario (default: all): single, yard, takeover, stop, camera-stall, link-drop, lossy, half-view,
+        /// wind, fence, monitor, tall-pile.
         #[arg(long)]
         scenario: Option<String>,
         /// ardupilot or px4 (default: both).
