@@ -249,6 +249,9 @@ pub fn write_gray_png(path: &Path, width: u32, height: u32, data: &[u16], bits16
     let mut enc = png::Encoder::new(BufWriter::new(f), width, height);
     enc.set_color(png::ColorType::Grayscale);
     enc.set_depth(if bits16 { png::BitDepth::Sixteen } else { png::BitDepth::Eight });
+    // Depth frames are written at capture rate on the companion (and by the thousand in synth): fast
+    // deflate takes a fraction of the default's time for slightly larger files.
+    enc.set_compression(png::Compression::Fast);
     let mut w = enc.write_header()?;
     let bytes: Vec<u8> = if bits16 {
         data.iter().flat_map(|v| v.to_be_bytes()).collect()
