@@ -27,6 +27,9 @@ pub enum BaseSurface {
     /// Level with the lowest cell of the ring (the conservative choice of some stockpile tools: it
     /// counts the ground's relief as volume).
     Lowest,
+    /// The ring where it moves the base under the heap by more than three of its own sigmas (the
+    /// ground there clearly is not the plane), else the plane; reported as the one used.
+    Auto,
 }
 
 impl BaseSurface {
@@ -36,6 +39,7 @@ impl BaseSurface {
             BaseSurface::Plane => "plane",
             BaseSurface::Ring => "ring",
             BaseSurface::Lowest => "lowest",
+            BaseSurface::Auto => "auto",
         }
     }
 }
@@ -46,9 +50,9 @@ impl BaseSurface {
 pub struct BaseFit {
     /// The surface used (a ring fit that could not be made is reported as the plane).
     pub surface: BaseSurface,
-    /// RMS of the ring cells' heights about the base, metres.
+    /// RMS of the ring cells' heights about the base, metres (0 when `ring_cells` is 0).
     pub rms_m: f32,
-    /// Ring cells the base was judged on.
+    /// Ring cells the base was judged on (0: too few were scanned to judge it).
     pub ring_cells: u32,
     /// 1-sigma of the base's mean height under the heap, metres.
     pub sigma_mean_m: f64,
@@ -62,51 +66,179 @@ fn terms(x: f64, y: f64) -> [f64; 6] {
     [1.0, x, y, x * x, x * y, y * y]
 }
 
-/// Visits the ring: cells with samples, neither the heap's nor another's, between `inner` and
-/// `inner + width` (city-block distance from the heap, left in `aux` by the region growth).
-fn ring(cells: &[Cell], nx: u32, area: Rect, inner: i32, width: i32, mut f: impl FnMut(u32, u32, f64)) {
-    for (y, rows) in (area.y0..area.y1).zip(area.rows(nx)) {
-        let Some(row) = cells.get(rows) else { continue };
-        for (x, c) in (area.x0..area.x1).zip(row.iter()) {
-            if c.samples() > 0 && !c.has(F_HEAP) && !c.has(F_FOREIGN) && c.aux > inner && c.aux <= inner + width {
-                f(x, y, c.acc_um as f64);
+/// Where the base is judged: a band around the heap's box, clear of its skirt (a segmenter's mask
+/// stops partway up a pile's toe, so cells just outside it still stand on the pile).
+#[derive(Clone, Copy)]
+struct Ring {
+    inner: Rect,
+    outer: Rect,
+    /// The heap's own box and the band's width, cells: what a whole ring would hold on each side.
+    own: Rect,
+    width: u32,
+}
+
+impl Ring {
+    /// The band from `gap` to `gap + width` cells beyond `own`, with `gap` at least `reach` + 1 and
+    /// both growing with the heap (4 % and 5 % of its size: inside the grid's 10 % margin).
+    fn around(own: Rect, nx: u32, ny: u32, reach: i32) -> Ring {
+        let size = own.x1.saturating_sub(own.x0).max(own.y1.saturating_sub(own.y0));
+        let gap = u32::try_from(reach.saturating_add(1)).unwrap_or(1).max(size / 25);
+        let width = (size / 20).max(3);
+        Ring { inner: own.grown(gap, nx, ny), outer: own.grown(gap.saturating_add(width), nx, ny), own, width }
+    }
+
+    /// Visits the ring's cells with samples that are neither this heap's nor another's.
+    fn visit(&self, cells: &[Cell], nx: u32, mut f: impl FnMut(u32, u32, f64)) {
+        let i = self.inner;
+        for (y, rows) in (self.outer.y0..self.outer.y1).zip(self.outer.rows(nx)) {
+            let Some(row) = cells.get(rows) else { continue };
+            for (x, c) in (self.outer.x0..self.outer.x1).zip(row.iter()) {
+                let inside = x >= i.x0 && x < i.x1 && y >= i.y0 && y < i.y1;
+                if !inside && c.samples() > 0 && !c.has(F_HEAP) && !c.has(F_FOREIGN) {
+                    f(x, y, c.acc_um as f64);
+                }
             }
         }
     }
+
+    /// Whether every side holds at least half of what a whole ring would (a ring cut by the image edge
+    /// or the grid's bound is not one): a surface fitted to part of a ring is an extrapolation across
+    /// the heap, not an interpolation.
+    fn surrounds(&self, cells: &[Cell], nx: u32) -> bool {
+        let mut sides = [0u32; 4];
+        let i = self.inner;
+        self.visit(cells, nx, |x, y, _| {
+            let side = if x < i.x0 {
+                0
+            } else if x >= i.x1 {
+                1
+            } else if y < i.y0 {
+                2
+            } else {
+                3
+            };
+            if let Some(s) = sides.get_mut(side) {
+                *s = s.saturating_add(1);
+            }
+        });
+        let (w, h) = (self.own.x1.saturating_sub(self.own.x0), self.own.y1.saturating_sub(self.own.y0));
+        let whole = [h, h, w, w].map(|len| len.saturating_mul(self.width) / 2);
+        sides.iter().zip(whole).all(|(&s, half)| s >= half.max(MIN_RING / 4))
+    }
 }
 
-/// Fits `surface` to the ring around the heap and subtracts it from every measured cell of `area`.
-/// Call after the region growth (which leaves each cell's distance from the heap in `aux`).
-pub(crate) fn apply(cells: &mut [Cell], nx: u32, area: Rect, inner: i32, surface: BaseSurface) -> BaseFit {
-    let width = 3;
-    let (cx, cy) = (0.5 * f64::from(area.x0 + area.x1), 0.5 * f64::from(area.y0 + area.y1));
-    let half = (0.5 * f64::from(area.x1.saturating_sub(area.x0).max(area.y1.saturating_sub(area.y0)))).max(1.0);
+/// The box holding the ring around `own` (see [`apply`]).
+pub(crate) fn ring_outer(own: Rect, (nx, ny): (u32, u32), reach: i32) -> Rect {
+    Ring::around(own, nx, ny, reach).outer
+}
+
+/// Fits `surface` to the ring around the heap's cells `own` (`reach`: the toe region's width) and
+/// subtracts it from every measured cell of `area`.
+pub(crate) fn apply(
+    cells: &mut [Cell],
+    (nx, ny): (u32, u32),
+    own: Rect,
+    area: Rect,
+    reach: i32,
+    surface: BaseSurface,
+) -> BaseFit {
+    let ring = Ring::around(own, nx, ny, reach);
+    let o = ring.outer;
+    let (cx, cy) = (0.5 * (f64::from(o.x0) + f64::from(o.x1)), 0.5 * (f64::from(o.y0) + f64::from(o.y1)));
+    let half = (0.5 * f64::from(o.x1.saturating_sub(o.x0).max(o.y1.saturating_sub(o.y0)))).max(1.0);
     let norm = |x: u32, y: u32| ((f64::from(x) + 0.5 - cx) / half, (f64::from(y) + 0.5 - cy) / half);
-    let (mut n, mut sum_sq, mut lowest) = (0u32, 0.0f64, f64::MAX);
-    ring(cells, nx, area, inner, width, |_, _, h| {
-        n = n.saturating_add(1);
-        sum_sq += h * h;
-        lowest = lowest.min(h);
-    });
-    let plane_rms_um = if n > 0 { math::sqrt_f64(sum_sq / f64::from(n)) } else { 0.0 };
+    let mut lowest = f64::MAX;
+    ring.visit(cells, nx, |_, _, h| lowest = lowest.min(h));
+    // The ring about the plane itself, trimmed at 3 sigma once like the surface below.
+    let flat = Band { coef: [0.0; 6], lo_um: f64::MIN, hi_um: f64::MAX };
+    let (all_rms, n) = residual_rms(cells, nx, ring, &norm, &flat);
+    let (plane_rms_um, _) =
+        residual_rms(cells, nx, ring, &norm, &Band { lo_um: -3.0 * all_rms, hi_um: 3.0 * all_rms, ..flat });
     let plane =
         BaseFit { surface: BaseSurface::Plane, rms_m: (plane_rms_um * 1e-6) as f32, ring_cells: n, sigma_mean_m: 0.0 };
     if n < MIN_RING {
+        // Too little ground was scanned to judge the plane by (a base of `plane` scans the toe only).
+        return BaseFit { rms_m: 0.0, ring_cells: 0, ..plane };
+    }
+    if !ring.surrounds(cells, nx) {
         return plane;
     }
     let coef = match surface {
         BaseSurface::Plane => return plane,
         BaseSurface::Lowest => [lowest, 0.0, 0.0, 0.0, 0.0, 0.0],
-        BaseSurface::Ring => {
-            let Some(first) = fit(cells, nx, area, inner, width, &norm, None) else { return plane };
-            let cut = 3.0 * residual_rms(cells, nx, area, inner, width, &norm, &first).0;
-            match fit(cells, nx, area, inner, width, &norm, Some((&first, cut))) {
-                Some(c) => c,
-                None => first,
+        BaseSurface::Ring | BaseSurface::Auto => {
+            // Least squares, then again without what lies beyond 3 sigma of that (a neighbour's toe
+            // reaching into the ring, a machine, a ditch).
+            let Some(mut coef) = fit(cells, nx, ring, &norm, None) else { return plane };
+            for _ in 0..2 {
+                let rms = residual_rms(cells, nx, ring, &norm, &Band { coef, ..flat }).0;
+                match fit(cells, nx, ring, &norm, Some(&Band { coef, lo_um: -3.0 * rms, hi_um: 3.0 * rms })) {
+                    Some(c) => coef = c,
+                    None => break,
+                }
             }
+            let rms = residual_rms(cells, nx, ring, &norm, &Band { coef, ..flat }).0;
+            let (rms_um, used) =
+                residual_rms(cells, nx, ring, &norm, &Band { coef, lo_um: -3.0 * rms, hi_um: 3.0 * rms });
+            // Auto keeps the plane unless the surface moves the base under the heap by more than
+            // three of its own sigmas: on flat ground the two agree within noise, and the plane
+            // carries less of it into the volume.
+            if surface == BaseSurface::Auto {
+                let (mut sum, mut count) = (0.0f64, 0u32);
+                for (y, rows) in (area.y0..area.y1).zip(area.rows(nx)) {
+                    let Some(row) = cells.get(rows) else { continue };
+                    for (x, c) in (area.x0..area.x1).zip(row.iter()) {
+                        if c.samples() > 0 {
+                            let (u, v) = norm(x, y);
+                            sum += terms(u, v).iter().zip(coef.iter()).map(|(a, b)| a * b).sum::<f64>();
+                            count = count.saturating_add(1);
+                        }
+                    }
+                }
+                let shift_um = if count > 0 { sum / f64::from(count) } else { 0.0 };
+                if shift_um.abs() < 3.0 * rms_um * math::sqrt_f64(6.0 / f64::from(used.max(1))) {
+                    return plane;
+                }
+            }
+            return subtract(cells, nx, area, &norm, &coef, BaseSurface::Ring, rms_um, used);
         }
     };
-    let (rms_um, used) = residual_rms(cells, nx, area, inner, width, &norm, &coef);
+    let (rms_um, used) = residual_rms(cells, nx, ring, &norm, &flat_at(coef));
+    subtract(cells, nx, area, &norm, &coef, surface, rms_um, used)
+}
+
+/// All residuals about `coef`.
+fn flat_at(coef: [f64; 6]) -> Band {
+    Band { coef, lo_um: f64::MIN, hi_um: f64::MAX }
+}
+
+/// A fitted surface and the band of residuals (micrometres) that count as ground.
+struct Band {
+    coef: [f64; 6],
+    lo_um: f64,
+    hi_um: f64,
+}
+
+impl Band {
+    /// The residual of height `h` at normalised (u, v), when inside the band.
+    fn residual(&self, u: f64, v: f64, h: f64) -> Option<f64> {
+        let r = h - terms(u, v).iter().zip(self.coef.iter()).map(|(a, b)| a * b).sum::<f64>();
+        (r >= self.lo_um && r <= self.hi_um).then_some(r)
+    }
+}
+
+/// Subtracts the surface `coef` from every measured cell of `area`; the fit's report.
+#[allow(clippy::too_many_arguments)]
+fn subtract(
+    cells: &mut [Cell],
+    nx: u32,
+    area: Rect,
+    norm: &impl Fn(u32, u32) -> (f64, f64),
+    coef: &[f64; 6],
+    surface: BaseSurface,
+    rms_um: f64,
+    used: u32,
+) -> BaseFit {
     // The mean of a fitted surface carries about (parameters / samples) of one sample's variance; the
     // lowest cell carries all of one cell's.
     let sigma_mean_um = match surface {
@@ -128,46 +260,40 @@ pub(crate) fn apply(cells: &mut [Cell], nx: u32, area: Rect, inner: i32, surface
     BaseFit { surface, rms_m: (rms_um * 1e-6) as f32, ring_cells: used, sigma_mean_m: sigma_mean_um * 1e-6 }
 }
 
-/// RMS of the ring about the surface `coef`, micrometres, and the cells counted.
+/// RMS of the ring's cells inside `band` about its surface, micrometres, and the cells counted.
 fn residual_rms(
     cells: &[Cell],
     nx: u32,
-    area: Rect,
-    inner: i32,
-    width: i32,
+    ring: Ring,
     norm: &impl Fn(u32, u32) -> (f64, f64),
-    coef: &[f64; 6],
+    band: &Band,
 ) -> (f64, u32) {
     let (mut n, mut s) = (0u32, 0.0f64);
-    ring(cells, nx, area, inner, width, |x, y, h| {
+    ring.visit(cells, nx, |x, y, h| {
         let (u, v) = norm(x, y);
-        let r = h - terms(u, v).iter().zip(coef.iter()).map(|(a, b)| a * b).sum::<f64>();
-        n = n.saturating_add(1);
-        s += r * r;
+        if let Some(r) = band.residual(u, v, h) {
+            n = n.saturating_add(1);
+            s += r * r;
+        }
     });
     (if n > 0 { math::sqrt_f64(s / f64::from(n)) } else { 0.0 }, n)
 }
 
-/// Least-squares quadratic over the ring (with `trim`, only cells within `cut` of that surface).
+/// Least-squares quadratic over the ring (with `trim`, only its cells inside that band).
 fn fit(
     cells: &[Cell],
     nx: u32,
-    area: Rect,
-    inner: i32,
-    width: i32,
+    ring: Ring,
     norm: &impl Fn(u32, u32) -> (f64, f64),
-    trim: Option<(&[f64; 6], f64)>,
+    trim: Option<&Band>,
 ) -> Option<[f64; 6]> {
     let mut a = [[0.0f64; 7]; 6];
     let mut n = 0u32;
-    ring(cells, nx, area, inner, width, |x, y, h| {
+    ring.visit(cells, nx, |x, y, h| {
         let (u, v) = norm(x, y);
         let t = terms(u, v);
-        if let Some((c, cut)) = trim {
-            let r = h - t.iter().zip(c.iter()).map(|(a, b)| a * b).sum::<f64>();
-            if !(r.abs() <= cut) {
-                return;
-            }
+        if trim.is_some_and(|b| b.residual(u, v, h).is_none()) {
+            return;
         }
         n = n.saturating_add(1);
         for (row, ti) in a.iter_mut().zip(t.iter()) {
@@ -248,11 +374,13 @@ mod tests {
         (cells, Rect { x0: 0, y0: 0, x1: 40, y1: 40 })
     }
 
+    const OWN: Rect = Rect { x0: 15, y0: 15, x1: 25, y1: 25 };
+
     #[test]
     fn the_ring_base_follows_a_swell_under_the_heap() {
         let swell = |x: f64, y: f64| 3.0e5 - 400.0 * ((x - 20.0).powi(2) + (y - 18.0).powi(2));
         let (mut cells, area) = yard(swell);
-        let fit = apply(&mut cells, 40, area, 4, BaseSurface::Ring);
+        let fit = apply(&mut cells, (40, 40), OWN, area, 4, BaseSurface::Ring);
         assert_eq!(fit.surface, BaseSurface::Ring);
         assert!(fit.rms_m < 1e-5, "{fit:?}");
         // Every heap cell stands its metre above the swell, not above the plane.
@@ -261,25 +389,39 @@ mod tests {
         }
         // The plane keeps the swell in the heap and says how far the ring is from flat.
         let (mut cells, area) = yard(swell);
-        let fit = apply(&mut cells, 40, area, 4, BaseSurface::Plane);
+        let fit = apply(&mut cells, (40, 40), OWN, area, 4, BaseSurface::Plane);
         assert_eq!(fit.surface, BaseSurface::Plane);
         assert!(fit.rms_m > 0.05 && cells.iter().filter(|c| c.has(F_HEAP)).all(|c| c.acc_um > 1_100_000));
+    }
+
+    /// Auto takes the ring only where it moves the base beyond its own noise.
+    #[test]
+    fn auto_takes_the_ring_on_a_swell_and_the_plane_on_flat_ground() {
+        let swell = |x: f64, y: f64| 3.0e5 - 400.0 * ((x - 20.0).powi(2) + (y - 18.0).powi(2));
+        let (mut cells, area) = yard(swell);
+        assert_eq!(apply(&mut cells, (40, 40), OWN, area, 4, BaseSurface::Auto).surface, BaseSurface::Ring);
+        // Flat ground with a centimetre of noise that no surface explains.
+        let noise = |x: f64, y: f64| 1.0e4 * ((x * 12.9898 + y * 78.233).sin() * 43_758.545).fract();
+        let (mut cells, area) = yard(noise);
+        let before: Vec<i64> = cells.iter().map(|c| c.acc_um).collect();
+        assert_eq!(apply(&mut cells, (40, 40), OWN, area, 4, BaseSurface::Auto).surface, BaseSurface::Plane);
+        assert!(cells.iter().zip(&before).all(|(c, b)| c.acc_um == *b), "the plane leaves the cells as they were");
     }
 
     #[test]
     fn a_thin_ring_falls_back_to_the_plane() {
         let (mut cells, area) = yard(|_, _| 0.0);
-        let fit = apply(&mut cells, 40, area, 100, BaseSurface::Ring);
+        let fit = apply(&mut cells, (40, 40), OWN, area, 100, BaseSurface::Ring);
         assert_eq!((fit.surface, fit.ring_cells), (BaseSurface::Plane, 0));
     }
 
     #[test]
     fn the_lowest_base_is_level_with_the_lowest_ring_cell() {
         let (mut cells, area) = yard(|x, _| 1000.0 * x);
-        let fit = apply(&mut cells, 40, area, 4, BaseSurface::Lowest);
+        let fit = apply(&mut cells, (40, 40), OWN, area, 4, BaseSurface::Lowest);
         assert_eq!(fit.surface, BaseSurface::Lowest);
-        // The ring reaches 4 + 3 cells out: its lowest cell is at x = 15 - 7.
+        // The ring is 5 to 8 cells beyond the heap's box: its lowest cell is at x = 15 - 8.
         let heap_first = cells[(20 * 40 + 15) as usize].acc_um;
-        assert_eq!(heap_first, 1_000_000 + 15_000 - 8_000);
+        assert_eq!(heap_first, 1_000_000 + 15_000 - 7_000);
     }
 }

@@ -83,6 +83,9 @@ pub struct GridConfig {
     /// The grid extends beyond the heap's measured extent by this fraction of its size on every side
     /// (room for the repose infill of flanks the camera could not see).
     pub margin_fraction: f32,
+    /// Scan pixels this fraction of the heap's size beyond the toe ring as well: the ground a base
+    /// surface other than the plane is fitted to (see `crate::base`). 0 scans the toe ring only.
+    pub ring_scan_fraction: f32,
     /// Refuse plans above this many cells.
     pub max_cells: u32,
     /// Heap or pit.
@@ -97,6 +100,7 @@ impl Default for GridConfig {
             aggregate: Aggregate::Mean,
             toe_margin_m: 0.03,
             margin_fraction: 0.1,
+            ring_scan_fraction: 0.0,
             max_cells: 16_000_000,
             kind: ObjectKind::Heap,
         }
@@ -255,6 +259,7 @@ impl GridPlan {
         let ok = finite_pos(cfg.cells_per_gsd)
             && finite_nonneg(cfg.toe_margin_m)
             && finite_nonneg(cfg.margin_fraction)
+            && finite_nonneg(cfg.ring_scan_fraction)
             && cfg.cell_m.is_none_or(finite_pos);
         if !ok {
             return Err(PlanError::BadConfig);
@@ -320,7 +325,7 @@ impl GridPlan {
         // grows from the heap's own cells and needs no measured ground there). The ring lies on the
         // ground, so its size in pixels follows the ground's depth, not the peak's.
         let z_ground = plane.distance_m().max(zmin);
-        let scan_m = cfg.toe_margin_m + 3.0 * cell;
+        let scan_m = cfg.toe_margin_m + 3.0 * cell + cfg.ring_scan_fraction * (amax - amin).max(bmax - bmin);
         let margin_px = math::ceil_i32(scan_m * k.focal_px() / z_ground.max(1e-3) + 2.0).clamp(0, 1 << 15) as u32;
         let window = bbox.grown(margin_px, margin_px, obs.width(), obs.height());
         let toe_cells = math::ceil_i32(cfg.toe_margin_m / cell).max(0) as u32;

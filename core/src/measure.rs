@@ -220,13 +220,21 @@ impl HeapGrid<'_> {
         let area = if own.x1 == 0 { own } else { own.grown(plan.toe_cells().saturating_mul(5) / 4 + 3, nx, ny) };
         // Cells outside the first frame's view hold only points that noise pushed outward across the
         // image edge, which are the far (low) readings: treat them as unseen, as they are.
+        // The same for the ground a base other than the plane is fitted to: a ring reaching past the
+        // image edge would pull the base down.
+        let scanned = if cfg.base == BaseSurface::Plane || own.x1 == 0 {
+            area
+        } else {
+            let reach = i32::try_from(plan.toe_cells().saturating_mul(5) / 4).unwrap_or(i32::MAX / 4);
+            area.union(crate::base::ring_outer(own, (nx, ny), reach))
+        };
         if let Some((g, k)) = self.reference {
-            drop_out_of_view(cells, &plan, area, &g.plane, &k);
+            drop_out_of_view(cells, &plan, (scanned, area), &g.plane, &k);
         }
         // 2-3. Region (own cells + toe ring), then single-cell gaps.
         infill::grow_region(cells, nx, area, plan.toe_cells());
         let reach = i32::try_from(plan.toe_cells().saturating_mul(5) / 4).unwrap_or(i32::MAX / 4);
-        let base = crate::base::apply(cells, nx, area, reach, cfg.base);
+        let base = crate::base::apply(cells, (nx, ny), own, area, reach, cfg.base);
         let gaps = infill::fill_gaps(cells, nx, ny, area);
         // 4. Repose-bounded infill of everything still unseen.
         let (deg, source) = repose_deg(&cfg.repose, cells, &plan);
@@ -428,23 +436,37 @@ fn view_edges(plan: &GridPlan, plane: &Plane, k: &crate::camera::Intrinsics) -> 
 
 /// Clears the samples of cells in `area` whose centre lies outside the view (skipped when the whole
 /// area is inside, the usual case).
+/// Cells of `rect` outside the view become unseen: those of `area` (the integrated region) when their
+/// centre is out, the others (a base's ring) unless they and their neighbours are wholly in view (a
+/// cell the image edge cuts holds its low readings only).
 fn drop_out_of_view(
     cells: &mut [Cell],
     plan: &GridPlan,
-    area: infill::Rect,
+    (rect, area): (infill::Rect, infill::Rect),
     plane: &Plane,
     k: &crate::camera::Intrinsics,
 ) {
     let Some(edges) = view_edges(plan, plane, k) else { return };
     let inside = |x: f32, y: f32| edges.iter().all(|e| e[0] * x + e[1] * y + e[2] >= 0.0);
-    let (x0, y0, x1, y1) = (area.x0 as f32, area.y0 as f32, area.x1 as f32, area.y1 as f32);
-    if area.x1 == 0 || [(x0, y0), (x1, y0), (x1, y1), (x0, y1)].iter().all(|&(x, y)| inside(x, y)) {
+    let (x0, y0, x1, y1) = (rect.x0 as f32, rect.y0 as f32, rect.x1 as f32, rect.y1 as f32);
+    if rect.x1 == 0 || [(x0, y0), (x1, y0), (x1, y1), (x0, y1)].iter().all(|&(x, y)| inside(x, y)) {
         return;
     }
-    for (y, rows) in (area.y0..area.y1).zip(area.rows(plan.nx)) {
+    for (y, rows) in (rect.y0..rect.y1).zip(rect.rows(plan.nx)) {
         let Some(row) = cells.get_mut(rows) else { continue };
-        for (x, c) in (area.x0..area.x1).zip(row.iter_mut()) {
-            if c.samples() > 0 && !inside(x as f32 + 0.5, y as f32 + 0.5) {
+        for (x, c) in (rect.x0..rect.x1).zip(row.iter_mut()) {
+            if c.samples() == 0 {
+                continue;
+            }
+            let (fx, fy) = (x as f32, y as f32);
+            let seen = if x >= area.x0 && x < area.x1 && y >= area.y0 && y < area.y1 {
+                inside(fx + 0.5, fy + 0.5)
+            } else {
+                [(fx - 1.0, fy - 1.0), (fx + 2.0, fy - 1.0), (fx + 2.0, fy + 2.0), (fx - 1.0, fy + 2.0)]
+                    .iter()
+                    .all(|&(a, b)| inside(a, b))
+            };
+            if !seen {
                 c.clear_samples();
             }
         }
@@ -473,8 +495,14 @@ pub fn plan_heap(obs: &Observation<'_>, id: u16, cfg: &MeasureConfig) -> Result<
     }
     let bbox = obs.mask().bbox(id).ok_or(MeasureError::Plan(PlanError::NoHeapPixels))?;
     let ground = ground::fit_for_box(obs, Some(bbox), &cfg.ground, &cfg.noise, &cfg.fit)?;
+    // A base other than the plane is fitted to ground beyond the skirt: scan out to it (the ring
+    // lies 4-9 % of the heap's size beyond its box, inside the grid's margin).
+    let mut grid = cfg.grid;
+    if cfg.base != BaseSurface::Plane {
+        grid.ring_scan_fraction = grid.ring_scan_fraction.max(0.1);
+    }
     let plan =
-        GridPlan::for_box(obs, id, bbox, &ground, &cfg.grid)?.with_stereo_debias(&cfg.noise, obs.camera().focal_px());
+        GridPlan::for_box(obs, id, bbox, &ground, &grid)?.with_stereo_debias(&cfg.noise, obs.camera().focal_px());
     Ok((ground, plan))
 }
 
