@@ -209,7 +209,7 @@ fn unknown_material_and_bad_angle() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("--repose-deg: 95 is not an angle"));
     let out = run(&["measure", "/nonexistent", "--base", "tin"]);
     assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("--base: unknown base \"tin\""));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--base: unknown base \"tin\"; known: auto"));
     let out = run(&["measure", "/nonexistent"]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent: not a dataset folder"));
@@ -284,6 +284,13 @@ fn a_rough_pile_from_8_m_is_one_heap_within_1_percent() {
 #[test]
 fn a_container_beside_a_pile_is_an_object_and_the_pile_within_1_percent() {
     field_yard("field-container-12m", 0.01);
+}
+
+/// The plane would read the swell under the piles as pile (+11.7 %): the base comes from the ground
+/// around each pile.
+#[test]
+fn piles_on_a_swelling_yard_within_1_percent() {
+    field_yard("field-swell-720p", 0.01);
 }
 
 #[test]

@@ -24,20 +24,22 @@ pub struct Options {
     pub min_score: Option<f32>,
     /// Bulk density for the tonnage, t/m^3 (default: the material's, from the built-in table).
     pub density_t_m3: Option<f32>,
-    /// The base surface: `plane` (default), `ring` or `lowest` (see `talus_core::base`).
+    /// The base surface: `plane`, `ring`, `lowest` (see `talus_core::base`), or (default) `auto`: the
+    /// ring at survey height (median depth beyond [`crate::segment::YARD_RANGE_M`]), where yards swell
+    /// and slope under piles, the plane at close range.
     pub base: Option<String>,
 }
 
-/// `--base` read (`None`: the default, the plane).
+/// `--base` read (`None`: auto).
 fn base_of(name: Option<&str>) -> Result<Option<talus_core::BaseSurface>> {
     use talus_core::BaseSurface as B;
     Ok(match name {
-        None => None,
+        None | Some("auto") => None,
         Some("plane") => Some(B::Plane),
         Some("ring") => Some(B::Ring),
         Some("lowest") => Some(B::Lowest),
         Some(other) => {
-            return Err(InputError(format!("--base: unknown base {other:?}; known: plane, ring, lowest")).into());
+            return Err(InputError(format!("--base: unknown base {other:?}; known: auto, plane, ring, lowest")).into());
         }
     })
 }
@@ -133,8 +135,8 @@ impl Options {
 pub struct BaseJson {
     /// `plane`, `ring` or `lowest`.
     pub surface: &'static str,
-    /// RMS of the ring of ground around the toe about the base, metres.
-    pub rms_m: f32,
+    /// RMS of the band of ground around the pile about the base, metres (none: too little was seen).
+    pub rms_m: Option<f32>,
     pub ring_cells: u32,
 }
 
@@ -264,8 +266,24 @@ fn heap_json(m: &HeapMeasurement, label: &str, object: bool, density: Option<Den
         repose_source: m.repose_source.name(),
         frames: m.frames,
         ground: GroundJson::from(&m.ground),
-        base: BaseJson { surface: m.base.surface.name(), rms_m: m.base.rms_m, ring_cells: m.base.ring_cells },
+        base: BaseJson {
+            surface: m.base.surface.name(),
+            rms_m: (m.base.ring_cells > 0).then_some(m.base.rms_m),
+            ring_cells: m.base.ring_cells,
+        },
     }
+}
+
+/// The auto base: the ring at survey height (yards swell and slope under piles), the plane at close
+/// range (a bench's floor is flat and its frame has little ground beyond the toe to fit).
+fn auto_base(k: talus_core::Intrinsics, first: &talus_data::dataset::Frame, scale: f32) -> talus_core::BaseSurface {
+    let far = talus_core::DepthFrame::from_u16(k.width(), k.height(), &first.depth, scale)
+        .ok()
+        .zip(talus_core::Mask::empty(k.width(), k.height()).ok())
+        .and_then(|(d, m)| talus_core::Observation::new(k, d, m).ok())
+        .and_then(|o| crate::segment::median_depth_m(&o))
+        .is_some_and(|z| z > crate::segment::YARD_RANGE_M);
+    if far { talus_core::BaseSurface::Auto } else { talus_core::BaseSurface::Plane }
 }
 
 /// Measures a dataset: its masks where it has them, else the geometric segmenter's on the first frame
@@ -298,6 +316,9 @@ pub fn measure(
     let k = ds.intrinsics;
     let scale = ds.camera.depth_scale as f32;
     let first = &ds.frames[0];
+    if base_of(opts.base.as_deref())?.is_none() {
+        cfg.base = auto_base(k, first, scale);
+    }
     let (mask, segmentation, labels) = match &first.mask {
         Some(m) => (m.clone(), "mask".to_string(), Vec::new()),
         None => detect(ds, opts, &cfg)?,

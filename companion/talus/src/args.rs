@@ -284,8 +284,9 @@ pub struct MeasureArgs {
     /// Measure only detections at least this confident (default: the sidecar's, else 0.9).
     #[arg(long)]
     pub min_score: Option<f32>,
-    /// The surface volumes stand on: plane (the fitted ground, default), ring (a quadratic fitted to
-    /// the ring of ground around each toe) or lowest (level with the ring's lowest cell).
+    /// The surface volumes stand on: auto (default: ring at survey height, plane at close range),
+    /// plane (the fitted ground), ring (a quadratic fitted to the ground around each pile, clear of
+    /// its skirt) or lowest (level with that ring's lowest cell).
     #[arg(long)]
     pub base: Option<String>,
     /// Append the results to this site log (one file per site; `talus history` reads it): each
