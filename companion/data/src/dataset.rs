@@ -161,8 +161,10 @@ impl Dataset {
         }
         let (mut skipped, mut first_empty) = (Vec::new(), None);
         let mut frames = Vec::new();
-        for (index, depth_path) in paths {
-            let png = read_png(&depth_path)?;
+        // Decoding is most of opening a 1080p hover: the depth PNGs on every core, then in order.
+        let decoded = par_map(&paths, |(_, p)| read_png(p));
+        for ((index, depth_path), png) in paths.into_iter().zip(decoded) {
+            let png = png?;
             if png.bits != 16 || png.channels != 1 {
                 return Err(bad(
                     &depth_path,
@@ -241,6 +243,17 @@ pub fn read_depth_png(path: &Path) -> Result<(u32, u32, Vec<u16>)> {
         return Err(bad(path, "depth must be a 16-bit single-channel PNG"));
     }
     Ok((png.width, png.height, png.data))
+}
+
+/// `f` over `items` on all cores (results in order).
+fn par_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get()).max(1);
+    let per = items.len().div_ceil(cores).max(1);
+    let f = &f;
+    std::thread::scope(|s| {
+        let jobs: Vec<_> = items.chunks(per).map(|c| s.spawn(move || c.iter().map(f).collect::<Vec<R>>())).collect();
+        jobs.into_iter().flat_map(|j| j.join().unwrap_or_else(|e| std::panic::resume_unwind(e))).collect()
+    })
 }
 
 /// Writes a grayscale PNG of `bits` 8 or 16.
