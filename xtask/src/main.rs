@@ -264,6 +264,7 @@ fn host_digest() -> Result<String> {
 }
 
 fn bench() -> Result<()> {
+    field_bench()?;
     step("core bench", cargo().args(["bench", "-p", "talus-core", "--bench", "frame"]))?;
     step("whole-path bench", cargo().args(["bench", "-p", "talus-sim", "--bench", "pipeline"]))?;
     let onnx: &[&str] = if std::env::var_os("ORT_DYLIB_PATH").is_some() { &["--features", "onnx"] } else { &[] };
@@ -276,6 +277,43 @@ fn bench() -> Result<()> {
         eprintln!("\n== stereo bench skipped: no OpenCV (apt-get install libopencv-dev clang libclang-dev)");
         Ok(())
     }
+}
+
+/// Whole-process `talus measure` of five-frame 1080p yard hovers without masks (the field target:
+/// <= 0.3 s and <= 200 MiB peak), the median of five runs; the peak through GNU time where present.
+fn field_bench() -> Result<()> {
+    step("build", cargo().args(["build", "--release", "--quiet", "-p", "talus"]))?;
+    let talus = Path::new("target/release/talus");
+    let tmp = std::env::temp_dir().join(format!("talus-field-bench-{}", std::process::id()));
+    println!("\n== field bench: talus measure, 5 frames at 1920x1080, no masks (target <= 0.3 s, <= 200 MiB)");
+    let gnu_time = Path::new("/usr/bin/time").exists();
+    for preset in ["field-rough-8m", "field-coal-30m"] {
+        let dir = tmp.join(preset);
+        let ok = Command::new(talus).arg("synth").arg(&dir).args(["--preset", preset]).output()?.status.success();
+        anyhow::ensure!(ok, "talus synth {preset} failed");
+        let mut walls = Vec::new();
+        let mut peak_kb = 0u64;
+        for _ in 0..5 {
+            let start = std::time::Instant::now();
+            let out = if gnu_time {
+                Command::new("/usr/bin/time").args(["-f", "%M"]).arg(talus).arg("measure").arg(&dir).output()?
+            } else {
+                Command::new(talus).arg("measure").arg(&dir).output()?
+            };
+            walls.push(start.elapsed().as_secs_f64());
+            anyhow::ensure!(out.status.success(), "talus measure {preset} failed");
+            let err = String::from_utf8_lossy(&out.stderr);
+            peak_kb = peak_kb.max(err.lines().last().and_then(|l| l.trim().parse().ok()).unwrap_or(0));
+        }
+        walls.sort_by(f64::total_cmp);
+        let wall = walls[walls.len() / 2];
+        let mib = peak_kb as f64 / 1024.0;
+        let met = wall <= 0.3 && (!gnu_time || mib <= 200.0);
+        let mem = if gnu_time { format!("{mib:.0} MiB peak") } else { "peak not measured (no GNU time)".into() };
+        println!("{preset:<16} {:.3} s median, {mem}: {}", wall, if met { "met" } else { "MISSED" });
+    }
+    let _ = std::fs::remove_dir_all(&tmp);
+    Ok(())
 }
 
 /// Replays a recording twice into separate folders; both must match each other and the recording.
