@@ -1,5 +1,6 @@
-//! `--report out.png`: the first frame as a height colour map (below the ground in purple), heap and pit
-//! outlines, ids and volumes (a pit's with a minus: volume below the ground).
+//! `--report out.png`: the first frame as a height colour map (below the ground in purple), heap, pit
+//! and object outlines in their own colours, ids and volumes (a pit's with a minus: volume below the
+//! ground) placed so they never overlap, a height scale and the totals.
 
 use crate::measure::Report;
 use anyhow::Result;
@@ -26,6 +27,17 @@ fn glyph(c: char) -> [u8; 5] {
         '+' => [0, 2, 7, 2, 0],
         '-' => [0, 0, 7, 0, 0],
         ':' => [0, 2, 0, 2, 0],
+        'a' => [0, 7, 1, 7, 7],
+        'b' => [4, 4, 7, 5, 7],
+        'e' => [0, 7, 7, 4, 7],
+        'h' => [4, 4, 7, 5, 5],
+        'i' => [2, 0, 2, 2, 2],
+        'j' => [1, 0, 1, 5, 7],
+        'l' => [6, 2, 2, 2, 7],
+        'o' => [0, 7, 5, 5, 7],
+        'p' => [0, 7, 5, 7, 4],
+        's' => [0, 7, 6, 3, 7],
+        't' => [2, 7, 2, 2, 3],
         _ => [0, 0, 0, 0, 0],
     }
 }
@@ -123,22 +135,97 @@ pub fn write(
             rgb[i * 3..i * 3 + 3].copy_from_slice(&c);
         }
     }
-    // Outlines: heap pixels with a neighbour of another id.
+    // Outlines: pixels with a neighbour of another id; heaps white, pits violet, objects orange.
+    let outline = |id: u16| match report.heaps.iter().find(|hp| hp.id == id).map(|hp| hp.kind) {
+        Some("pit") => [200, 120, 255],
+        Some("object") => [255, 150, 30],
+        _ => [255, 255, 255],
+    };
     for v in 1..h.saturating_sub(1) {
         for u in 1..w.saturating_sub(1) {
             let i = (v * w + u) as usize;
             let m = mask[i];
             if m != 0 && [i - 1, i + 1, i - w as usize, i + w as usize].iter().any(|&j| mask[j] != m) {
-                rgb[i * 3..i * 3 + 3].copy_from_slice(&[255, 255, 255]);
+                rgb[i * 3..i * 3 + 3].copy_from_slice(&outline(m));
             }
         }
     }
     let scale = (i64::from(w) / 400).max(2);
-    for hp in &report.heaps {
-        let sign = if hp.kind == "pit" { "-" } else { "" };
-        let label = format!("#{} {sign}{:.2}L", hp.id, hp.volume_l);
-        let (x, y) = (hp.centroid_px[0] as i64 - 2 * scale * label.len() as i64, hp.centroid_px[1] as i64 - 3 * scale);
-        text(&mut rgb, w, h, x, y, scale, &label);
+    let labels: Vec<(String, [f32; 2])> = report.heaps.iter().map(|hp| (label(hp), hp.centroid_px)).collect();
+    for (s, x, y) in place(&labels, scale, (i64::from(w), i64::from(h))) {
+        text(&mut rgb, w, h, x, y, scale, &s);
     }
+    // Height scale along the bottom left, and the totals above it.
+    let bar_w = (i64::from(w) / 4).max(40);
+    let (bx, by) = (2 * scale, i64::from(h) - 10 * scale);
+    for dx in 0..bar_w {
+        let c = colour(dx as f32 / bar_w as f32);
+        for dy in 0..2 * scale {
+            put(&mut rgb, w, h, bx + dx, by + dy, c);
+        }
+    }
+    text(&mut rgb, w, h, bx, by + 3 * scale, scale, "0");
+    let top_label = format!("{top:.2}m");
+    text(&mut rgb, w, h, bx + bar_w - 4 * scale * top_label.len() as i64, by + 3 * scale, scale, &top_label);
+    let heaps: Vec<_> = report.heaps.iter().filter(|hp| hp.kind == "heap").collect();
+    let total: f64 = heaps.iter().map(|hp| hp.volume_m3).sum();
+    let objects = report.heaps.iter().filter(|hp| hp.kind == "object").count();
+    let mut totals = format!("{} heaps {}", heaps.len(), volume(total));
+    if objects > 0 {
+        totals += &format!(" {objects} obj");
+    }
+    text(&mut rgb, w, h, bx, by - 8 * scale, scale, &totals);
     talus_data::dataset::write_rgb_png(path, w, h, &rgb)
+}
+
+/// A volume as a label: litres below a cubic metre, cubic metres above.
+fn volume(m3: f64) -> String {
+    if m3.abs() < 1.0 { format!("{:.2}L", m3 * 1e3) } else { format!("{m3:.2}m3") }
+}
+
+fn label(hp: &crate::measure::HeapJson) -> String {
+    match hp.kind {
+        "object" => format!("#{} obj", hp.id),
+        "pit" => format!("#{} -{}", hp.id, volume(hp.volume_m3)),
+        _ => format!("#{} {}", hp.id, volume(hp.volume_m3)),
+    }
+}
+
+/// Places each label centred on its point, moved down (then up) past any label already placed so
+/// none overlap; returns each label's top-left corner.
+fn place(labels: &[(String, [f32; 2])], scale: i64, (w, h): (i64, i64)) -> Vec<(String, i64, i64)> {
+    let mut boxes: Vec<[i64; 4]> = Vec::new();
+    let mut out = Vec::new();
+    for (s, [cx, cy]) in labels {
+        let (bw, bh) = (4 * scale * s.chars().count() as i64 + 2 * scale, 7 * scale);
+        let x = (*cx as i64 - bw / 2).clamp(0, (w - bw).max(0));
+        let y0 = (*cy as i64 - bh / 2).clamp(0, (h - bh).max(0));
+        let free = |y: i64| boxes.iter().all(|b| x + bw <= b[0] || b[2] <= x || y + bh <= b[1] || b[3] <= y);
+        let y = (0..64)
+            .flat_map(|k| [y0 + k * bh, y0 - k * bh])
+            .find(|&y| y >= 0 && y + bh <= h.max(bh) && free(y))
+            .unwrap_or(y0);
+        boxes.push([x, y, x + bw, y + bh]);
+        out.push((s.clone(), x + scale, y + scale));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Thirty labels on one spot (a yard photographed from afar): none overlaps another.
+    #[test]
+    fn labels_never_overlap() {
+        let labels: Vec<_> = (0..30).map(|i| (format!("#{i} 12.5m3"), [400.0, 300.0])).collect();
+        let placed = place(&labels, 2, (800, 600));
+        let rect = |(s, x, y): &(String, i64, i64)| [*x, *y, x + 8 * s.len() as i64, y + 10];
+        for (i, a) in placed.iter().enumerate() {
+            for b in &placed[i + 1..] {
+                let (a, b) = (rect(a), rect(b));
+                assert!(a[2] <= b[0] || b[2] <= a[0] || a[3] <= b[1] || b[3] <= a[1], "{a:?} overlaps {b:?}");
+            }
+        }
+    }
 }
