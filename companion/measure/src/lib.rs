@@ -7,11 +7,13 @@
 //! - [`detect`]: the `Detector` seam, the geometric detector and (feature `onnx`) ONNX models.
 //! - [`measure`]: command-line options -> `MeasureConfig`, a dataset measured, the report.
 //! - [`report`]: the report picture.
+//! - [`font`]: the embedded typeface of every picture.
 //! - [`site`]: site logs, identity across flights, histories, plots.
 #![allow(missing_docs)]
 
 pub mod cli;
 pub mod detect;
+pub mod font;
 pub mod measure;
 pub mod pipeline;
 pub mod report;
