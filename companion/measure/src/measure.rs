@@ -235,6 +235,9 @@ pub struct TelemetryJson {
     pub range_m: Option<f32>,
     pub roll_deg: f32,
     pub pitch_deg: f32,
+    /// The tlog's first record, UTC (`YYYY-MM-DD HH:MM:SS`): when the hover was flown.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub start_utc: Option<String>,
 }
 
 fn heap_json(m: &HeapMeasurement, label: &str, object: bool, density: Option<Density>) -> HeapJson {
@@ -382,6 +385,7 @@ pub fn measure(
             range_m: t.range_m,
             roll_deg: t.roll_deg,
             pitch_deg: t.pitch_deg,
+            start_utc: t.start_us.filter(|&us| us > 0).map(talus_data::time::utc),
         }),
         heaps,
         skipped_frames: ds.skipped.iter().map(|s| SkippedJson { frame: s.index, why: s.why.clone() }).collect(),
