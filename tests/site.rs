@@ -24,7 +24,7 @@ fn a_changing_site_keeps_ids_and_gives_rates_within_5_percent() {
     let hovers = truth["hovers"].as_array().unwrap();
     assert_eq!(hovers.len(), 8);
     for h in hovers {
-        ok(&run(&["measure", h[0].as_str().unwrap(), "--site", site.to_str().unwrap()]));
+        ok(&run(&["measure", h[0].as_str().unwrap(), "--site", site.to_str().unwrap(), "--density", "1.6"]));
     }
     let plot = dir.join("history.png");
     let table = ok(&run(&["history", site.to_str().unwrap(), "--plot", plot.to_str().unwrap()]));
@@ -123,6 +123,96 @@ fn a_changing_site_keeps_ids_and_gives_rates_within_5_percent() {
         }
     }
     assert_eq!(surveys, 8);
+    exports_match_the_log(&site, &records.records);
+}
+
+/// `talus history --csv` has one row per measurement with the log's numbers (tonnes from the given
+/// density for heaps, none for pits); `--geojson` one feature per measurement whose outline is a
+/// closed counter-clockwise ring about the footprint's area around its centroid.
+fn exports_match_the_log(site: &std::path::Path, records: &[Record]) {
+    let measurements: Vec<&Measurement> = records
+        .iter()
+        .filter_map(|r| match r {
+            Record::Measurement(m) => Some(m),
+            _ => None,
+        })
+        .collect();
+    let csv = ok(&run(&["history", site.to_str().unwrap(), "--csv"]));
+    let rows: Vec<Vec<&str>> = csv.split("\r\n").filter(|l| !l.is_empty()).map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows[0], talus_measure::site::export::CSV_COLUMNS);
+    assert_eq!(rows.len(), 1 + measurements.len());
+    let col = |name: &str| rows[0].iter().position(|c| *c == name).unwrap();
+    for (row, m) in rows[1..].iter().zip(&measurements) {
+        assert_eq!(row.len(), rows[0].len(), "{row:?}");
+        assert_eq!(row[col("id")], m.id.to_string());
+        let v: f64 = row[col("volume_m3")].parse().unwrap();
+        assert!((v - m.volume_m3).abs() < 1e-6, "{row:?}");
+        assert_eq!(row[col("kind")], m.kind.name());
+        assert_eq!(row[col("material")], "", "no material was named");
+        let mass = row[col("mass_t")];
+        if m.kind == talus_core::ObjectKind::Heap {
+            let t: f64 = mass.parse().unwrap();
+            assert!((t - 1.6 * v).abs() < 1e-5, "tonnes at 1.6 t/m3 for {v} m3: {t}");
+        } else {
+            assert_eq!(mass, "", "a pit has no tonnage");
+        }
+    }
+    let gj: serde_json::Value =
+        serde_json::from_str(&ok(&run(&["history", site.to_str().unwrap(), "--geojson"]))).unwrap();
+    assert_eq!(gj["type"], "FeatureCollection");
+    let features = gj["features"].as_array().unwrap();
+    assert_eq!(features.len(), measurements.len());
+    for (f, m) in features.iter().zip(&measurements) {
+        assert_eq!(f["geometry"]["type"], "Polygon", "{f}");
+        let ring: Vec<[f64; 2]> = serde_json::from_value(f["geometry"]["coordinates"][0].clone()).unwrap();
+        assert_eq!(ring.first(), ring.last(), "closed");
+        let area2: f64 = ring.windows(2).map(|w| w[0][0] * w[1][1] - w[1][0] * w[0][1]).sum();
+        let area = area2 / 2.0;
+        assert!(area > 0.0, "counter-clockwise: {ring:?}");
+        assert!(
+            area > 0.8 * m.footprint_m2 && area < 1.25 * m.footprint_m2,
+            "hull {area} m2, footprint {}",
+            m.footprint_m2
+        );
+        let (e, n) = (m.centroid_m[1], m.centroid_m[0]);
+        let (lo_e, hi_e) = ring.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p[0]), b.max(p[0])));
+        let (lo_n, hi_n) = ring.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p[1]), b.max(p[1])));
+        assert!(lo_e < e && e < hi_e && lo_n < n && n < hi_n, "centroid ({e}, {n}) outside {ring:?}");
+        assert_eq!(f["properties"]["volume_m3"].as_f64(), Some(m.volume_m3));
+    }
+    outside_readers_take_the_exports(site, &csv, &gj.to_string(), measurements.len());
+}
+
+/// Readers that are not ours: Python's csv module reads every row with every column, and GDAL (the
+/// library under QGIS and ArcGIS's importers; `.ci/run` installs gdal-bin) opens both files with its
+/// GeoJSON and CSV drivers and counts every feature.
+fn outside_readers_take_the_exports(site: &std::path::Path, csv: &str, geojson: &str, n: usize) {
+    let dir = site.parent().unwrap();
+    let (csv_path, gj_path) = (dir.join("site.csv"), dir.join("site.geojson"));
+    std::fs::write(&csv_path, csv).unwrap();
+    std::fs::write(&gj_path, geojson).unwrap();
+    let py = std::process::Command::new("python3")
+        .args(["-c", "import csv,sys; r=list(csv.DictReader(open(sys.argv[1], newline=''))); assert all(None not in x and len(x)==16 for x in r); print(len(r))"])
+        .arg(&csv_path)
+        .output()
+        .expect("python3");
+    assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
+    assert_eq!(String::from_utf8_lossy(&py.stdout).trim(), n.to_string());
+    match std::process::Command::new("ogrinfo").args(["-ro", "-al", "-so"]).arg(&gj_path).output() {
+        Ok(o) => {
+            let text = String::from_utf8_lossy(&o.stdout);
+            assert!(o.status.success() && text.contains("using driver `GeoJSON' successful"), "{text}");
+            assert!(text.contains(&format!("Feature Count: {n}")) && text.contains("Geometry: Polygon"), "{text}");
+            let o = std::process::Command::new("ogrinfo").args(["-ro", "-al", "-so"]).arg(&csv_path).output().unwrap();
+            let text = String::from_utf8_lossy(&o.stdout);
+            assert!(
+                text.contains("using driver `CSV' successful") && text.contains(&format!("Feature Count: {n}")),
+                "{text}"
+            );
+        }
+        Err(e) if std::env::var_os("CI").is_some() => panic!("ogrinfo (gdal-bin) is needed in CI: {e}"),
+        Err(e) => println!("ogrinfo not installed ({e}): GDAL's check of the exports skipped"),
+    }
 }
 
 fn measurement(id: u32, t_us: u64, v: f64) -> Record {
@@ -140,6 +230,10 @@ fn measurement(id: u32, t_us: u64, v: f64) -> Record {
         local_m: [f64::from(id), 0.0],
         confidence: 1.0,
         new: t_us == 0,
+        material: None,
+        mass_t: None,
+        mass_sigma_t: None,
+        outline_m: Vec::new(),
     })
 }
 
@@ -199,6 +293,7 @@ fn hover(flight: &str, t_s: u64, objs: &[([f64; 2], f64)], view: [[f64; 2]; 2]) 
                 footprint_m2: fp,
                 max_height_m: 1.0,
                 local_m: p,
+                details: Default::default(),
             })
             .collect(),
         view_local_m: vec![a, [b[0], a[1]], b, [a[0], b[1]]],

@@ -139,7 +139,7 @@ fn emit(json: bool, quiet: bool, line: &str, log: &mut Vec<String>) {
 /// Files one in-flight report in the site log: this flight's local frame, no view (nothing is closed
 /// from the air: the heap in view is the one being measured).
 fn file_report(path: &std::path::Path, flight: &str, r: &Report) -> Result<()> {
-    use talus_measure::site::identity::{Hover, Sighting};
+    use talus_measure::site::identity::{Details, Hover, Sighting};
     let Some(local_m) = r.ned_m else { anyhow::bail!("heap {} has no local position; not filed", r.heap) };
     let hover = Hover {
         t_us: r.at.0,
@@ -152,6 +152,12 @@ fn file_report(path: &std::path::Path, flight: &str, r: &Report) -> Result<()> {
             footprint_m2: r.footprint_m2,
             max_height_m: r.max_height_m,
             local_m,
+            details: Details {
+                material: Some(r.material.clone()).filter(|m| !m.is_empty()),
+                mass_t: r.mass_t,
+                mass_sigma_t: r.mass_sigma_t,
+                outline_local_m: Vec::new(),
+            },
         }],
         view_local_m: Vec::new(),
     };

@@ -40,7 +40,8 @@ pub fn measure(
         write!(out, "{}", measure::table(&r))?;
     }
     if let Some((log, place)) = &outputs.site {
-        let added = site::file_dataset(log, ds, &measured, &cfg.noise, place.clone())?;
+        let reported = site::Reported { heaps: &r.heaps, mask: &mask };
+        let added = site::file_dataset(log, ds, &measured, reported, &cfg.noise, place.clone())?;
         if !outputs.json {
             write!(out, "{}", site::summary(log, &added))?;
         }
@@ -106,21 +107,39 @@ fn frame_list(h: &Dataset) -> String {
     h.frames.iter().map(|f| format!("{:06}", f.index)).collect::<Vec<_>>().join(", ")
 }
 
-/// A site's history from its log: the table (or JSON) and, when asked, the plot.
-pub fn history(path: &Path, json: bool, plot: Option<&Path>, out: &mut dyn Write) -> Result<()> {
+/// What `talus history` prints on stdout.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum HistoryFormat {
+    /// The table for people.
+    #[default]
+    Table,
+    /// One JSON object: the history.
+    Json,
+    /// Every measurement as CSV, for a spreadsheet.
+    Csv,
+    /// Every measurement as a GeoJSON FeatureCollection, for GIS.
+    GeoJson,
+}
+
+/// A site's history from its log: the table (JSON, CSV or GeoJSON) and, when asked, the plot.
+pub fn history(path: &Path, format: HistoryFormat, plot: Option<&Path>, out: &mut dyn Write) -> Result<()> {
     let c = site::log::read(path)?;
     if c.records.is_empty() && c.corrupt == 0 && !c.torn {
         return Err(InputError(format!("{}: no site log here (or it is empty)", path.display())).into());
     }
     let h = site::history::build(&c.records, c.corrupt, c.torn);
-    if json {
-        writeln!(out, "{}", serde_json::to_string(&h)?)?;
-    } else {
-        write!(out, "{}", site::history::table(&path.display().to_string(), &h))?;
+    match format {
+        HistoryFormat::Table => write!(out, "{}", site::history::table(&path.display().to_string(), &h))?,
+        HistoryFormat::Json => writeln!(out, "{}", serde_json::to_string(&h)?)?,
+        HistoryFormat::Csv => write!(out, "{}", site::export::csv(&c.records))?,
+        HistoryFormat::GeoJson => {
+            let name = path.file_stem().map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+            writeln!(out, "{}", serde_json::to_string(&site::export::geojson(&name, &c.records))?)?;
+        }
     }
     if let Some(p) = plot {
         site::plot::write(p, &h)?;
-        if !json {
+        if format == HistoryFormat::Table {
             writeln!(out, "plot: {}", p.display())?;
         }
     }

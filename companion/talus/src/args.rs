@@ -21,8 +21,16 @@ pub enum Command {
         /// The site log (`talus measure --site`, `talus fly --site`).
         site: PathBuf,
         /// Print exactly one JSON object on stdout instead of the table.
-        #[arg(long)]
+        #[arg(long, conflicts_with_all = ["csv", "geojson"])]
         json: bool,
+        /// Print every measurement as CSV (one row per object per measurement: time, id, kind,
+        /// material, volume, sigma, tonnes, footprint, place) for a spreadsheet.
+        #[arg(long, conflicts_with = "geojson")]
+        csv: bool,
+        /// Print every measurement as GeoJSON (outline polygons in the site frame, metres, x east,
+        /// y north) for GIS.
+        #[arg(long)]
+        geojson: bool,
         /// Write volume over time per object as a PNG.
         #[arg(long)]
         plot: Option<PathBuf>,

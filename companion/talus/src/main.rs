@@ -47,7 +47,16 @@ fn run(cli: Cli) -> Result<()> {
             };
             talus_measure::cli::measure(&ds, &opts, &a.outputs(), progress_bar, &mut stdout)
         }
-        Command::History { site, json, plot } => talus_measure::cli::history(&site, json, plot.as_deref(), &mut stdout),
+        Command::History { site, json, csv, geojson, plot } => {
+            use talus_measure::cli::HistoryFormat;
+            let format = match (json, csv, geojson) {
+                (true, _, _) => HistoryFormat::Json,
+                (_, true, _) => HistoryFormat::Csv,
+                (_, _, true) => HistoryFormat::GeoJson,
+                _ => HistoryFormat::Table,
+            };
+            talus_measure::cli::history(&site, format, plot.as_deref(), &mut stdout)
+        }
         Command::Record { out, live, frames } => {
             let ds = capture(&live, frames)?;
             ds.write(&out)?;

@@ -21,6 +21,18 @@ pub struct Sighting {
     pub max_height_m: f64,
     /// Centroid, local NED (north, east), metres.
     pub local_m: [f64; 2],
+    /// What the log keeps for reports and exports but identity does not use.
+    pub details: Details,
+}
+
+/// A sighting's material, tonnage and outline: carried into its record for exports, never matched on.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Details {
+    pub material: Option<String>,
+    pub mass_t: Option<f64>,
+    pub mass_sigma_t: Option<f64>,
+    /// The footprint's outline, local NED (north, east), metres: a convex polygon, empty when unknown.
+    pub outline_local_m: Vec<[f64; 2]>,
 }
 
 /// One hover's results to file.
@@ -231,6 +243,10 @@ pub fn assign(site: &Site, hover: &Hover) -> Vec<Record> {
             local_m: s.local_m,
             confidence,
             new,
+            material: s.details.material.clone(),
+            mass_t: s.details.mass_t,
+            mass_sigma_t: s.details.mass_sigma_t,
+            outline_m: s.details.outline_local_m.iter().map(|&p| shifted(p, offset)).collect(),
         }));
     }
     for (oi, o) in open.iter().enumerate() {

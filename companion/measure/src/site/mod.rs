@@ -6,7 +6,9 @@
 //! - [`identity`]: registers a flight's local frame to the site's and matches sightings to objects.
 //! - [`history`]: per-object series, change rates with their uncertainty, significant changes.
 //! - [`plot`]: volume over time as a PNG.
+//! - [`export`]: CSV and GeoJSON of every measurement.
 
+pub mod export;
 pub mod history;
 pub mod identity;
 pub mod log;
@@ -76,6 +78,18 @@ pub struct Measurement {
     pub confidence: f64,
     /// First sighting of this object.
     pub new: bool,
+    /// The material the measurement named (a detector's label, `--material`), when one was named.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub material: Option<String>,
+    /// Mass and its 1-sigma, tonnes, when a density was known (a heap's; a pit has none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mass_t: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mass_sigma_t: Option<f64>,
+    /// The footprint's outline in the site frame (north, east), metres: the convex hull of the
+    /// object's pixels on its ground, empty in logs written before outlines were kept.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub outline_m: Vec<[f64; 2]>,
 }
 
 /// See [`Record::Closed`].
@@ -118,11 +132,22 @@ impl Placement {
     }
 }
 
-/// The hover a measured dataset describes: its objects placed in the flight's local frame and the
-/// camera's view on the ground (the plane of the first object, else of the whole frame).
+/// What the report says of each measured object, beside the core's numbers: its kind as reported
+/// (containers are objects, never filed), material, tonnage, and the id mask its outline comes from.
+#[derive(Debug, Clone, Copy)]
+pub struct Reported<'a> {
+    pub heaps: &'a [crate::measure::HeapJson],
+    /// The first frame's id mask (the ids of `heaps`).
+    pub mask: &'a [u16],
+}
+
+/// The hover a measured dataset describes: its heaps and pits placed in the flight's local frame,
+/// with their outlines, and the camera's view on the ground (the plane of the first object, else of
+/// the whole frame). Objects (containers, vehicles) are not filed: they are not stock.
 pub fn hover_from_dataset(
     ds: &Dataset,
     measured: &[talus_core::HeapMeasurement],
+    reported: Reported<'_>,
     noise: &talus_core::StereoNoise,
     place: &Placement,
     flight: &str,
@@ -153,15 +178,39 @@ pub fn hover_from_dataset(
         .filter_map(|&(u, v)| plane.intersect(&k, u, v))
         .map(|p| place.to_local(p))
         .collect();
+    let hulls = hulls_px(reported.mask, k.width() as usize);
     let sightings = measured
         .iter()
-        .map(|m| identity::Sighting {
-            kind: m.kind,
-            volume_m3: m.volume_m3,
-            sigma_m3: m.sigma_m3,
-            footprint_m2: m.footprint_m2,
-            max_height_m: f64::from(m.max_height_m),
-            local_m: place.to_local(m.centroid_cam_m),
+        .filter_map(|m| {
+            let hj = reported.heaps.iter().find(|h| h.id == m.id);
+            if hj.is_some_and(|h| h.kind == "object") {
+                return None;
+            }
+            let outline_local_m = hulls
+                .iter()
+                .find(|(id, _)| *id == m.id)
+                .map(|(_, hull)| {
+                    hull.iter()
+                        .filter_map(|&[u, v]| m.ground.plane.intersect(&k, u, v))
+                        .map(|p| place.to_local(p))
+                        .collect()
+                })
+                .unwrap_or_default();
+            Some(identity::Sighting {
+                kind: m.kind,
+                volume_m3: m.volume_m3,
+                sigma_m3: m.sigma_m3,
+                footprint_m2: m.footprint_m2,
+                max_height_m: f64::from(m.max_height_m),
+                local_m: place.to_local(m.centroid_cam_m),
+                details: identity::Details {
+                    // The label is the material's name, or just the kind where none was named.
+                    material: hj.map(|h| h.label.clone()).filter(|l| !["", "heap", "pit"].contains(&l.as_str())),
+                    mass_t: hj.and_then(|h| h.mass_t),
+                    mass_sigma_t: hj.and_then(|h| h.mass_sigma_t),
+                    outline_local_m,
+                },
+            })
         })
         .collect();
     Ok(identity::Hover {
@@ -180,6 +229,56 @@ pub fn file_hover(path: &std::path::Path, hover: &identity::Hover) -> anyhow::Re
     let added = identity::assign(&site, hover);
     log::append(path, &added)?;
     Ok(added)
+}
+
+/// The convex hull of each id's pixels (pixel corners, counter-clockwise in the image), by Andrew's
+/// monotone chain over each row's leftmost and rightmost pixel: one pass over the mask.
+pub fn hulls_px(mask: &[u16], width: usize) -> Vec<(u16, Vec<[f32; 2]>)> {
+    use std::collections::BTreeMap;
+    let mut rows: BTreeMap<u16, Vec<[f32; 2]>> = BTreeMap::new();
+    for (v, row) in mask.chunks(width.max(1)).enumerate() {
+        let mut u = 0;
+        while u < row.len() {
+            let id = row[u];
+            let start = u;
+            while u < row.len() && row[u] == id {
+                u += 1;
+            }
+            if id != 0 {
+                let pts = rows.entry(id).or_default();
+                let (a, b, y) = (start as f32, u as f32, v as f32);
+                pts.extend([[a, y], [b, y], [a, y + 1.0], [b, y + 1.0]]);
+            }
+        }
+    }
+    rows.into_iter().map(|(id, pts)| (id, convex_hull(pts))).collect()
+}
+
+/// Andrew's monotone chain: the hull's vertices, counter-clockwise for x right and y up (so
+/// clockwise on an image, whose y runs down), no repeated first point.
+pub fn convex_hull(mut pts: Vec<[f32; 2]>) -> Vec<[f32; 2]> {
+    pts.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    pts.dedup();
+    if pts.len() < 3 {
+        return pts;
+    }
+    let cross = |o: [f32; 2], a: [f32; 2], b: [f32; 2]| {
+        f64::from(a[0] - o[0]) * f64::from(b[1] - o[1]) - f64::from(a[1] - o[1]) * f64::from(b[0] - o[0])
+    };
+    let mut hull: Vec<[f32; 2]> = Vec::with_capacity(2 * pts.len());
+    for pass in [false, true] {
+        let start = hull.len();
+        let it: Box<dyn Iterator<Item = &[f32; 2]>> =
+            if pass { Box::new(pts.iter().rev()) } else { Box::new(pts.iter()) };
+        for &p in it {
+            while hull.len() >= start + 2 && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0 {
+                hull.pop();
+            }
+            hull.push(p);
+        }
+        hull.pop();
+    }
+    hull
 }
 
 /// What the command line says of where and when a hover was (each `None` comes from the dataset's
@@ -201,6 +300,7 @@ pub fn file_dataset(
     log: &Path,
     ds: &Dataset,
     measured: &[talus_core::HeapMeasurement],
+    reported: Reported<'_>,
     noise: &talus_core::StereoNoise,
     o: PlaceOverrides,
 ) -> anyhow::Result<Vec<Record>> {
@@ -242,7 +342,7 @@ pub fn file_dataset(
     let flight = flight
         .or_else(|| tel.flight_uuid.map(|u| format!("uuid-{u:016x}")))
         .unwrap_or_else(|| ds.root.display().to_string());
-    let hover = hover_from_dataset(ds, measured, noise, &place, &flight)?;
+    let hover = hover_from_dataset(ds, measured, reported, noise, &place, &flight)?;
     file_hover(log, &hover)
 }
 
@@ -282,4 +382,50 @@ pub fn summary(log: &Path, added: &[Record]) -> String {
         }
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A disc of id 2 and a square of id 5: each hull holds every pixel of its id, its area is within
+    /// a few percent of the pixels' (a disc's hull is the disc), and its vertices turn one way.
+    #[test]
+    fn hulls_enclose_each_ids_pixels() {
+        let (w, h) = (80usize, 60usize);
+        let mut mask = vec![0u16; w * h];
+        for v in 0..h {
+            for u in 0..w {
+                let (du, dv) = (u as f32 + 0.5 - 25.0, v as f32 + 0.5 - 30.0);
+                if du * du + dv * dv <= 18.0 * 18.0 {
+                    mask[v * w + u] = 2;
+                }
+                if (55..75).contains(&u) && (10..25).contains(&v) {
+                    mask[v * w + u] = 5;
+                }
+            }
+        }
+        let hulls = hulls_px(&mask, w);
+        assert_eq!(hulls.iter().map(|(id, _)| *id).collect::<Vec<_>>(), [2, 5]);
+        for (id, hull) in &hulls {
+            let n = mask.iter().filter(|&&m| m == *id).count() as f64;
+            let area2: f64 = hull
+                .iter()
+                .zip(hull.iter().cycle().skip(1))
+                .map(|(a, b)| f64::from(a[0]) * f64::from(b[1]) - f64::from(b[0]) * f64::from(a[1]))
+                .sum();
+            let area = area2.abs() / 2.0;
+            assert!(area >= n && area < n * 1.06, "id {id}: hull {area} px^2 for {n} pixels");
+            // Every edge turns the same way: convex.
+            let k = hull.len();
+            let turns: Vec<f64> = (0..k)
+                .map(|i| {
+                    let (a, b, c) = (hull[i], hull[(i + 1) % k], hull[(i + 2) % k]);
+                    f64::from(b[0] - a[0]) * f64::from(c[1] - b[1]) - f64::from(b[1] - a[1]) * f64::from(c[0] - b[0])
+                })
+                .collect();
+            assert!(turns.iter().all(|&t| t > 0.0) || turns.iter().all(|&t| t < 0.0), "id {id}: not convex");
+        }
+        assert_eq!(hulls[1].1.len(), 4, "a square's hull is its four corners");
+    }
 }
