@@ -291,11 +291,23 @@ pub fn read_rgb_png(path: &Path) -> Result<(u32, u32, Vec<u8>)> {
 
 pub fn write_rgb_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<()> {
     let f = fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-    let mut enc = png::Encoder::new(BufWriter::new(f), width, height);
+    encode_rgb(BufWriter::new(f), width, height, rgb)
+}
+
+/// An 8-bit RGB PNG in memory (a picture served over HTTP).
+pub fn rgb_png_bytes(width: u32, height: u32, rgb: &[u8]) -> Result<Vec<u8>> {
+    let mut out = Vec::new();
+    encode_rgb(&mut out, width, height, rgb)?;
+    Ok(out)
+}
+
+fn encode_rgb(out: impl std::io::Write, width: u32, height: u32, rgb: &[u8]) -> Result<()> {
+    let mut enc = png::Encoder::new(out, width, height);
     enc.set_color(png::ColorType::Rgb);
     enc.set_depth(png::BitDepth::Eight);
     let mut w = enc.write_header()?;
     w.write_image_data(rgb)?;
+    w.finish()?;
     Ok(())
 }
 

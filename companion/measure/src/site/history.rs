@@ -16,6 +16,11 @@ pub struct Point {
     pub flight: String,
     pub volume_m3: f64,
     pub sigma_m3: f64,
+    /// Tonnes and their 1-sigma, where the measurement knew a density.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mass_t: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mass_sigma_t: Option<f64>,
     pub confidence: f64,
     /// Since the previous measurement, m^3, and whether it exceeds 2 sigma.
     pub change_m3: Option<f64>,
@@ -36,6 +41,9 @@ pub struct ObjectHistory {
     pub rate_sigma_m3_per_h: Option<f64>,
     /// `growing`, `shrinking` (rate beyond 2 sigma) or `steady`.
     pub trend: &'static str,
+    /// The material its latest measurement that named one named.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub material: Option<String>,
 }
 
 /// The whole site.
@@ -105,15 +113,21 @@ pub fn build(records: &[Record], corrupt_lines: usize, torn_tail: bool) -> Histo
                             rate_m3_per_h: None,
                             rate_sigma_m3_per_h: None,
                             trend: "steady",
+                            material: None,
                         });
                         objects.last_mut().expect("just pushed")
                     }
                 };
+                if m.material.is_some() {
+                    o.material.clone_from(&m.material);
+                }
                 o.points.push(Point {
                     t_us: m.t_us,
                     flight: m.flight.clone(),
                     volume_m3: m.volume_m3,
                     sigma_m3: m.sigma_m3,
+                    mass_t: m.mass_t,
+                    mass_sigma_t: m.mass_sigma_t,
                     confidence: m.confidence,
                     change_m3: None,
                     significant: false,

@@ -51,9 +51,18 @@ pub fn tick_label(t_s: u64, step_s: u64) -> String {
 
 /// Draws the history into a PNG at `path`.
 pub fn write(path: &Path, h: &History) -> Result<()> {
+    talus_data::dataset::write_rgb_png(path, W, H, &pixels(h)?)
+}
+
+/// The history plot as PNG bytes (the dashboard serves it).
+pub fn png(h: &History) -> Result<Vec<u8>> {
+    talus_data::dataset::rgb_png_bytes(W, H, &pixels(h)?)
+}
+
+fn pixels(h: &History) -> Result<Vec<u8>> {
     let mut px = vec![255u8; (W * H * 3) as usize];
     draw(&mut px, h).context("drawing the history plot")?;
-    talus_data::dataset::write_rgb_png(path, W, H, &px)
+    Ok(px)
 }
 
 fn draw(px: &mut [u8], h: &History) -> Result<()> {
