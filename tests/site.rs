@@ -124,6 +124,26 @@ fn a_changing_site_keeps_ids_and_gives_rates_within_5_percent() {
     }
     assert_eq!(surveys, 8);
     exports_match_the_log(&site, &records.records);
+    the_dashboard_shows_the_site(&site, hist);
+}
+
+/// `talus serve` shows the site in a browser: every object's latest volume, the plot and the plan.
+fn the_dashboard_shows_the_site(site: &std::path::Path, hist: &[serde_json::Value]) {
+    let served = crate::office::Served::start(&[site]);
+    let page = crate::office::http(&served.url, "GET", "/site/site").text();
+    let Some(dom) = crate::office::browser(&format!("{}site/site", served.url), "dashboard-changing-site") else {
+        return;
+    };
+    for html in [&page, &dom] {
+        for o in hist {
+            let last = o["points"].as_array().unwrap().last().unwrap()["volume_m3"].as_f64().unwrap();
+            let row = format!("data-object=\"{}\"", o["id"]);
+            let at = html.find(&row).unwrap_or_else(|| panic!("no row for object {}", o["id"]));
+            let want = format!(">{}<", talus_office::page::m3(last));
+            assert!(html[at..].contains(&want), "object {}: {want} not on the page", o["id"]);
+        }
+    }
+    assert_eq!(dom.matches("data-loaded=\"yes\"").count(), 2, "the plot and the plan load in the browser");
 }
 
 /// `talus history --csv` has one row per measurement with the log's numbers (tonnes from the given

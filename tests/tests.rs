@@ -10,12 +10,14 @@
 //! - `sitl`: every closed-loop scenario for ArduPilot and PX4, the whole demo survey with pymavlink as
 //!   the ground station, the recording replayed byte for byte
 //! - `hil`: the bench-rig files, and (feature `interop`) `talus hil` against the simulated FC over a pty
+//! - `office`: `talus serve` over HTTP and in headless Chromium (screenshots in target/test-artefacts)
 //! - `onnx` (feature `onnx`): both model layouts through ONNX Runtime, and `talus measure --detector onnx:`
 
 mod accuracy;
 mod cli;
 mod flight;
 mod hil;
+mod office;
 #[cfg(feature = "onnx")]
 mod onnx;
 mod properties;

@@ -1,7 +1,8 @@
 //! `cargo xtask tidy`: what review would otherwise have to remember. Every source file opens with a
 //! `//!` doc line; ARCHITECTURE.md's code map names every crate and module that exists and none that
 //! does not; the docs link nothing outside the repository; and the dependency tree keeps its layers
-//! (the flight crate never links the simulator, OpenCV and ONNX Runtime reach only their crates).
+//! (the flight crate never links the simulator or the web server, OpenCV and ONNX Runtime reach only
+//! their crates).
 
 use anyhow::{Context, Result, bail};
 use std::collections::BTreeSet;
@@ -9,13 +10,14 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 /// The crates of the code map: section heading folder and package name.
-const CRATES: [(&str, &str); 7] = [
+const CRATES: [(&str, &str); 8] = [
     ("core", "talus-core"),
     ("companion/data", "talus-data"),
     ("companion/measure", "talus-measure"),
     ("companion/stereo", "talus-stereo"),
     ("companion/fly", "talus-fly"),
     ("companion/sim", "talus-sim"),
+    ("companion/office", "talus-office"),
     ("companion/talus", "talus"),
 ];
 
@@ -164,12 +166,14 @@ fn tree(package: &str) -> Result<String> {
 
 fn layers(problems: &mut Vec<String>) -> Result<()> {
     let has = |t: &str, krate: &str| t.lines().any(|l| l.split_whitespace().next() == Some(krate));
-    let rules: [(&str, &[&str]); 5] = [
+    // The flight code never links the web server; the dashboard never links the flight code.
+    let rules: [(&str, &[&str]); 6] = [
         ("talus-core", &["talus-data", "talus-measure", "talus-stereo", "talus-fly", "talus-sim", "mavlink"]),
-        ("talus-data", &["talus-measure", "talus-stereo", "talus-fly", "talus-sim", "opencv", "ort"]),
-        ("talus-measure", &["talus-stereo", "talus-fly", "talus-sim", "opencv"]),
-        ("talus-stereo", &["talus-measure", "talus-fly", "talus-sim", "ort"]),
-        ("talus-fly", &["talus-sim", "talus-stereo", "opencv", "ort"]),
+        ("talus-data", &["talus-measure", "talus-stereo", "talus-fly", "talus-sim", "talus-office", "opencv", "ort"]),
+        ("talus-measure", &["talus-stereo", "talus-fly", "talus-sim", "talus-office", "opencv", "tiny_http"]),
+        ("talus-stereo", &["talus-measure", "talus-fly", "talus-sim", "talus-office", "ort"]),
+        ("talus-fly", &["talus-sim", "talus-stereo", "talus-office", "tiny_http", "opencv", "ort"]),
+        ("talus-office", &["talus-fly", "talus-sim", "talus-stereo", "opencv", "ort"]),
     ];
     for (package, never) in rules {
         let t = tree(package)?;

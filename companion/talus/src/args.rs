@@ -35,6 +35,17 @@ pub enum Command {
         #[arg(long)]
         plot: Option<PathBuf>,
     },
+    /// The site dashboard in a browser: each site's heaps and pits with volume, tonnes, sigma and last
+    /// seen, the history plot, a plan of the yard, every measurement, CSV and GeoJSON exports.
+    /// Read-only; bound to 127.0.0.1 unless --bind says otherwise.
+    Serve {
+        /// The site logs to show (`talus measure --site`, `talus fly --site`).
+        #[arg(required = true)]
+        sites: Vec<PathBuf>,
+        /// Address and port to listen on (0.0.0.0:8080 lets other machines in; port 0 picks a free one).
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        bind: String,
+    },
     /// Record a live (or recorded side-by-side) stereo source as a dataset folder that `talus measure`
     /// reads: depth from SGBM in the rectified left camera, and its RGB.
     Record {

@@ -57,6 +57,14 @@ fn run(cli: Cli) -> Result<()> {
             };
             talus_measure::cli::history(&site, format, plot.as_deref(), &mut stdout)
         }
+        Command::Serve { sites, bind } => {
+            let dash = talus_office::dashboard::Dashboard::open(&sites)?;
+            let stop = stop_flag();
+            talus_office::serve::serve(&dash, &bind, &stop, |addr| {
+                println!("serving {} site(s) at http://{addr}/ (read-only; Ctrl-C stops)", dash.sites.len());
+                let _ = std::io::Write::flush(&mut std::io::stdout());
+            })
+        }
         Command::Record { out, live, frames } => {
             let ds = capture(&live, frames)?;
             ds.write(&out)?;

@@ -1,0 +1,182 @@
+//! The dashboard as a function from a request line to a reply, so every page is tested without a
+//! socket. Each request reads its site log afresh: a log that `talus measure --site` or `talus fly
+//! --site` appends to shows the new measurements on the next reload. Read-only: only GET and HEAD.
+
+use crate::page;
+use anyhow::Result;
+use std::path::PathBuf;
+use talus_data::InputError;
+use talus_measure::site::history::{self, History};
+use talus_measure::site::{self, Record};
+
+/// One site log the dashboard shows, under a name taken from its file.
+#[derive(Debug, Clone)]
+pub struct SiteLog {
+    /// The name in URLs and titles: the file's stem, made unique.
+    pub name: String,
+    pub path: PathBuf,
+}
+
+/// Every site the dashboard serves.
+#[derive(Debug, Clone)]
+pub struct Dashboard {
+    pub sites: Vec<SiteLog>,
+}
+
+/// An answer: status, content type, body, and a file name where the browser should save it.
+#[derive(Debug, Clone)]
+pub struct Reply {
+    pub status: u16,
+    pub content_type: &'static str,
+    pub body: Vec<u8>,
+    pub download: Option<String>,
+}
+
+impl Reply {
+    fn ok(content_type: &'static str, body: impl Into<Vec<u8>>) -> Self {
+        Reply { status: 200, content_type, body: body.into(), download: None }
+    }
+
+    fn html(status: u16, body: String) -> Self {
+        Reply { status, content_type: "text/html; charset=utf-8", body: body.into_bytes(), download: None }
+    }
+
+    fn not_found(what: &str) -> Self {
+        Reply::html(404, page::message("Not found", &format!("{what} is not on this dashboard.")))
+    }
+}
+
+/// A site as read now: its records and its history.
+pub struct SiteNow {
+    pub records: Vec<Record>,
+    pub history: History,
+}
+
+impl Dashboard {
+    /// The dashboard over these logs; a log that cannot be read, or is empty, is refused in one line
+    /// (bad input: exit 2), so a mistyped path is said at start and never shows as an empty site.
+    pub fn open(paths: &[PathBuf]) -> Result<Self> {
+        if paths.is_empty() {
+            return Err(InputError("talus serve: give at least one site log (talus measure --site LOG)".into()).into());
+        }
+        let mut sites: Vec<SiteLog> = Vec::new();
+        for p in paths {
+            let c = site::log::read(p)
+                .map_err(|e| InputError(format!("{}: cannot read the site log: {e:#}", p.display())))?;
+            if c.records.is_empty() {
+                return Err(InputError(format!("{}: no site log here (or it is empty)", p.display())).into());
+            }
+            let stem = p.file_stem().map_or_else(|| "site".to_string(), |s| s.to_string_lossy().into_owned());
+            let base: String =
+                stem.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '-' }).collect();
+            let mut name = base.clone();
+            let mut k = 2;
+            while sites.iter().any(|s| s.name == name) {
+                name = format!("{base}-{k}");
+                k += 1;
+            }
+            sites.push(SiteLog { name, path: p.clone() });
+        }
+        Ok(Dashboard { sites })
+    }
+
+    /// Reads one site's log now.
+    pub fn read(&self, site: &SiteLog) -> Result<SiteNow> {
+        let c = site::log::read(&site.path)?;
+        let history = history::build(&c.records, c.corrupt, c.torn);
+        Ok(SiteNow { records: c.records, history })
+    }
+
+    /// The reply to `method url` (the query string is ignored).
+    pub fn respond(&self, method: &str, url: &str) -> Reply {
+        if method != "GET" && method != "HEAD" {
+            return Reply {
+                status: 405,
+                content_type: "text/plain; charset=utf-8",
+                body: b"read-only: GET and HEAD only\n".to_vec(),
+                download: None,
+            };
+        }
+        let path = url.split(['?', '#']).next().unwrap_or("/");
+        let parts: Vec<&str> = path.split('/').filter(|p| !p.is_empty()).collect();
+        match parts.as_slice() {
+            [] => self.index(),
+            ["style.css"] => Reply::ok("text/css; charset=utf-8", page::STYLE),
+            ["api", "sites"] => self.api_sites(),
+            ["api", "site", name] => {
+                self.with_site(name, |_, now| Ok(Reply::ok("application/json", serde_json::to_vec(&now.history)?)))
+            }
+            ["site", name] => self.with_site(name, |s, now| Ok(Reply::html(200, page::site(&s.name, &s.path, now)))),
+            ["site", name, "plot.png"] => {
+                self.with_site(name, |_, now| Ok(Reply::ok("image/png", site::plot::png(&now.history)?)))
+            }
+            ["site", name, "map.png"] => {
+                self.with_site(name, |_, now| Ok(Reply::ok("image/png", crate::map::png(&now.records, &now.history)?)))
+            }
+            ["site", name, "export.csv"] => self.with_site(name, |s, now| {
+                let mut r = Reply::ok("text/csv; charset=utf-8", site::export::csv(&now.records));
+                r.download = Some(format!("{}.csv", s.name));
+                Ok(r)
+            }),
+            ["site", name, "export.geojson"] => self.with_site(name, |s, now| {
+                let mut r = Reply::ok(
+                    "application/geo+json",
+                    serde_json::to_vec(&site::export::geojson(&s.name, &now.records))?,
+                );
+                r.download = Some(format!("{}.geojson", s.name));
+                Ok(r)
+            }),
+            ["site", name, "object", id] => {
+                let Ok(id) = id.parse::<u32>() else { return Reply::not_found(&format!("object {id:?}")) };
+                self.with_site(name, |s, now| match now.history.objects.iter().find(|o| o.id == id) {
+                    Some(o) => Ok(Reply::html(200, page::object(&s.name, o))),
+                    None => Ok(Reply::not_found(&format!("object {id} of site {}", s.name))),
+                })
+            }
+            _ => Reply::not_found(&format!("{path:?}")),
+        }
+    }
+
+    fn find(&self, name: &str) -> Option<&SiteLog> {
+        self.sites.iter().find(|s| s.name == name)
+    }
+
+    /// Runs `f` on a site read now; an unknown site is 404, a log that stopped being readable 500
+    /// with the reason (never an empty page that looks like a site without stock).
+    fn with_site(&self, name: &str, f: impl FnOnce(&SiteLog, &SiteNow) -> Result<Reply>) -> Reply {
+        let Some(s) = self.find(name) else { return Reply::not_found(&format!("site {name:?}")) };
+        match self.read(s).and_then(|now| f(s, &now)) {
+            Ok(r) => r,
+            Err(e) => Reply::html(500, page::message("Site log unreadable", &format!("{}: {e:#}", s.path.display()))),
+        }
+    }
+
+    fn index(&self) -> Reply {
+        let rows: Vec<(SiteLog, Result<SiteNow>)> = self.sites.iter().map(|s| (s.clone(), self.read(s))).collect();
+        Reply::html(200, page::index(&rows))
+    }
+
+    fn api_sites(&self) -> Reply {
+        let list: Vec<serde_json::Value> = self
+            .sites
+            .iter()
+            .map(|s| match self.read(s) {
+                Ok(now) => {
+                    let t = page::Totals::of(&now.history);
+                    serde_json::json!({
+                        "name": s.name,
+                        "log": s.path.display().to_string(),
+                        "open_objects": t.open,
+                        "heap_volume_m3": t.heap_m3,
+                        "heap_sigma_m3": t.heap_sigma_m3,
+                        "heap_mass_t": t.heap_t,
+                        "last_survey_utc": t.last_us.map(site::utc),
+                        "measurements": now.history.measurements,
+                    })
+                }
+                Err(e) => serde_json::json!({ "name": s.name, "log": s.path.display().to_string(), "error": format!("{e:#}") }),
+            })
+            .collect();
+        Reply::ok("application/json", serde_json::to_vec(&list).unwrap_or_default())
+    }
+}
