@@ -11,6 +11,7 @@
 //!   the ground station, the recording replayed byte for byte
 //! - `hil`: the bench-rig files, and (feature `interop`) `talus hil` against the simulated FC over a pty
 //! - `office`: `talus serve` over HTTP and in headless Chromium (screenshots in target/test-artefacts)
+//! - `store`: the PostgreSQL site store against a real server (`TALUS_TEST_POSTGRES`)
 //! - `onnx` (feature `onnx`): both model layouts through ONNX Runtime, and `talus measure --detector onnx:`
 
 mod accuracy;
@@ -24,4 +25,5 @@ mod properties;
 mod site;
 mod sitl;
 mod stereo;
+mod store;
 mod support;

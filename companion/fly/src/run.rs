@@ -13,12 +13,13 @@ use crate::record::{FlightMeta, Recorder};
 use crate::runner::{FrameFeed, InlineFeed, Port, Runner, ThreadedFeed};
 use crate::vehicle::Vehicle;
 use anyhow::Result;
-use std::path::PathBuf;
-use std::sync::Arc;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, mpsc};
 use talus_core::MeasureConfig;
 use talus_data::source::{Clock, DepthSource};
 use talus_data::{CameraJson, Micros};
+use talus_measure::site::identity::Hover;
 
 /// Where frames come from.
 pub enum Frames {
@@ -136,10 +137,10 @@ fn emit(json: bool, quiet: bool, line: &str, log: &mut Vec<String>) {
     log.push(line.to_string());
 }
 
-/// Files one in-flight report in the site log: this flight's local frame, no view (nothing is closed
+/// One in-flight report as a hover to file: this flight's local frame, no view (nothing is closed
 /// from the air: the heap in view is the one being measured).
-fn file_report(path: &std::path::Path, flight: &str, r: &Report) -> Result<()> {
-    use talus_measure::site::identity::{Details, Hover, Sighting};
+fn report_hover(flight: &str, r: &Report) -> Result<talus_measure::site::identity::Hover> {
+    use talus_measure::site::identity::{Details, Sighting};
     let Some(local_m) = r.ned_m else { anyhow::bail!("heap {} has no local position; not filed", r.heap) };
     let hover = Hover {
         t_us: r.at.0,
@@ -161,7 +162,81 @@ fn file_report(path: &std::path::Path, flight: &str, r: &Report) -> Result<()> {
         }],
         view_local_m: Vec::new(),
     };
-    talus_measure::site::file_hover(path, &hover).map(|_| ())
+    Ok(hover)
+}
+
+/// Where in-flight reports are filed. A local log is appended within the tick (one fsync'd write); a
+/// PostgreSQL store is written by a thread of its own, so a slow or unreachable database never stalls
+/// the tick loop and its setpoints: its failures come back on a later tick.
+enum Filer {
+    Off,
+    Local(PathBuf),
+    Remote {
+        shown: String,
+        tx: Option<mpsc::Sender<(u32, Hover)>>,
+        failed: mpsc::Receiver<(u32, String)>,
+        thread: Option<std::thread::JoinHandle<()>>,
+    },
+}
+
+impl Filer {
+    fn new(site: Option<&Path>) -> Filer {
+        let Some(p) = site else { return Filer::Off };
+        if !p.to_str().is_some_and(talus_measure::site::pg::is_url) {
+            return Filer::Local(p.to_path_buf());
+        }
+        let (tx, rx) = mpsc::channel::<(u32, Hover)>();
+        let (ftx, failed) = mpsc::channel();
+        let path = p.to_path_buf();
+        let thread = std::thread::spawn(move || {
+            for (heap, h) in rx {
+                if let Err(e) = talus_measure::site::file_hover(&path, &h) {
+                    let _ = ftx.send((heap, format!("{e:#}")));
+                }
+            }
+        });
+        Filer::Remote { shown: talus_measure::site::store_shown(p), tx: Some(tx), failed, thread: Some(thread) }
+    }
+
+    /// Files `r` (or queues it); an error now is a local log's, with what to say.
+    fn file(&self, flight: &str, r: &Report) -> Option<(u32, String)> {
+        let err = |e: anyhow::Error, shown: &str| Some((r.heap, format!("site log {shown}: {e:#}")));
+        match self {
+            Filer::Off => None,
+            Filer::Local(p) => match report_hover(flight, r).and_then(|h| talus_measure::site::file_hover(p, &h)) {
+                Ok(_) => None,
+                Err(e) => err(e, &p.display().to_string()),
+            },
+            Filer::Remote { shown, tx, .. } => match report_hover(flight, r) {
+                Ok(h) => tx
+                    .as_ref()
+                    .and_then(|tx| tx.send((r.heap, h)).err())
+                    .and_then(|_| err(anyhow::anyhow!("the filing thread stopped"), shown)),
+                Err(e) => err(e, shown),
+            },
+        }
+    }
+
+    /// Failures the filing thread reported since the last call.
+    fn failures(&self) -> Vec<(u32, String)> {
+        match self {
+            Filer::Remote { shown, failed, .. } => {
+                failed.try_iter().map(|(h, e)| (h, format!("site store {shown}: {e}"))).collect()
+            }
+            _ => Vec::new(),
+        }
+    }
+
+    /// Waits for what is queued to be filed (after the flight).
+    fn finish(&mut self) -> Vec<(u32, String)> {
+        if let Filer::Remote { tx, thread, .. } = self {
+            drop(tx.take());
+            if let Some(t) = thread.take() {
+                let _ = t.join();
+            }
+        }
+        self.failures()
+    }
 }
 
 /// Reads signing's memory (JSON) from `path`.
@@ -263,6 +338,7 @@ pub fn fly(mut opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
     let mut signing_save_failed = false;
     // One flight, one local frame: named by when it started.
     let flight_name = format!("fly-{}", talus_measure::site::utc(t0.0).replace(['-', ':'], "").replace(' ', "-"));
+    let mut filer = Filer::new(opts.site.as_deref());
     let mut reports = Vec::new();
     let mut setpoints = 0usize;
     let mut t = t0;
@@ -282,16 +358,19 @@ pub fn fly(mut opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
             match ev {
                 Event::Log(l) => emit(json, quiet, &l, &mut log),
                 Event::Report(r) => {
-                    // A full card must not end the flight: say so and fly on.
-                    let filed = opts.site.as_deref().map(|p| file_report(p, &flight_name, &r).map_err(|e| (p, e)));
-                    if let Some(Err((p, e))) = filed {
-                        emit(json, quiet, &format!("site log {}: {e:#}", p.display()), &mut log);
-                        runner.companion.warn(format!("talus: heap {} not filed in the site log", r.heap));
+                    // A full card or a database away must not end the flight: say so and fly on.
+                    if let Some((heap, e)) = filer.file(&flight_name, &r) {
+                        emit(json, quiet, &e, &mut log);
+                        runner.companion.warn(format!("talus: heap {heap} not filed in the site log"));
                     }
                     reports.push(r);
                 }
                 Event::Setpoint { .. } => setpoints += 1,
             }
+        }
+        for (heap, e) in filer.failures() {
+            emit(json, quiet, &e, &mut log);
+            runner.companion.warn(format!("talus: heap {heap} not filed in the site store"));
         }
         if runner.companion.take_params_changed()
             && let Some(p) = &opts.config_path
@@ -323,6 +402,9 @@ pub fn fly(mut opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
             }
         }
         t = t.plus_us(TICK_US);
+    }
+    for (_, e) in filer.finish() {
+        emit(json, quiet, &e, &mut log);
     }
     let vehicle = runner.companion.vehicle.clone();
     if let (Some(p), Some(_)) = (&opts.signing_state_file, &opts.signing)

@@ -123,17 +123,20 @@ pub enum HistoryFormat {
 
 /// A site's history from its log: the table (JSON, CSV or GeoJSON) and, when asked, the plot.
 pub fn history(path: &Path, format: HistoryFormat, plot: Option<&Path>, out: &mut dyn Write) -> Result<()> {
-    let c = site::log::read(path)?;
+    let c = site::read_store(path)?;
     if c.records.is_empty() && c.corrupt == 0 && !c.torn {
-        return Err(InputError(format!("{}: no site log here (or it is empty)", path.display())).into());
+        return Err(InputError(format!("{}: no site log here (or it is empty)", site::store_shown(path))).into());
     }
     let h = site::history::build(&c.records, c.corrupt, c.torn);
     match format {
-        HistoryFormat::Table => write!(out, "{}", site::history::table(&path.display().to_string(), &h))?,
+        HistoryFormat::Table => write!(out, "{}", site::history::table(&site::store_shown(path), &h))?,
         HistoryFormat::Json => writeln!(out, "{}", serde_json::to_string(&h)?)?,
         HistoryFormat::Csv => write!(out, "{}", site::export::csv(&c.records))?,
         HistoryFormat::GeoJson => {
-            let name = path.file_stem().map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+            let name = match path.to_str().filter(|s| site::pg::is_url(s)).map(site::pg::PgSite::parse) {
+                Some(Ok(p)) => p.site,
+                _ => path.file_stem().map_or_else(String::new, |s| s.to_string_lossy().into_owned()),
+            };
             writeln!(out, "{}", serde_json::to_string(&site::export::geojson(&name, &c.records))?)?;
         }
     }
@@ -143,5 +146,27 @@ pub fn history(path: &Path, format: HistoryFormat, plot: Option<&Path>, out: &mu
             writeln!(out, "plot: {}", p.display())?;
         }
     }
+    Ok(())
+}
+
+/// `talus site sync LOG URL`: uploads a companion's JSONL log to the PostgreSQL store. Idempotent: a
+/// record already stored is not stored again; a torn last line is left out (it was never written
+/// whole) and corrupt lines are skipped, both said.
+pub fn site_sync(log: &Path, to: &str, out: &mut dyn Write) -> Result<()> {
+    let store = site::pg::PgSite::parse(to)?;
+    let c = site::log::read(log)?;
+    if c.records.is_empty() {
+        return Err(InputError(format!("{}: no site log here (or it is empty)", log.display())).into());
+    }
+    let new = store.sync(&c.records)?;
+    writeln!(
+        out,
+        "synced {}: {new} new record(s) of {} into {}{}{}",
+        log.display(),
+        c.records.len(),
+        store.shown(),
+        if c.corrupt > 0 { format!("; {} corrupt line(s) skipped", c.corrupt) } else { String::new() },
+        if c.torn { "; a torn last line left out" } else { "" },
+    )?;
     Ok(())
 }

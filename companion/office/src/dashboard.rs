@@ -61,12 +61,15 @@ impl Dashboard {
         }
         let mut sites: Vec<SiteLog> = Vec::new();
         for p in paths {
-            let c = site::log::read(p)
-                .map_err(|e| InputError(format!("{}: cannot read the site log: {e:#}", p.display())))?;
+            let shown = site::store_shown(p);
+            let c = site::read_store(p).map_err(|e| InputError(format!("{shown}: cannot read the site log: {e:#}")))?;
             if c.records.is_empty() {
-                return Err(InputError(format!("{}: no site log here (or it is empty)", p.display())).into());
+                return Err(InputError(format!("{shown}: no site log here (or it is empty)")).into());
             }
-            let stem = p.file_stem().map_or_else(|| "site".to_string(), |s| s.to_string_lossy().into_owned());
+            let stem = match p.to_str().filter(|s| site::pg::is_url(s)).map(site::pg::PgSite::parse) {
+                Some(Ok(pg)) => pg.site,
+                _ => p.file_stem().map_or_else(|| "site".to_string(), |s| s.to_string_lossy().into_owned()),
+            };
             let base: String =
                 stem.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '-' }).collect();
             let mut name = base.clone();
@@ -82,7 +85,7 @@ impl Dashboard {
 
     /// Reads one site's log now.
     pub fn read(&self, site: &SiteLog) -> Result<SiteNow> {
-        let c = site::log::read(&site.path)?;
+        let c = site::read_store(&site.path)?;
         let history = history::build(&c.records, c.corrupt, c.torn);
         Ok(SiteNow { records: c.records, history })
     }

@@ -136,7 +136,7 @@ pub fn site(name: &str, log: &Path, now: &SiteNow) -> String {
          <p>Heaps now: <strong id=\"total-m3\">{}</strong> m³ ± {} (1σ) · <strong id=\"total-t\">{}</strong> t · \
          Export: <a href=\"/site/{n}/export.csv\">CSV</a> · <a href=\"/site/{n}/export.geojson\">GeoJSON</a> · \
          <a href=\"/api/site/{n}\">JSON</a></p>",
-        esc(&log.display().to_string()),
+        esc(&talus_measure::site::store_shown(log)),
         h.surveys,
         h.flights,
         h.measurements,

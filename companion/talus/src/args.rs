@@ -35,6 +35,11 @@ pub enum Command {
         #[arg(long)]
         plot: Option<PathBuf>,
     },
+    /// The shared site store: `talus site sync LOG postgres://...?site=NAME` uploads a companion's log.
+    Site {
+        #[command(subcommand)]
+        command: SiteCommand,
+    },
     /// The site dashboard in a browser: each site's heaps and pits with volume, tonnes, sigma and last
     /// seen, the history plot, a plan of the yard, every measurement, CSV and GeoJSON exports.
     /// Read-only; bound to 127.0.0.1 unless --bind says otherwise.
@@ -362,4 +367,17 @@ impl MeasureArgs {
             }),
         }
     }
+}
+
+/// `talus site ...`.
+#[derive(Debug, Subcommand)]
+pub enum SiteCommand {
+    /// Upload a JSONL site log to a PostgreSQL store, idempotently: each record is stored once however
+    /// often it is synced; a torn last line is left out.
+    Sync {
+        /// The companion's site log (`talus fly --site`, `talus measure --site`).
+        log: PathBuf,
+        /// The store: postgres://user:password@host/database?site=NAME.
+        to: String,
+    },
 }

@@ -57,6 +57,9 @@ fn run(cli: Cli) -> Result<()> {
             };
             talus_measure::cli::history(&site, format, plot.as_deref(), &mut stdout)
         }
+        Command::Site { command: args::SiteCommand::Sync { log, to } } => {
+            talus_measure::cli::site_sync(&log, &to, &mut stdout)
+        }
         Command::Serve { sites, bind } => {
             let dash = talus_office::dashboard::Dashboard::open(&sites)?;
             let stop = stop_flag();

@@ -3,6 +3,7 @@
 //! each object's volume over time with its change rate.
 //!
 //! - [`log`]: the file (JSON lines, a CRC per record, crash-safe appends).
+//! - [`pg`]: the same records in PostgreSQL, shared by many companions (`postgres://...?site=NAME`).
 //! - [`identity`]: registers a flight's local frame to the site's and matches sightings to objects.
 //! - [`history`]: per-object series, change rates with their uncertainty, significant changes.
 //! - [`plot`]: volume over time as a PNG.
@@ -12,6 +13,7 @@ pub mod export;
 pub mod history;
 pub mod identity;
 pub mod log;
+pub mod pg;
 pub mod plot;
 
 use serde::{Deserialize, Serialize};
@@ -222,8 +224,12 @@ pub fn hover_from_dataset(
     })
 }
 
-/// Files one hover in the site log at `path`: reads the log, matches, appends. Returns what it added.
+/// Files one hover in the site store at `path`: a JSONL log (read, match, append), or a
+/// `postgres://` URL (the same in one transaction). Returns what it added.
 pub fn file_hover(path: &std::path::Path, hover: &identity::Hover) -> anyhow::Result<Vec<Record>> {
+    if let Some(url) = path.to_str().filter(|s| pg::is_url(s)) {
+        return pg::PgSite::parse(url)?.file_hover(hover);
+    }
     let contents = log::read(path)?;
     let site = identity::Site::from_records(&contents.records);
     let added = identity::assign(&site, hover);
@@ -279,6 +285,23 @@ pub fn convex_hull(mut pts: Vec<[f32; 2]>) -> Vec<[f32; 2]> {
         hull.pop();
     }
     hull
+}
+
+/// Every record of the site store at `path` (a JSONL log, or a `postgres://` URL, whose records
+/// are never torn or corrupt).
+pub fn read_store(path: &Path) -> anyhow::Result<log::Contents> {
+    match path.to_str().filter(|s| pg::is_url(s)) {
+        Some(url) => Ok(log::Contents { records: pg::PgSite::parse(url)?.read()?, corrupt: 0, torn: false }),
+        None => log::read(path),
+    }
+}
+
+/// The store at `path` as people read it: the file, or the URL without its password.
+pub fn store_shown(path: &Path) -> String {
+    match path.to_str().filter(|s| pg::is_url(s)).map(pg::PgSite::parse) {
+        Some(Ok(p)) => p.shown(),
+        _ => path.display().to_string(),
+    }
 }
 
 /// What the command line says of where and when a hover was (each `None` comes from the dataset's
@@ -354,7 +377,7 @@ pub fn summary(log: &Path, added: &[Record]) -> String {
             Record::Survey(v) => {
                 s += &format!(
                     "site {}: flight {} at offset ({:+.2}, {:+.2}) m, registration {:.2}{}\n",
-                    log.display(),
+                    store_shown(log),
                     v.flight,
                     v.offset_m[0],
                     v.offset_m[1],

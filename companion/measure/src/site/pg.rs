@@ -1,0 +1,177 @@
+//! The shared site store in PostgreSQL, for a company with several drones and many sites: the same
+//! records as the JSONL log, one table for every site, and the same identity logic. Where the log has
+//! its CRC'd append, the store has a transaction: reading the site, matching a hover and inserting its
+//! records happen under a per-site advisory lock, so two companions filing at once never give one heap
+//! two ids. `talus site sync LOG URL` uploads a companion's log idempotently: each record is stored
+//! once (a digest of its JSON is unique per site) however often it is synced.
+//!
+//! A store is named by a URL, `postgres://user:password@host:port/database?site=NAME` (`site`
+//! defaults to `default`); everything but `site` goes to the client as it is.
+
+use super::{Record, identity};
+use anyhow::{Context, Result};
+use postgres::{Client, NoTls};
+use sha2::{Digest, Sha256};
+use talus_data::InputError;
+
+const SCHEMA: &str = "CREATE TABLE IF NOT EXISTS talus_site_records (
+    site TEXT NOT NULL,
+    seq BIGSERIAL NOT NULL,
+    digest TEXT NOT NULL,
+    t_us BIGINT NOT NULL,
+    record_type TEXT NOT NULL,
+    record JSONB NOT NULL,
+    PRIMARY KEY (site, seq),
+    UNIQUE (site, digest)
+)";
+
+/// The advisory lock key the schema is created under ("talus" in ASCII).
+const SCHEMA_LOCK: i64 = 0x74_61_6c_75_73;
+
+/// One site in a PostgreSQL store.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PgSite {
+    /// The connection URL without the `site` parameter.
+    pub url: String,
+    pub site: String,
+}
+
+/// Whether `s` names a PostgreSQL store rather than a file.
+pub fn is_url(s: &str) -> bool {
+    s.starts_with("postgres://") || s.starts_with("postgresql://")
+}
+
+impl PgSite {
+    /// Parses a store URL; `site=` is taken out of the query.
+    pub fn parse(s: &str) -> Result<PgSite, InputError> {
+        if !is_url(s) {
+            return Err(InputError(format!("{s:?} is not a postgres:// URL")));
+        }
+        let (base, query) = s.split_once('?').unwrap_or((s, ""));
+        let mut site = None;
+        let mut rest = Vec::new();
+        for kv in query.split('&').filter(|kv| !kv.is_empty()) {
+            match kv.split_once('=') {
+                Some(("site", v)) if !v.is_empty() => site = Some(v.to_string()),
+                Some(("site", _)) => return Err(InputError(format!("{}: site= needs a name", redact(s)))),
+                _ => rest.push(kv),
+            }
+        }
+        let url = if rest.is_empty() { base.to_string() } else { format!("{base}?{}", rest.join("&")) };
+        let _: postgres::Config =
+            url.parse().map_err(|e| InputError(format!("{}: not a PostgreSQL URL ({e})", redact(s))))?;
+        Ok(PgSite { url, site: site.unwrap_or_else(|| "default".into()) })
+    }
+
+    /// The store as people read it, without a password.
+    pub fn shown(&self) -> String {
+        format!("{} (site {})", redact(&self.url), self.site)
+    }
+
+    fn connect(&self) -> Result<Client> {
+        let mut cfg: postgres::Config = self.url.parse()?;
+        // An unreachable store answers in seconds, not at the kernel's TCP timeout of minutes.
+        if cfg.get_connect_timeout().is_none() {
+            cfg.connect_timeout(std::time::Duration::from_secs(5));
+        }
+        let mut c =
+            cfg.connect(NoTls).with_context(|| format!("connecting to the site store {}", redact(&self.url)))?;
+        // Two companions starting at once would race in CREATE TABLE IF NOT EXISTS (it is not atomic
+        // in PostgreSQL): the schema is made under a session lock of its own.
+        c.batch_execute(&format!(
+            "SELECT pg_advisory_lock({SCHEMA_LOCK}); {SCHEMA}; SELECT pg_advisory_unlock({SCHEMA_LOCK});"
+        ))
+        .context("creating the site store's table")?;
+        Ok(c)
+    }
+
+    /// Every record of the site, in the order stored.
+    pub fn read(&self) -> Result<Vec<Record>> {
+        let mut c = self.connect()?;
+        read_site(&mut c, &self.site)
+    }
+
+    /// Files one hover: read, match and insert in one transaction under the site's lock.
+    pub fn file_hover(&self, hover: &identity::Hover) -> Result<Vec<Record>> {
+        let mut c = self.connect()?;
+        let mut tx = c.transaction()?;
+        tx.execute("SELECT pg_advisory_xact_lock(hashtext($1))", &[&self.site])?;
+        let records = read_site(&mut tx, &self.site)?;
+        let added = identity::assign(&identity::Site::from_records(&records), hover);
+        insert(&mut tx, &self.site, &added)?;
+        tx.commit().context("committing the hover to the site store")?;
+        Ok(added)
+    }
+
+    /// Stores each record not stored yet (by digest), in order, in one transaction; returns how many
+    /// were new.
+    pub fn sync(&self, records: &[Record]) -> Result<usize> {
+        let mut c = self.connect()?;
+        let mut tx = c.transaction()?;
+        tx.execute("SELECT pg_advisory_xact_lock(hashtext($1))", &[&self.site])?;
+        let n = insert(&mut tx, &self.site, records)?;
+        tx.commit().context("committing the sync")?;
+        Ok(n)
+    }
+}
+
+fn read_site(c: &mut impl postgres::GenericClient, site: &str) -> Result<Vec<Record>> {
+    let rows = c.query("SELECT record FROM talus_site_records WHERE site = $1 ORDER BY seq", &[&site])?;
+    rows.iter()
+        .map(|r| {
+            let v: serde_json::Value = r.get(0);
+            serde_json::from_value(v).context("a record in the site store that Talus cannot read")
+        })
+        .collect()
+}
+
+/// The record's digest: SHA-256 of its JSON, hex.
+pub fn digest(r: &Record) -> Result<String> {
+    let json = serde_json::to_string(r)?;
+    Ok(Sha256::digest(json.as_bytes()).iter().map(|b| format!("{b:02x}")).collect())
+}
+
+fn insert(c: &mut impl postgres::GenericClient, site: &str, records: &[Record]) -> Result<usize> {
+    let mut n = 0;
+    for r in records {
+        let kind = match r {
+            Record::Survey(_) => "survey",
+            Record::Measurement(_) => "measurement",
+            Record::Closed(_) => "closed",
+        };
+        let t_us = i64::try_from(r.t_us()).unwrap_or(i64::MAX);
+        n += c.execute(
+            "INSERT INTO talus_site_records (site, digest, t_us, record_type, record) VALUES ($1, $2, $3, $4, $5)
+             ON CONFLICT (site, digest) DO NOTHING",
+            &[&site, &digest(r)?, &t_us, &kind, &serde_json::to_value(r)?],
+        )? as usize;
+    }
+    Ok(n)
+}
+
+/// A URL with its password replaced, for messages.
+pub fn redact(url: &str) -> String {
+    let Some((scheme, rest)) = url.split_once("://") else { return url.to_string() };
+    match rest.split_once('@') {
+        Some((user, host)) if user.contains(':') => {
+            format!("{scheme}://{}:***@{host}", user.split(':').next().unwrap_or(""))
+        }
+        _ => url.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn urls_name_a_site_and_hide_the_password() {
+        let p = PgSite::parse("postgres://talus:secret@db.local:5433/yards?site=north-yard&sslmode=disable").unwrap();
+        assert_eq!(p.site, "north-yard");
+        assert_eq!(p.url, "postgres://talus:secret@db.local:5433/yards?sslmode=disable");
+        assert_eq!(p.shown(), "postgres://talus:***@db.local:5433/yards?sslmode=disable (site north-yard)");
+        assert_eq!(PgSite::parse("postgresql://localhost/yards").unwrap().site, "default");
+        assert!(PgSite::parse("postgres://localhost/yards?site=").is_err());
+        assert!(!is_url("/var/talus/site.jsonl"));
+    }
+}

@@ -1,0 +1,184 @@
+//! The shared site store in PostgreSQL against a real server. `TALUS_TEST_POSTGRES` names a database
+//! the tests may write (`postgres://talus:talus@127.0.0.1:5432/talus_test`; `.ci/run` starts Debian's
+//! postgresql and sets it). Without it these tests say so and pass, except in CI, where they fail.
+//! Each test uses a site of its own, so runs never see each other's records.
+
+use crate::support::{run, tmp};
+use std::path::{Path, PathBuf};
+use talus_measure::site::identity::{Hover, Sighting};
+use talus_measure::site::{self, Record, log};
+
+/// A fresh site in the test database, or `None` (said) where no server is configured.
+fn store(name: &str) -> Option<PathBuf> {
+    let Some(base) = std::env::var("TALUS_TEST_POSTGRES").ok().filter(|s| !s.is_empty()) else {
+        assert!(std::env::var_os("CI").is_none(), "CI must set TALUS_TEST_POSTGRES (see .ci/run)");
+        println!("TALUS_TEST_POSTGRES not set: the PostgreSQL store test is skipped");
+        return None;
+    };
+    let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos();
+    let sep = if base.contains('?') { '&' } else { '?' };
+    Some(PathBuf::from(format!("{base}{sep}site={name}-{}-{stamp}", std::process::id())))
+}
+
+fn hover(flight: &str, t_s: u64, objs: &[([f64; 2], f64)], view: [[f64; 2]; 2]) -> Hover {
+    let [a, b] = view;
+    Hover {
+        t_us: t_s * 1_000_000,
+        flight: flight.into(),
+        source: "test".into(),
+        sightings: objs
+            .iter()
+            .map(|&(p, fp)| Sighting {
+                kind: talus_core::ObjectKind::Heap,
+                volume_m3: fp * 1.5,
+                sigma_m3: 0.01,
+                footprint_m2: fp,
+                max_height_m: 1.0,
+                local_m: p,
+                details: Default::default(),
+            })
+            .collect(),
+        view_local_m: vec![a, [b[0], a[1]], b, [a[0], b[1]]],
+    }
+}
+
+/// A yard over three flights: registration of a shifted local frame, a grown heap, one hauled away
+/// (closed), a new one, a hover that sees only part of the yard, and a pit where a heap stands.
+fn yard_hovers() -> Vec<Hover> {
+    let site = [([0.0, 0.0], 9.0), ([6.0, 1.0], 4.0), ([2.0, 7.0], 6.0)];
+    let big = [[-20.0, -20.0], [20.0, 20.0]];
+    let off = [12.5, -4.0];
+    let shift = |p: [f64; 2]| [p[0] - off[0], p[1] - off[1]];
+    let seen: Vec<([f64; 2], f64)> =
+        [(site[0].0, 9.0), (site[1].0, 5.0), ([-5.0, 5.0], 3.0)].iter().map(|&(p, fp)| (shift(p), fp)).collect();
+    let view = [shift(big[0]), shift(big[1])];
+    let mut pit = hover("b", 3800, &seen[..1], view);
+    pit.sightings[0].kind = talus_core::ObjectKind::Pit;
+    vec![
+        hover("a", 0, &site, big),
+        hover("b", 3600, &seen, view),
+        hover("b", 3700, &seen[..1], [shift([-3.0, -3.0]), shift([3.0, 3.0])]),
+        pit,
+        hover("c", 7200, &[([1.0, -1.0], 9.2), ([7.0, 0.0], 5.1)], [[-20.0, -20.0], [20.0, 20.0]]),
+    ]
+}
+
+/// Filed hover by hover, the PostgreSQL store gives every record the JSONL log gives: the same ids,
+/// matches, registrations and closures; and both read back the same.
+#[test]
+fn identity_in_postgres_is_the_identity_of_the_log() {
+    let Some(pg) = store("identity") else { return };
+    let dir = tmp("store-identity");
+    let jsonl = dir.join("yard.jsonl");
+    for h in yard_hovers() {
+        let from_log = site::file_hover(&jsonl, &h).unwrap();
+        let from_pg = site::file_hover(&pg, &h).unwrap();
+        assert_eq!(from_pg, from_log, "hover at {} s", h.t_us / 1_000_000);
+    }
+    let (a, b) = (site::read_store(&jsonl).unwrap(), site::read_store(&pg).unwrap());
+    assert_eq!(a.records, b.records);
+    assert!(a.records.iter().any(|r| matches!(r, Record::Closed(c) if c.id == 3)));
+    // The table and the JSON history are the same from either store.
+    let history = |p: &Path| run(&["history", p.to_str().unwrap(), "--json"]);
+    let (ha, hb) = (history(&jsonl), history(&pg));
+    assert!(hb.status.success(), "{}", String::from_utf8_lossy(&hb.stderr));
+    assert_eq!(ha.stdout, hb.stdout);
+}
+
+/// Four companions file the same new heap at the same moment: one id, one new sighting, three
+/// matches (the transaction's lock serialises them as the log's single writer would).
+#[test]
+fn companions_filing_at_once_never_give_a_heap_two_ids() {
+    let Some(pg) = store("concurrent") else { return };
+    let barrier = std::sync::Arc::new(std::sync::Barrier::new(4));
+    let threads: Vec<_> = (0..4)
+        .map(|k| {
+            // A second apart: four sightings, not one record sent four times (which is stored once).
+            let h = hover("a", k, &[([0.0, 0.0], 9.0)], [[-20.0, -20.0], [20.0, 20.0]]);
+            let (pg, b) = (pg.clone(), barrier.clone());
+            std::thread::spawn(move || {
+                b.wait();
+                site::file_hover(&pg, &h).unwrap()
+            })
+        })
+        .collect();
+    for t in threads {
+        t.join().unwrap();
+    }
+    let records = site::read_store(&pg).unwrap().records;
+    let ms: Vec<(u32, bool)> = records
+        .iter()
+        .filter_map(|r| match r {
+            Record::Measurement(m) => Some((m.id, m.new)),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(ms.len(), 4);
+    assert!(ms.iter().all(|&(id, _)| id == 1), "{ms:?}");
+    assert_eq!(ms.iter().filter(|m| m.1).count(), 1, "{ms:?}");
+}
+
+/// `talus site sync` stores a companion's log once however often it runs, reads a torn log to its last
+/// whole record, and the store then serves and exports like the log.
+#[test]
+fn sync_is_idempotent_and_a_torn_log_syncs_to_its_last_record() {
+    let Some(pg) = store("sync") else { return };
+    let dir = tmp("store-sync");
+    let jsonl = dir.join("companion.jsonl");
+    for h in yard_hovers() {
+        site::file_hover(&jsonl, &h).unwrap();
+    }
+    let n = log::read(&jsonl).unwrap().records.len();
+    // The card lost power mid-append: half a line at the end.
+    let mut bytes = std::fs::read(&jsonl).unwrap();
+    bytes.extend_from_slice(b"{\"record\":{\"type\":\"measurement\",\"t_us\":99");
+    std::fs::write(&jsonl, &bytes).unwrap();
+    let url = pg.to_str().unwrap();
+    let sync = || {
+        let out = run(&["site", "sync", jsonl.to_str().unwrap(), url]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    let first = sync();
+    assert!(first.contains(&format!("{n} new record(s) of {n}")) && first.contains("torn"), "{first}");
+    assert!(!first.contains(":talus@") || !first.contains("talus:talus"), "no password printed: {first}");
+    let again = sync();
+    assert!(again.contains(&format!("0 new record(s) of {n}")), "{again}");
+    assert_eq!(site::read_store(&pg).unwrap().records, log::read(&jsonl).unwrap().records);
+    let csv = |p: &str| run(&["history", p, "--csv"]).stdout;
+    assert_eq!(csv(url), csv(jsonl.to_str().unwrap()));
+
+    // A bad URL and an unreachable server are one line each, exit 2 and 1.
+    let bad = run(&["site", "sync", jsonl.to_str().unwrap(), "postgres://localhost/db?site="]);
+    assert_eq!(bad.status.code(), Some(2), "{}", String::from_utf8_lossy(&bad.stderr));
+    let down = run(&["history", "postgres://talus:pw@127.0.0.1:1/none?site=x"]);
+    let err = String::from_utf8_lossy(&down.stderr);
+    assert_eq!(down.status.code(), Some(1), "{err}");
+    assert!(err.contains("connecting to the site store") && !err.contains(":pw@"), "{err}");
+}
+
+/// `talus fly --site postgres://...`: a flight files its report in the store (through a thread of its
+/// own, so the tick loop never waits on the database) and flies as it would with a local log.
+#[test]
+fn a_flight_files_its_report_in_the_postgres_store() {
+    let Some(pg) = store("flight") else { return };
+    let _one = crate::support::exclusive();
+    let s = talus_sim::scenario::scenario("single", talus_fly::vehicle::Autopilot::ArduPilot).unwrap();
+    let o = talus_sim::scenario::run_with(&s, |_| {}, |opts| opts.site = Some(pg.clone())).unwrap();
+    assert!(o.passed(), "{:?}", o.violations);
+    let records = site::read_store(&pg).unwrap().records;
+    let filed: Vec<f64> = records
+        .iter()
+        .filter_map(|r| match r {
+            Record::Measurement(m) => Some(m.volume_m3),
+            _ => None,
+        })
+        .collect();
+    let reported: Vec<f64> = o.heaps.iter().flat_map(|h| h.reports.iter().map(|r| r.volume_m3)).collect();
+    assert!(!reported.is_empty());
+    assert_eq!(filed.len(), reported.len(), "{records:?}");
+    for (f, r) in filed.iter().zip(&reported) {
+        assert!((f - r).abs() < 1e-9, "filed {f} m3, reported {r} m3");
+    }
+    assert!(!o.log.iter().any(|l| l.contains("not filed")), "{:?}", o.log);
+}
