@@ -147,6 +147,18 @@ fn sync_is_idempotent_and_a_torn_log_syncs_to_its_last_record() {
     assert_eq!(site::read_store(&pg).unwrap().records, log::read(&jsonl).unwrap().records);
     let csv = |p: &str| run(&["history", p, "--csv"]).stdout;
     assert_eq!(csv(url), csv(jsonl.to_str().unwrap()));
+    // The dashboard serves the store like the log, under the store's site name.
+    let served = crate::office::Served::start(&[pg.as_path()]);
+    let api: serde_json::Value =
+        serde_json::from_slice(&crate::office::http(&served.url, "GET", "/api/sites").body).unwrap();
+    let name = pg.to_str().unwrap().rsplit("site=").next().unwrap().to_string();
+    assert_eq!(api[0]["name"], name.as_str());
+    let measured = log::read(&jsonl).unwrap().records.iter().filter(|r| matches!(r, Record::Measurement(_))).count();
+    assert_eq!(api[0]["measurements"].as_u64(), Some(measured as u64), "{api}");
+    assert!(!api.to_string().contains("talus:talus@"), "no password in the API: {api}");
+    let page = crate::office::http(&served.url, "GET", &format!("/site/{name}"));
+    assert_eq!(page.status, 200);
+    assert!(!page.text().contains("talus:talus@"), "no password on the page");
 
     // A bad URL and an unreachable server are one line each, exit 2 and 1.
     let bad = run(&["site", "sync", jsonl.to_str().unwrap(), "postgres://localhost/db?site="]);

@@ -150,7 +150,10 @@ impl Dashboard {
         let Some(s) = self.find(name) else { return Reply::not_found(&format!("site {name:?}")) };
         match self.read(s).and_then(|now| f(s, &now)) {
             Ok(r) => r,
-            Err(e) => Reply::html(500, page::message("Site log unreadable", &format!("{}: {e:#}", s.path.display()))),
+            Err(e) => Reply::html(
+                500,
+                page::message("Site log unreadable", &format!("{}: {e:#}", site::store_shown(&s.path))),
+            ),
         }
     }
 
@@ -168,7 +171,7 @@ impl Dashboard {
                     let t = page::Totals::of(&now.history);
                     serde_json::json!({
                         "name": s.name,
-                        "log": s.path.display().to_string(),
+                        "log": site::store_shown(&s.path),
                         "open_objects": t.open,
                         "heap_volume_m3": t.heap_m3,
                         "heap_sigma_m3": t.heap_sigma_m3,
@@ -177,7 +180,9 @@ impl Dashboard {
                         "measurements": now.history.measurements,
                     })
                 }
-                Err(e) => serde_json::json!({ "name": s.name, "log": s.path.display().to_string(), "error": format!("{e:#}") }),
+                Err(e) => {
+                    serde_json::json!({ "name": s.name, "log": site::store_shown(&s.path), "error": format!("{e:#}") })
+                }
             })
             .collect();
         Reply::ok("application/json", serde_json::to_vec(&list).unwrap_or_default())
