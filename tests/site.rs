@@ -298,7 +298,8 @@ fn the_site_log_survives_a_crash_at_every_byte_of_a_write() {
     assert!(!c.records.contains(&records[3]));
 }
 
-fn hover(flight: &str, t_s: u64, objs: &[([f64; 2], f64)], view: [[f64; 2]; 2]) -> Hover {
+/// A hover of heaps (place, footprint = volume) seen in a rectangular view, local frame.
+pub fn hover(flight: &str, t_s: u64, objs: &[([f64; 2], f64)], view: [[f64; 2]; 2]) -> Hover {
     let [a, b] = view;
     Hover {
         t_us: t_s * 1_000_000,

@@ -3,9 +3,10 @@
 //! postgresql and sets it). Without it these tests say so and pass, except in CI, where they fail.
 //! Each test uses a site of its own, so runs never see each other's records.
 
+use crate::site::hover;
 use crate::support::{run, tmp};
 use std::path::{Path, PathBuf};
-use talus_measure::site::identity::{Hover, Sighting};
+use talus_measure::site::identity::Hover;
 use talus_measure::site::{self, Record, log};
 
 /// A fresh site in the test database, or `None` (said) where no server is configured.
@@ -18,28 +19,6 @@ fn store(name: &str) -> Option<PathBuf> {
     let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos();
     let sep = if base.contains('?') { '&' } else { '?' };
     Some(PathBuf::from(format!("{base}{sep}site={name}-{}-{stamp}", std::process::id())))
-}
-
-fn hover(flight: &str, t_s: u64, objs: &[([f64; 2], f64)], view: [[f64; 2]; 2]) -> Hover {
-    let [a, b] = view;
-    Hover {
-        t_us: t_s * 1_000_000,
-        flight: flight.into(),
-        source: "test".into(),
-        sightings: objs
-            .iter()
-            .map(|&(p, fp)| Sighting {
-                kind: talus_core::ObjectKind::Heap,
-                volume_m3: fp * 1.5,
-                sigma_m3: 0.01,
-                footprint_m2: fp,
-                max_height_m: 1.0,
-                local_m: p,
-                details: Default::default(),
-            })
-            .collect(),
-        view_local_m: vec![a, [b[0], a[1]], b, [a[0], b[1]]],
-    }
 }
 
 /// A yard over three flights: registration of a shifted local frame, a grown heap, one hauled away
