@@ -89,6 +89,7 @@ pub fn browser(url: &str, shot: &str) -> Option<String> {
         "--headless",
         "--no-sandbox",
         "--disable-gpu",
+        "--disable-dev-shm-usage",
         "--disable-quic",
         "--no-first-run",
         "--disable-background-networking",
@@ -125,7 +126,7 @@ pub fn browser(url: &str, shot: &str) -> Option<String> {
 fn measurement(id: u32, t_s: u64, v: f64, mass_t: Option<f64>) -> Record {
     Record::Measurement(Measurement {
         t_us: t_s * 1_000_000,
-        flight: "uuid-1".into(),
+        flight: "uuid-1 <script>alert(1)</script>".into(),
         source: "test <yard>".into(),
         id,
         kind: if id == 2 { talus_core::ObjectKind::Pit } else { talus_core::ObjectKind::Heap },
@@ -207,8 +208,9 @@ fn the_dashboard_answers_every_page_over_http() {
         assert!(site.contains(&format!(">{needle}<")), "{needle} missing from the site page");
     }
     assert!(site.contains("gravel") && site.contains("closed") && site.contains("growing"), "{site}");
-    assert!(site.contains("test &lt;yard&gt;") || !site.contains("<yard>"), "user text is escaped");
-    assert!(!site.contains("<yard>"));
+    // The flight name is shown in every measurement row: escaped, never markup.
+    assert!(site.contains("uuid-1 &lt;script&gt;alert(1)&lt;/script&gt;"), "user text is escaped");
+    assert!(!site.contains("<script>alert"));
 
     for pic in ["plot.png", "map.png"] {
         let a = http(&s.url, "GET", &format!("/site/north-yard/{pic}"));

@@ -139,8 +139,9 @@ fn the_dashboard_shows_the_site(site: &std::path::Path, hist: &[serde_json::Valu
             let last = o["points"].as_array().unwrap().last().unwrap()["volume_m3"].as_f64().unwrap();
             let row = format!("data-object=\"{}\"", o["id"]);
             let at = html.find(&row).unwrap_or_else(|| panic!("no row for object {}", o["id"]));
+            let tr = &html[at..at + html[at..].find("</tr>").unwrap()];
             let want = format!(">{}<", talus_office::page::m3(last));
-            assert!(html[at..].contains(&want), "object {}: {want} not on the page", o["id"]);
+            assert!(tr.contains(&want), "object {}: {want} not in its row {tr}", o["id"]);
         }
     }
     assert_eq!(dom.matches("data-loaded=\"yes\"").count(), 2, "the plot and the plan load in the browser");

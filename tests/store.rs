@@ -21,6 +21,13 @@ fn store(name: &str) -> Option<PathBuf> {
     Some(PathBuf::from(format!("{base}{sep}site={name}-{}-{stamp}", std::process::id())))
 }
 
+/// The test database's password as `:password@` (what must never be printed), where it has one.
+fn secret() -> Option<String> {
+    let url = std::env::var("TALUS_TEST_POSTGRES").ok()?;
+    let user = url.split_once("://")?.1.split_once('@')?.0;
+    user.split_once(':').map(|(_, pw)| format!(":{pw}@"))
+}
+
 /// A yard over three flights: registration of a shifted local frame, a grown heap, one hauled away
 /// (closed), a new one, a hover that sees only part of the yard, and a pit where a heap stands.
 fn yard_hovers() -> Vec<Hover> {
@@ -120,7 +127,7 @@ fn sync_is_idempotent_and_a_torn_log_syncs_to_its_last_record() {
     };
     let first = sync();
     assert!(first.contains(&format!("{n} new record(s) of {n}")) && first.contains("torn"), "{first}");
-    assert!(!first.contains(":talus@") || !first.contains("talus:talus"), "no password printed: {first}");
+    assert!(!secret().is_some_and(|pw| first.contains(&pw)), "no password printed: {first}");
     let again = sync();
     assert!(again.contains(&format!("0 new record(s) of {n}")), "{again}");
     assert_eq!(site::read_store(&pg).unwrap().records, log::read(&jsonl).unwrap().records);
@@ -134,10 +141,19 @@ fn sync_is_idempotent_and_a_torn_log_syncs_to_its_last_record() {
     assert_eq!(api[0]["name"], name.as_str());
     let measured = log::read(&jsonl).unwrap().records.iter().filter(|r| matches!(r, Record::Measurement(_))).count();
     assert_eq!(api[0]["measurements"].as_u64(), Some(measured as u64), "{api}");
-    assert!(!api.to_string().contains("talus:talus@"), "no password in the API: {api}");
+    assert!(!secret().is_some_and(|pw| api.to_string().contains(&pw)), "no password in the API: {api}");
     let page = crate::office::http(&served.url, "GET", &format!("/site/{name}"));
     assert_eq!(page.status, 200);
-    assert!(!page.text().contains("talus:talus@"), "no password on the page");
+    assert!(!secret().is_some_and(|pw| page.text().contains(&pw)), "no password on the page");
+
+    // Another companion's log does not merge into this site: its ids and site frame are its own.
+    let other = dir.join("other.jsonl");
+    site::file_hover(&other, &hover("z", 50, &[([3.0, 3.0], 2.0)], [[-9.0, -9.0], [9.0, 9.0]])).unwrap();
+    let refused = run(&["site", "sync", other.to_str().unwrap(), url]);
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert_eq!(refused.status.code(), Some(2), "{err}");
+    assert!(err.contains("not in this log"), "{err}");
+    assert_eq!(site::read_store(&pg).unwrap().records.len(), n, "nothing of the other log stored");
 
     // A bad URL and an unreachable server are one line each, exit 2 and 1.
     let bad = run(&["site", "sync", jsonl.to_str().unwrap(), "postgres://localhost/db?site="]);

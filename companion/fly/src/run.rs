@@ -227,7 +227,8 @@ impl Filer {
         }
     }
 
-    /// Waits for what is queued to be filed (after the flight).
+    /// Waits for what is queued to be filed (after the flight). Bounded: the store's connect,
+    /// statement and lock timeouts end every filing.
     fn finish(&mut self) -> Vec<(u32, String)> {
         if let Filer::Remote { tx, thread, .. } = self {
             drop(tx.take());
@@ -236,6 +237,13 @@ impl Filer {
             }
         }
         self.failures()
+    }
+}
+
+impl Drop for Filer {
+    /// A flight that ended on an error still files what it queued.
+    fn drop(&mut self) {
+        let _ = self.finish();
     }
 }
 

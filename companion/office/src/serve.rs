@@ -34,6 +34,9 @@ pub fn serve(dash: &Dashboard, bind: &str, stop: &AtomicBool, ready: impl FnOnce
             header("Cache-Control", "no-store"),
             header("X-Content-Type-Options", "nosniff"),
         ];
+        if reply.status == 405 {
+            headers.push(header("Allow", "GET, HEAD"));
+        }
         if let Some(name) = &reply.download {
             headers.push(header("Content-Disposition", &format!("attachment; filename=\"{name}\"")));
         }

@@ -184,7 +184,8 @@ pub fn fly_and_print(o: DemoOptions, out: &mut dyn std::io::Write) -> Result<()>
         writeln!(out, "recorded: {} (replay: cargo xtask replay {})", d.display(), d.display())?;
     }
     if let Some(p) = site {
-        writeln!(out, "site log: {} (talus history {})", p.display(), p.display())?;
+        let shown = talus_measure::site::store_shown(&p);
+        writeln!(out, "site log: {shown} (talus history {shown})")?;
     }
     if missing > 0 {
         anyhow::bail!("{missing} heap(s) not reported");

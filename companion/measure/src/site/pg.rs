@@ -3,7 +3,8 @@
 //! its CRC'd append, the store has a transaction: reading the site, matching a hover and inserting its
 //! records happen under a per-site advisory lock, so two companions filing at once never give one heap
 //! two ids. `talus site sync LOG URL` uploads a companion's log idempotently: each record is stored
-//! once (a digest of its JSON is unique per site) however often it is synced.
+//! once (a digest of its JSON is unique per site) however often it is synced; a site that already
+//! holds another log's records is refused, since two logs' ids and site frames do not merge.
 //!
 //! A store is named by a URL, `postgres://user:password@host:port/database?site=NAME` (`site`
 //! defaults to `default`); everything but `site` goes to the client as it is.
@@ -70,18 +71,31 @@ impl PgSite {
 
     fn connect(&self) -> Result<Client> {
         let mut cfg: postgres::Config = self.url.parse()?;
-        // An unreachable store answers in seconds, not at the kernel's TCP timeout of minutes.
+        // An unreachable store answers in seconds, not at the kernel's TCP timeout of minutes; a
+        // statement or a lock that waits behind a stuck companion gives up too, so nothing that files
+        // (a flight's filing thread above all) waits for ever.
         if cfg.get_connect_timeout().is_none() {
             cfg.connect_timeout(std::time::Duration::from_secs(5));
         }
+        if cfg.get_options().is_none() {
+            cfg.options("-c statement_timeout=30000 -c lock_timeout=30000");
+        }
+        cfg.keepalives(true).keepalives_idle(std::time::Duration::from_secs(30));
         let mut c =
             cfg.connect(NoTls).with_context(|| format!("connecting to the site store {}", redact(&self.url)))?;
-        // Two companions starting at once would race in CREATE TABLE IF NOT EXISTS (it is not atomic
-        // in PostgreSQL): the schema is made under a session lock of its own.
-        c.batch_execute(&format!(
-            "SELECT pg_advisory_lock({SCHEMA_LOCK}); {SCHEMA}; SELECT pg_advisory_unlock({SCHEMA_LOCK});"
-        ))
-        .context("creating the site store's table")?;
+        // The table is made once. CREATE TABLE IF NOT EXISTS is not atomic in PostgreSQL, so two
+        // companions starting at once take a session lock around it, each statement committed on its
+        // own (one batch would be one transaction, releasing the lock before the table commits). A
+        // role that may only read finds the table and creates nothing.
+        let exists = |c: &mut Client| -> Result<bool> {
+            Ok(c.query_one("SELECT to_regclass('talus_site_records') IS NOT NULL", &[])?.get(0))
+        };
+        if !exists(&mut c)? {
+            c.execute("SELECT pg_advisory_lock($1)", &[&SCHEMA_LOCK])?;
+            let made = c.batch_execute(SCHEMA).context("creating the site store's table");
+            c.execute("SELECT pg_advisory_unlock($1)", &[&SCHEMA_LOCK])?;
+            made?;
+        }
         Ok(c)
     }
 
@@ -103,12 +117,24 @@ impl PgSite {
         Ok(added)
     }
 
-    /// Stores each record not stored yet (by digest), in order, in one transaction; returns how many
-    /// were new.
+    /// Stores each record of a companion's log not stored yet (by digest), in order, in one
+    /// transaction; returns how many were new. A site that holds records this log does not is
+    /// refused: its ids and site frame are another log's, and merging the two would give two heaps
+    /// one id (file hovers with `--site URL` to share a site between companions).
     pub fn sync(&self, records: &[Record]) -> Result<usize> {
         let mut c = self.connect()?;
         let mut tx = c.transaction()?;
         tx.execute("SELECT pg_advisory_xact_lock(hashtext($1))", &[&self.site])?;
+        let ours: std::collections::HashSet<String> = records.iter().map(digest).collect::<Result<_>>()?;
+        let stored = tx.query("SELECT digest FROM talus_site_records WHERE site = $1", &[&self.site])?;
+        let foreign = stored.iter().filter(|r| !ours.contains(&r.get::<_, String>(0))).count();
+        if foreign > 0 {
+            return Err(InputError(format!(
+                "{}: the site holds {foreign} record(s) that are not in this log; sync each companion's log into a site of its own, or file hovers straight into a shared site with --site URL",
+                self.shown()
+            ))
+            .into());
+        }
         let n = insert(&mut tx, &self.site, records)?;
         tx.commit().context("committing the sync")?;
         Ok(n)
@@ -149,14 +175,26 @@ fn insert(c: &mut impl postgres::GenericClient, site: &str, records: &[Record]) 
     Ok(n)
 }
 
-/// A URL with its password replaced, for messages.
+/// A URL with its password replaced, for messages: in `user:password@` and in a `password=`
+/// parameter.
 pub fn redact(url: &str) -> String {
     let Some((scheme, rest)) = url.split_once("://") else { return url.to_string() };
-    match rest.split_once('@') {
+    let (authority_path, query) = rest.split_once('?').map_or((rest, None), |(a, q)| (a, Some(q)));
+    let head = match authority_path.split_once('@') {
         Some((user, host)) if user.contains(':') => {
-            format!("{scheme}://{}:***@{host}", user.split(':').next().unwrap_or(""))
+            format!("{}:***@{host}", user.split(':').next().unwrap_or(""))
         }
-        _ => url.to_string(),
+        _ => authority_path.to_string(),
+    };
+    let query = query.map(|q| {
+        q.split('&')
+            .map(|kv| if kv.starts_with("password=") { "password=***".to_string() } else { kv.to_string() })
+            .collect::<Vec<_>>()
+            .join("&")
+    });
+    match query {
+        Some(q) => format!("{scheme}://{head}?{q}"),
+        None => format!("{scheme}://{head}"),
     }
 }
 
@@ -173,5 +211,6 @@ mod tests {
         assert_eq!(PgSite::parse("postgresql://localhost/yards").unwrap().site, "default");
         assert!(PgSite::parse("postgres://localhost/yards?site=").is_err());
         assert!(!is_url("/var/talus/site.jsonl"));
+        assert_eq!(redact("postgres://u@h/db?password=secret&x=1"), "postgres://u@h/db?password=***&x=1");
     }
 }
