@@ -3,19 +3,12 @@
 //! --site` appends to shows the new measurements on the next reload. Read-only: only GET and HEAD.
 
 use crate::page;
+use crate::sites::{SiteLog, SiteNow};
 use anyhow::Result;
 use std::path::PathBuf;
 use talus_data::InputError;
-use talus_measure::site::history::{self, History};
-use talus_measure::site::{self, Record};
-
-/// One site log the dashboard shows, under a name taken from its file.
-#[derive(Debug, Clone)]
-pub struct SiteLog {
-    /// The name in URLs and titles: the file's stem, made unique.
-    pub name: String,
-    pub path: PathBuf,
-}
+use talus_measure::site;
+use talus_measure::site::history;
 
 /// Every site the dashboard serves.
 #[derive(Debug, Clone)]
@@ -44,12 +37,6 @@ impl Reply {
     fn not_found(what: &str) -> Self {
         Reply::html(404, page::message("Not found", &format!("{what} is not on this dashboard.")))
     }
-}
-
-/// A site as read now: its records and its history.
-pub struct SiteNow {
-    pub records: Vec<Record>,
-    pub history: History,
 }
 
 impl Dashboard {

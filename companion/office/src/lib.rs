@@ -6,6 +6,7 @@
 //! - [`dashboard`]: requests to replies, no sockets: every page, picture, export and JSON answer.
 //! - [`page`]: the HTML, escaped, with the stylesheet embedded (no external CDN, works offline).
 //! - [`map`]: the plan of a site: each object's latest outline in the site frame.
+//! - [`sites`]: a site log as named, and a site as read now (what the pages draw).
 //! - [`serve`]: the HTTP loop (tiny_http) around a [`dashboard::Dashboard`], read-only.
 #![allow(missing_docs)]
 
@@ -13,3 +14,4 @@ pub mod dashboard;
 pub mod map;
 pub mod page;
 pub mod serve;
+pub mod sites;

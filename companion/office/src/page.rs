@@ -1,7 +1,7 @@
 //! The dashboard's HTML: one function a page, everything user-given escaped, the stylesheet embedded.
 //! Numbers are written as the site log holds them (volumes in m³, tonnes, 1-sigma), times in UTC.
 
-use crate::dashboard::{SiteLog, SiteNow};
+use crate::sites::{SiteLog, SiteNow};
 use anyhow::Result;
 use std::fmt::Write as _;
 use std::path::Path;
