@@ -133,10 +133,7 @@ pub fn history(path: &Path, format: HistoryFormat, plot: Option<&Path>, out: &mu
         HistoryFormat::Json => writeln!(out, "{}", serde_json::to_string(&h)?)?,
         HistoryFormat::Csv => write!(out, "{}", site::export::csv(&c.records))?,
         HistoryFormat::GeoJson => {
-            let name = match path.to_str().filter(|s| site::pg::is_url(s)).map(site::pg::PgSite::parse) {
-                Some(Ok(p)) => p.site,
-                _ => path.file_stem().map_or_else(String::new, |s| s.to_string_lossy().into_owned()),
-            };
+            let name = site::store_name(path).unwrap_or_default();
             writeln!(out, "{}", serde_json::to_string(&site::export::geojson(&name, &c.records))?)?;
         }
     }

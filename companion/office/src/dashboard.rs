@@ -53,10 +53,7 @@ impl Dashboard {
             if c.records.is_empty() {
                 return Err(InputError(format!("{shown}: no site log here (or it is empty)")).into());
             }
-            let stem = match p.to_str().filter(|s| site::pg::is_url(s)).map(site::pg::PgSite::parse) {
-                Some(Ok(pg)) => pg.site,
-                _ => p.file_stem().map_or_else(|| "site".to_string(), |s| s.to_string_lossy().into_owned()),
-            };
+            let stem = site::store_name(p).unwrap_or_else(|| "site".to_string());
             let base: String =
                 stem.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '-' }).collect();
             let mut name = base.clone();

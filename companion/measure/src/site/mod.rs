@@ -296,12 +296,19 @@ pub fn read_store(path: &Path) -> anyhow::Result<log::Contents> {
     }
 }
 
+/// The PostgreSQL site `path` names, when it is a `postgres://` URL that parses.
+fn pg_site(path: &Path) -> Option<pg::PgSite> {
+    path.to_str().filter(|s| pg::is_url(s)).and_then(|s| pg::PgSite::parse(s).ok())
+}
+
 /// The store at `path` as people read it: the file, or the URL without its password.
 pub fn store_shown(path: &Path) -> String {
-    match path.to_str().filter(|s| pg::is_url(s)).map(pg::PgSite::parse) {
-        Some(Ok(p)) => p.shown(),
-        _ => path.display().to_string(),
-    }
+    pg_site(path).map_or_else(|| path.display().to_string(), |p| p.shown())
+}
+
+/// The site's name: a store's `site=`, or the log file's name without its extension.
+pub fn store_name(path: &Path) -> Option<String> {
+    pg_site(path).map(|p| p.site).or_else(|| path.file_stem().map(|s| s.to_string_lossy().into_owned()))
 }
 
 /// What the command line says of where and when a hover was (each `None` comes from the dataset's
