@@ -119,7 +119,7 @@ fn a_changing_site_keeps_ids_and_gives_rates_within_5_percent() {
                 assert!(((m.volume_m3 - want) / want).abs() < 0.02, "{m:?}: truth {want}");
                 assert!(m.confidence > 0.5, "{m:?}");
             }
-            Record::Closed(_) => {}
+            Record::Closed(_) | Record::Origin(_) => {}
         }
     }
     assert_eq!(surveys, 8);
@@ -202,6 +202,83 @@ fn exports_match_the_log(site: &std::path::Path, records: &[Record]) {
         assert_eq!(f["properties"]["volume_m3"].as_f64(), Some(m.volume_m3));
     }
     outside_readers_take_the_exports(site, &csv, &gj.to_string(), measurements.len());
+    on_the_globe(site, &gj);
+}
+
+/// With a geographic origin (`talus site origin`) the GeoJSON is WGS84 degrees; PROJ (through GDAL's
+/// ogr2ogr) takes them to UTM metres, where every outline has the area it has in the site frame and
+/// the objects lie as far apart: the degrees are right, as an independent geodesy library reads them.
+fn on_the_globe(site: &std::path::Path, local: &serde_json::Value) {
+    let geo = site.with_file_name("site-geo.jsonl");
+    std::fs::copy(site, &geo).unwrap();
+    let said = ok(&run(&[
+        "site",
+        "origin",
+        geo.to_str().unwrap(),
+        "--lat",
+        "51.4779",
+        "--lon",
+        "-0.0015",
+        "--at",
+        "-3,4",
+        "--declination-deg",
+        "1.5",
+        "--note",
+        "marker A",
+    ]));
+    assert!(said.contains("at 51.4779000, -0.0015000 (WGS84)"), "{said}");
+    assert!(ok(&run(&["history", geo.to_str().unwrap()])).contains("origin: site point (-3.00, +4.00) m"));
+    let csv = ok(&run(&["history", geo.to_str().unwrap(), "--csv"]));
+    for row in csv.split("\r\n").skip(1).filter(|l| !l.is_empty()) {
+        let f: Vec<&str> = row.split(',').collect();
+        let (lat, lon): (f64, f64) = (f[14].parse().unwrap(), f[15].parse().unwrap());
+        assert!((lat - 51.4779).abs() < 0.01 && (lon + 0.0015).abs() < 0.01, "{row}");
+    }
+    let text = ok(&run(&["history", geo.to_str().unwrap(), "--geojson"]));
+    let gj: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert!(gj.get("talus_crs").is_none(), "WGS84 needs no crs member");
+    let first: [f64; 2] = serde_json::from_value(gj["features"][0]["geometry"]["coordinates"][0][0].clone()).unwrap();
+    assert!((first[0] + 0.0015).abs() < 0.01 && (first[1] - 51.4779).abs() < 0.01, "lon, lat: {first:?}");
+    let gj_path = site.with_file_name("site-wgs84.geojson");
+    std::fs::write(&gj_path, &text).unwrap();
+    let utm = match std::process::Command::new("ogr2ogr")
+        .args(["-f", "GeoJSON", "-t_srs", "EPSG:32630", "/vsistdout/"])
+        .arg(&gj_path)
+        .output()
+    {
+        Ok(o) => {
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()
+        }
+        Err(e) if std::env::var_os("CI").is_some() => panic!("ogr2ogr (gdal-bin) is needed in CI: {e}"),
+        Err(e) => return println!("ogr2ogr not installed ({e}): PROJ's check of the WGS84 export skipped"),
+    };
+    let ring = |f: &serde_json::Value| -> Vec<[f64; 2]> {
+        serde_json::from_value(f["geometry"]["coordinates"][0].clone()).unwrap()
+    };
+    // About the first vertex: UTM's coordinates are large, and their products would cancel.
+    let area = |r: &[[f64; 2]]| {
+        let o = r[0];
+        r.windows(2).map(|w| (w[0][0] - o[0]) * (w[1][1] - o[1]) - (w[1][0] - o[0]) * (w[0][1] - o[1])).sum::<f64>()
+            / 2.0
+    };
+    let mean = |r: &[[f64; 2]]| {
+        let n = (r.len() - 1) as f64;
+        r[..r.len() - 1].iter().fold([0.0, 0.0], |a, p| [a[0] + p[0] / n, a[1] + p[1] / n])
+    };
+    let (lf, uf) = (local["features"].as_array().unwrap(), utm["features"].as_array().unwrap());
+    assert_eq!(lf.len(), uf.len());
+    for (l, u) in lf.iter().zip(uf) {
+        let (a_l, a_u) = (area(&ring(l)), area(&ring(u)));
+        // UTM's scale near its zone's edge is 1.0001, its area 1.0003.
+        assert!((a_u / a_l - 1.0).abs() < 2e-3, "area {a_l} m2 in the site frame, {a_u} m2 in UTM");
+    }
+    // Two different objects, so the distance is the yard's.
+    let j = lf.iter().position(|f| f["properties"]["id"] != lf[0]["properties"]["id"]).unwrap();
+    let (l0, l1, u0, u1) = (mean(&ring(&lf[0])), mean(&ring(&lf[j])), mean(&ring(&uf[0])), mean(&ring(&uf[j])));
+    let (d_l, d_u) = ((l1[0] - l0[0]).hypot(l1[1] - l0[1]), (u1[0] - u0[0]).hypot(u1[1] - u0[1]));
+    assert!(d_l > 0.3, "two objects {d_l} m apart");
+    assert!((d_u - d_l).abs() < 1e-3 * d_l, "objects {d_l} m apart in the site frame, {d_u} m in UTM");
 }
 
 /// Readers that are not ours: Python's csv module reads every row with every column, and GDAL (the
@@ -213,7 +290,7 @@ fn outside_readers_take_the_exports(site: &std::path::Path, csv: &str, geojson: 
     std::fs::write(&csv_path, csv).unwrap();
     std::fs::write(&gj_path, geojson).unwrap();
     let py = std::process::Command::new("python3")
-        .args(["-c", "import csv,sys; r=list(csv.DictReader(open(sys.argv[1], newline=''))); assert all(None not in x and len(x)==16 for x in r); print(len(r))"])
+        .args(["-c", "import csv,sys; r=list(csv.DictReader(open(sys.argv[1], newline=''))); assert all(None not in x and len(x)==18 for x in r); print(len(r))"])
         .arg(&csv_path)
         .output()
         .expect("python3");
@@ -404,4 +481,21 @@ fn site_inputs_that_cannot_be_placed_are_refused_clearly() {
     let out = run(&["history", dir.join("nothing.jsonl").to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("no site log"));
+    // An origin needs a site and a place on the globe; nothing is appended otherwise.
+    let before = std::fs::read(&site).unwrap();
+    for (args, says) in [
+        (
+            vec!["site", "origin", dir.join("nothing.jsonl").to_str().unwrap(), "--lat", "1", "--lon", "2"],
+            "no site log",
+        ),
+        (vec!["site", "origin", site.to_str().unwrap(), "--lat", "95", "--lon", "2"], "latitude 95"),
+        (vec!["site", "origin", site.to_str().unwrap(), "--lat", "1", "--lon", "-200"], "longitude -200"),
+        (vec!["site", "origin", site.to_str().unwrap(), "--lat", "1", "--lon", "2", "--at", "1"], "--at"),
+    ] {
+        let out = run(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(says) && err.lines().count() == 1, "{args:?}: {err}");
+    }
+    assert_eq!(std::fs::read(&site).unwrap(), before);
 }

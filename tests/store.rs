@@ -69,6 +69,30 @@ fn identity_in_postgres_is_the_identity_of_the_log() {
     let (ha, hb) = (history(&jsonl), history(&pg));
     assert!(hb.status.success(), "{}", String::from_utf8_lossy(&hb.stderr));
     assert_eq!(ha.stdout, hb.stdout);
+    // An origin is kept alike, and puts both stores' exports on the globe alike.
+    let origin = Record::Origin(site::Origin {
+        t_us: 9_000_000_000,
+        lat_deg: -23.5,
+        lon_deg: 133.9,
+        at_m: [1.0, 2.0],
+        declination_deg: 4.5,
+        note: "pad".into(),
+    });
+    for p in [&jsonl, &pg] {
+        site::append_records(p, std::slice::from_ref(&origin)).unwrap();
+    }
+    assert_eq!(site::read_store(&jsonl).unwrap().records, site::read_store(&pg).unwrap().records);
+    let features = |p: &Path| {
+        let out = run(&["history", p.to_str().unwrap(), "--geojson"]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert!(v.get("talus_crs").is_none() && v["talus_origin"].as_str().unwrap().contains("(pad)"), "{v}");
+        v["features"].clone()
+    };
+    let fa = features(&jsonl);
+    assert_eq!(fa, features(&pg));
+    let c: [f64; 2] = serde_json::from_value(fa[0]["geometry"]["coordinates"].clone()).unwrap();
+    assert!((c[0] - 133.9).abs() < 1e-3 && (c[1] + 23.5).abs() < 1e-3, "lon, lat {c:?}");
 }
 
 /// Four companions file the same new heap at the same moment: one id, one new sighting, three

@@ -129,7 +129,12 @@ pub fn history(path: &Path, format: HistoryFormat, plot: Option<&Path>, out: &mu
     }
     let h = site::history::build(&c.records, c.corrupt, c.torn);
     match format {
-        HistoryFormat::Table => write!(out, "{}", site::history::table(&site::store_shown(path), &h))?,
+        HistoryFormat::Table => {
+            write!(out, "{}", site::history::table(&site::store_shown(path), &h))?;
+            if let Some(o) = site::origin(&c.records) {
+                writeln!(out, "origin: {}", site::geo::describe(o))?;
+            }
+        }
         HistoryFormat::Json => writeln!(out, "{}", serde_json::to_string(&h)?)?,
         HistoryFormat::Csv => write!(out, "{}", site::export::csv(&c.records))?,
         HistoryFormat::GeoJson => {
@@ -149,6 +154,18 @@ pub fn history(path: &Path, format: HistoryFormat, plot: Option<&Path>, out: &mu
 /// `talus site sync LOG URL`: uploads a companion's JSONL log to the PostgreSQL store. Idempotent: a
 /// record already stored is not stored again; a torn last line is left out (it was never written
 /// whole) and corrupt lines are skipped, both said.
+/// `talus site origin`: checks the origin and appends it to the site log or store.
+pub fn site_origin(site_path: &Path, o: site::Origin, out: &mut dyn Write) -> Result<()> {
+    site::geo::check(&o).map_err(|e| InputError(format!("talus site origin: {e}")))?;
+    let c = site::read_store(site_path)?;
+    if c.records.is_empty() {
+        return Err(InputError(format!("{}: no site log here (or it is empty)", site::store_shown(site_path))).into());
+    }
+    writeln!(out, "site {}: origin {}", site::store_shown(site_path), site::geo::describe(&o))?;
+    site::append_records(site_path, &[site::Record::Origin(o)])?;
+    Ok(())
+}
+
 pub fn site_sync(log: &Path, to: &str, out: &mut dyn Write) -> Result<()> {
     let store = site::pg::PgSite::parse(to)?;
     let c = site::log::read(log)?;

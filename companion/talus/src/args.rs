@@ -27,15 +27,16 @@ pub enum Command {
         /// material, volume, sigma, tonnes, footprint, place) for a spreadsheet.
         #[arg(long, conflicts_with = "geojson")]
         csv: bool,
-        /// Print every measurement as GeoJSON (outline polygons in the site frame, metres, x east,
-        /// y north) for GIS.
+        /// Print every measurement as GeoJSON for GIS: outline polygons in WGS84 where the site has an
+        /// origin (`talus site origin`), else in the site frame (metres, x east, y north).
         #[arg(long)]
         geojson: bool,
         /// Write volume over time per object as a PNG.
         #[arg(long)]
         plot: Option<PathBuf>,
     },
-    /// The shared site store: `talus site sync LOG postgres://...?site=NAME` uploads a companion's log.
+    /// The site store: `talus site sync LOG postgres://...?site=NAME` uploads a companion's log,
+    /// `talus site origin SITE --lat --lon` ties the site frame to the globe.
     Site {
         #[command(subcommand)]
         command: SiteCommand,
@@ -379,5 +380,27 @@ pub enum SiteCommand {
         log: PathBuf,
         /// The store: postgres://user:password@host/database?site=NAME.
         to: String,
+    },
+    /// Tie the site frame to the globe: the WGS84 latitude and longitude of one site-frame point (a
+    /// surveyed marker, the take-off pad), so exports give degrees. Flights stay GPS-free.
+    Origin {
+        /// The site log or store (postgres://...?site=NAME).
+        site: PathBuf,
+        /// Latitude of the point, degrees north (WGS84).
+        #[arg(long, allow_hyphen_values = true)]
+        lat: f64,
+        /// Longitude of the point, degrees east (WGS84).
+        #[arg(long, allow_hyphen_values = true)]
+        lon: f64,
+        /// The point in the site frame, north,east metres (default 0,0: where the first flight
+        /// started).
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        at: Option<Vec<f64>>,
+        /// True north lies this many degrees east of the compass's north (the magnetic declination).
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        declination_deg: f64,
+        /// Where the coordinates came from.
+        #[arg(long, default_value = "")]
+        note: String,
     },
 }

@@ -60,6 +60,17 @@ fn run(cli: Cli) -> Result<()> {
         Command::Site { command: args::SiteCommand::Sync { log, to } } => {
             talus_measure::cli::site_sync(&log, &to, &mut stdout)
         }
+        Command::Site { command: args::SiteCommand::Origin { site, lat, lon, at, declination_deg, note } } => {
+            let at_m = match at.as_deref() {
+                None => [0.0, 0.0],
+                Some([n, e]) => [*n, *e],
+                Some(_) => return Err(InputError("--at: give north,east in metres".into()).into()),
+            };
+            let t_us =
+                std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_micros() as u64);
+            let o = talus_measure::site::Origin { t_us, lat_deg: lat, lon_deg: lon, at_m, declination_deg, note };
+            talus_measure::cli::site_origin(&site, o, &mut stdout)
+        }
         Command::Serve { sites, bind } => {
             let dash = talus_office::dashboard::Dashboard::open(&sites)?;
             let stop = stop_flag();

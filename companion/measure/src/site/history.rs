@@ -139,6 +139,7 @@ pub fn build(records: &[Record], corrupt_lines: usize, torn_tail: bool) -> Histo
                     o.closed_us = Some(c.t_us);
                 }
             }
+            Record::Origin(_) => {}
         }
     }
     for o in &mut objects {

@@ -93,6 +93,8 @@ impl Site {
                         o.open = false;
                     }
                 }
+                // Identity is GPS-free: the frame's place on the globe plays no part.
+                Record::Origin(_) => {}
             }
         }
         s

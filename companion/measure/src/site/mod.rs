@@ -8,8 +8,10 @@
 //! - [`history`]: per-object series, change rates with their uncertainty, significant changes.
 //! - [`plot`]: volume over time as a PNG.
 //! - [`export`]: CSV and GeoJSON of every measurement.
+//! - [`geo`]: the site frame on the globe (WGS84), where the log has a geographic origin.
 
 pub mod export;
+pub mod geo;
 pub mod history;
 pub mod identity;
 pub mod log;
@@ -35,6 +37,9 @@ pub enum Record {
     Measurement(Measurement),
     /// An object that was in full view and not there: removed, filled in, washed away.
     Closed(Closed),
+    /// Where the site frame lies on the globe (a surveyed marker's coordinates), for WGS84 exports.
+    /// Flights stay GPS-free: nothing in identity or measurement reads it. The latest one counts.
+    Origin(Origin),
 }
 
 /// See [`Record::Survey`].
@@ -103,14 +108,51 @@ pub struct Closed {
     pub reason: String,
 }
 
+/// See [`Record::Origin`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Origin {
+    /// When it was set, microseconds since the Unix epoch (UTC).
+    pub t_us: u64,
+    /// A site-frame point's place on the WGS84 ellipsoid, degrees (north and east positive).
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    /// That point in the site frame (north, east), metres: a marker, the take-off pad.
+    pub at_m: [f64; 2],
+    /// The site frame's north is the compass's: true north lies this many degrees east of it (the
+    /// magnetic declination at the site, from a chart or a surveyed second marker).
+    pub declination_deg: f64,
+    /// Where the coordinates came from (a survey, a GNSS receiver on the marker).
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub note: String,
+}
+
 impl Record {
     pub fn t_us(&self) -> u64 {
         match self {
             Record::Survey(s) => s.t_us,
             Record::Measurement(m) => m.t_us,
             Record::Closed(c) => c.t_us,
+            Record::Origin(o) => o.t_us,
         }
     }
+
+    /// The record's type as the log names it.
+    pub fn type_name(&self) -> &'static str {
+        match self {
+            Record::Survey(_) => "survey",
+            Record::Measurement(_) => "measurement",
+            Record::Closed(_) => "closed",
+            Record::Origin(_) => "origin",
+        }
+    }
+}
+
+/// The site's geographic origin: its latest `origin` record, if any.
+pub fn origin(records: &[Record]) -> Option<&Origin> {
+    records.iter().rev().find_map(|r| match r {
+        Record::Origin(o) => Some(o),
+        _ => None,
+    })
 }
 
 /// Where and when a dataset's hover was, for the site log.
@@ -287,6 +329,15 @@ pub fn convex_hull(mut pts: Vec<[f32; 2]>) -> Vec<[f32; 2]> {
     hull
 }
 
+/// Appends records to the store at `path` as they are (a JSONL log's fsync'd append, or one
+/// transaction in PostgreSQL).
+pub fn append_records(path: &Path, records: &[Record]) -> anyhow::Result<()> {
+    match path.to_str().filter(|s| pg::is_url(s)) {
+        Some(url) => pg::PgSite::parse(url)?.append(records),
+        None => log::append(path, records),
+    }
+}
+
 /// Every record of the site store at `path` (a JSONL log, or a `postgres://` URL, whose records
 /// are never torn or corrupt).
 pub fn read_store(path: &Path) -> anyhow::Result<log::Contents> {
@@ -409,6 +460,7 @@ pub fn summary(log: &Path, added: &[Record]) -> String {
                 )
             }
             Record::Closed(c) => s += &format!("  object {} closed: {}\n", c.id, c.reason),
+            Record::Origin(o) => s += &format!("site {}: origin {}\n", store_shown(log), geo::describe(o)),
         }
     }
     s

@@ -117,6 +117,16 @@ impl PgSite {
         Ok(added)
     }
 
+    /// Stores records as they are (an origin), in one transaction under the site's lock.
+    pub fn append(&self, records: &[Record]) -> Result<()> {
+        let mut c = self.connect()?;
+        let mut tx = c.transaction()?;
+        tx.execute("SELECT pg_advisory_xact_lock(hashtext($1))", &[&self.site])?;
+        insert(&mut tx, &self.site, records)?;
+        tx.commit().context("committing to the site store")?;
+        Ok(())
+    }
+
     /// Stores each record of a companion's log not stored yet (by digest), in order, in one
     /// transaction; returns how many were new. A site that holds records this log does not is
     /// refused: its ids and site frame are another log's, and merging the two would give two heaps
@@ -160,11 +170,7 @@ pub fn digest(r: &Record) -> Result<String> {
 fn insert(c: &mut impl postgres::GenericClient, site: &str, records: &[Record]) -> Result<usize> {
     let mut n = 0;
     for r in records {
-        let kind = match r {
-            Record::Survey(_) => "survey",
-            Record::Measurement(_) => "measurement",
-            Record::Closed(_) => "closed",
-        };
+        let kind = r.type_name();
         let t_us = i64::try_from(r.t_us()).unwrap_or(i64::MAX);
         n += c.execute(
             "INSERT INTO talus_site_records (site, digest, t_us, record_type, record) VALUES ($1, $2, $3, $4, $5)
