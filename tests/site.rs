@@ -144,7 +144,24 @@ fn the_dashboard_shows_the_site(site: &std::path::Path, hist: &[serde_json::Valu
             assert!(tr.contains(&want), "object {}: {want} not in its row {tr}", o["id"]);
         }
     }
-    assert_eq!(dom.matches("data-loaded=\"yes\"").count(), 2, "the plot and the plan load in the browser");
+    // Every survey's report picture was kept by `talus measure --site` and is served; in the browser
+    // the plot, the plan and the newest survey's picture have loaded (the rest load as scrolled to).
+    let keys: Vec<&str> =
+        page.match_indices("<figure data-survey=\"").map(|(i, m)| &page[i + m.len()..i + m.len() + 16]).collect();
+    assert_eq!(keys.len(), 8, "one picture a survey");
+    for k in &keys {
+        let a = crate::office::http(&served.url, "GET", &format!("/site/site/survey/{k}.png"));
+        assert_eq!(a.status, 200, "survey {k}");
+        assert!(a.head.contains("image/png") && a.body.starts_with(b"\x89PNG"), "survey {k}: {}", a.head);
+    }
+    assert_eq!(crate::office::http(&served.url, "GET", "/site/site/survey/0123456789abcdef.png").status, 404);
+    let loaded = |id: &str| {
+        let at = dom.find(id).unwrap_or_else(|| panic!("{id} not in the page"));
+        let tag = &dom[dom[..at].rfind('<').unwrap()..at + dom[at..].find('>').unwrap()];
+        tag.contains("data-loaded=\"yes\"")
+    };
+    assert!(loaded("id=\"plot\"") && loaded("id=\"map\""), "the plot and the plan load in the browser");
+    assert!(loaded(&format!("src=\"/site/site/survey/{}.png\"", keys[0])), "the newest survey's picture loads");
 }
 
 /// `talus history --csv` has one row per measurement with the log's numbers (tonnes from the given

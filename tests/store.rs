@@ -139,6 +139,15 @@ fn sync_is_idempotent_and_a_torn_log_syncs_to_its_last_record() {
         site::file_hover(&jsonl, &h).unwrap();
     }
     let n = log::read(&jsonl).unwrap().records.len();
+    // One survey's report picture beside the log: synced with it, served from the store.
+    let recs = log::read(&jsonl).unwrap().records;
+    let first_survey = recs.iter().find_map(|r| match r {
+        Record::Survey(s) => Some(s.clone()),
+        _ => None,
+    });
+    let key = site::pictures::key(first_survey.as_ref().unwrap());
+    let png = b"\x89PNG\r\n\x1a\n a picture's bytes, stored as they are".to_vec();
+    site::pictures::put(&jsonl, &key, &png).unwrap();
     // The card lost power mid-append: half a line at the end.
     let mut bytes = std::fs::read(&jsonl).unwrap();
     bytes.extend_from_slice(b"{\"record\":{\"type\":\"measurement\",\"t_us\":99");
@@ -152,8 +161,11 @@ fn sync_is_idempotent_and_a_torn_log_syncs_to_its_last_record() {
     let first = sync();
     assert!(first.contains(&format!("{n} new record(s) of {n}")) && first.contains("torn"), "{first}");
     assert!(!secret().is_some_and(|pw| first.contains(&pw)), "no password printed: {first}");
+    assert!(first.contains("and 1 picture(s)"), "{first}");
     let again = sync();
     assert!(again.contains(&format!("0 new record(s) of {n}")), "{again}");
+    assert_eq!(site::pictures::get(&pg, &key).unwrap().as_deref(), Some(&png[..]), "the picture, stored once");
+    assert_eq!(site::pictures::keys(&pg).unwrap().len(), 1);
     assert_eq!(site::read_store(&pg).unwrap().records, log::read(&jsonl).unwrap().records);
     let csv = |p: &str| run(&["history", p, "--csv"]).stdout;
     assert_eq!(csv(url), csv(jsonl.to_str().unwrap()));
@@ -168,6 +180,9 @@ fn sync_is_idempotent_and_a_torn_log_syncs_to_its_last_record() {
     assert!(!secret().is_some_and(|pw| api.to_string().contains(&pw)), "no password in the API: {api}");
     let page = crate::office::http(&served.url, "GET", &format!("/site/{name}"));
     assert_eq!(page.status, 200);
+    assert!(page.text().contains(&format!("/site/{name}/survey/{key}.png")), "the survey's picture shown");
+    let pic = crate::office::http(&served.url, "GET", &format!("/site/{name}/survey/{key}.png"));
+    assert_eq!((pic.status, pic.body), (200, png.clone()));
     assert!(!secret().is_some_and(|pw| page.text().contains(&pw)), "no password on the page");
 
     // Another companion's log does not merge into this site: its ids and site frame are its own.

@@ -39,15 +39,23 @@ pub fn measure(
     } else {
         write!(out, "{}", measure::table(&r))?;
     }
+    // The picture is drawn once, for the file and for the site (where the office sees it).
+    let picture = match (&outputs.picture, &outputs.site) {
+        (None, None) => None,
+        _ => Some(report::png(&ds.intrinsics, &ds.frames[0].depth, ds.camera.depth_scale as f32, &mask, &r)?),
+    };
     if let Some((log, place)) = &outputs.site {
         let reported = site::Reported { heaps: &r.heaps, mask: &mask };
         let added = site::file_dataset(log, ds, &measured, reported, &cfg.noise, place.clone())?;
+        if let Some(png) = &picture {
+            site::pictures::put_for(log, &added, png)?;
+        }
         if !outputs.json {
             write!(out, "{}", site::summary(log, &added))?;
         }
     }
-    if let Some(p) = &outputs.picture {
-        report::write(p, &ds.intrinsics, &ds.frames[0].depth, ds.camera.depth_scale as f32, &mask, &r)?;
+    if let (Some(p), Some(png)) = (&outputs.picture, &picture) {
+        std::fs::write(p, png).map_err(|e| anyhow::anyhow!("writing {}: {e}", p.display()))?;
         if !outputs.json {
             writeln!(out, "report: {}", p.display())?;
         }
@@ -173,11 +181,19 @@ pub fn site_sync(log: &Path, to: &str, out: &mut dyn Write) -> Result<()> {
         return Err(InputError(format!("{}: no site log here (or it is empty)", log.display())).into());
     }
     let new = store.sync(&c.records)?;
+    // Then the surveys' pictures beside the log (each stored once, like the records).
+    let keys = site::pictures::keys(log)?;
+    for k in &keys {
+        if let Some(png) = site::pictures::get(log, k)? {
+            store.put_picture(k, &png)?;
+        }
+    }
     writeln!(
         out,
-        "synced {}: {new} new record(s) of {} into {}{}{}",
+        "synced {}: {new} new record(s) of {} and {} picture(s) into {}{}{}",
         log.display(),
         c.records.len(),
+        keys.len(),
         store.shown(),
         if c.corrupt > 0 { format!("; {} corrupt line(s) skipped", c.corrupt) } else { String::new() },
         if c.torn { "; a torn last line left out" } else { "" },

@@ -45,6 +45,12 @@ pub fn write(
     mask: &[u16],
     report: &Report,
 ) -> Result<()> {
+    let png = png(k, depth, units_per_m, mask, report)?;
+    std::fs::write(path, png).with_context(|| format!("writing {}", path.display()))
+}
+
+/// The report picture of the first frame as PNG bytes (for a file, or a site store).
+pub fn png(k: &Intrinsics, depth: &[u16], units_per_m: f32, mask: &[u16], report: &Report) -> Result<Vec<u8>> {
     let (w, h) = (k.width(), k.height());
     let plane = report
         .ground
@@ -84,7 +90,7 @@ pub fn write(
     // The ground sample distance where the image centre's ray meets the ground: the scale bar's metres.
     let gsd_m = plane.intersect(k, k.cx(), k.cy()).map(|p| k.gsd_m(p[2])).filter(|g| g.is_finite() && *g > 0.0);
     annotate(&mut rgb, (w, h), report, top, gsd_m).context("drawing the report's text")?;
-    talus_data::dataset::write_rgb_png(path, w, h, &rgb)
+    talus_data::dataset::rgb_png_bytes(w, h, &rgb)
 }
 
 /// Labels, colour bar, scale bar, totals and time, drawn over the height map.

@@ -71,7 +71,8 @@ impl Dashboard {
     pub fn read(&self, site: &SiteLog) -> Result<SiteNow> {
         let c = site::read_store(&site.path)?;
         let history = history::build(&c.records, c.corrupt, c.torn);
-        Ok(SiteNow { records: c.records, history })
+        let pictures = site::pictures::keys(&site.path)?;
+        Ok(SiteNow { records: c.records, history, pictures })
     }
 
     /// The reply to `method url` (the query string is ignored).
@@ -113,6 +114,13 @@ impl Dashboard {
                 r.download = Some(format!("{}.geojson", s.name));
                 Ok(r)
             }),
+            ["site", name, "survey", file] => {
+                let key = file.strip_suffix(".png").unwrap_or("");
+                self.with_site(name, |s, _| match site::pictures::get(&s.path, key)? {
+                    Some(png) => Ok(Reply::ok("image/png", png)),
+                    None => Ok(Reply::not_found(&format!("a picture {file:?} of site {}", s.name))),
+                })
+            }
             ["site", name, "object", id] => {
                 let Ok(id) = id.parse::<u32>() else { return Reply::not_found(&format!("object {id:?}")) };
                 self.with_site(name, |s, now| match now.history.objects.iter().find(|o| o.id == id) {

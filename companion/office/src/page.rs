@@ -152,8 +152,8 @@ pub fn site(name: &str, log: &Path, now: &SiteNow) -> String {
     );
     let _ = write!(
         b,
-        "<div class=\"pictures\"><img id=\"plot\" src=\"/site/{n}/plot.png\" width=\"1280\" height=\"720\" \
-         alt=\"volume over time\"><img id=\"map\" src=\"/site/{n}/map.png\" width=\"720\" height=\"720\" \
+        "<div class=\"pictures\"><img id=\"plot\" data-check src=\"/site/{n}/plot.png\" width=\"1280\" height=\"720\" \
+         alt=\"volume over time\"><img id=\"map\" data-check src=\"/site/{n}/map.png\" width=\"720\" height=\"720\" \
          alt=\"plan of the site\"></div>"
     );
     b += "<h2>Objects</h2><table id=\"objects\"><tr><th>id</th><th>kind</th><th>material</th>\
@@ -182,19 +182,70 @@ pub fn site(name: &str, log: &Path, now: &SiteNow) -> String {
         );
     }
     b += "</table>";
+    b += &surveys(name, now);
     for o in &h.objects {
         b += &measurements(o);
     }
     // Marks whether each picture arrived, for people and for the browser test alike.
     b += "<script>\
           window.addEventListener('load', function () {\
-            for (const id of ['plot', 'map']) {\
-              const img = document.getElementById(id);\
+            for (const img of document.querySelectorAll('img[data-check]')) {\
               img.dataset.loaded = (img.complete && img.naturalWidth > 0) ? 'yes' : 'no';\
             }\
           });\
           </script>";
     frame(&format!("Site {name}"), &b)
+}
+
+/// Every survey, newest first: when, which flight, what it measured, and its report picture (what
+/// the camera saw, outlines and volumes drawn) where the store keeps one. The newest picture loads
+/// with the page, the others as they are scrolled to.
+fn surveys(name: &str, now: &SiteNow) -> String {
+    use talus_measure::site::{Record, pictures};
+    let n = esc(name);
+    let mut b = String::from("<h2>Surveys</h2><div class=\"surveys\">");
+    let list: Vec<&talus_measure::site::Survey> = now
+        .records
+        .iter()
+        .rev()
+        .filter_map(|r| match r {
+            Record::Survey(s) => Some(s),
+            _ => None,
+        })
+        .collect();
+    for (i, s) in list.iter().enumerate() {
+        let objects: Vec<String> = now
+            .records
+            .iter()
+            .filter_map(|r| match r {
+                Record::Measurement(m) if m.t_us == s.t_us && m.flight == s.flight => {
+                    Some(format!("#{} {} m³", m.id, m3(m.volume_m3)))
+                }
+                _ => None,
+            })
+            .collect();
+        let key = Some(pictures::key(s)).filter(|k| now.pictures.contains(k));
+        let picture = match &key {
+            Some(k) => format!(
+                "<a href=\"/site/{n}/survey/{k}.png\"><img class=\"survey\" data-check src=\"/site/{n}/survey/{k}.png\"{} \
+                 alt=\"report picture of the survey at {} UTC\"></a>",
+                if i == 0 { "" } else { " loading=\"lazy\"" },
+                utc(s.t_us)
+            ),
+            None => "<p class=\"meta\">no picture kept (filed in flight, or before pictures were kept)</p>".into(),
+        };
+        let _ = write!(
+            b,
+            "<figure data-survey=\"{}\">{picture}<figcaption>{} UTC · flight {} · registration {:.2} · {}</figcaption></figure>",
+            key.as_deref().unwrap_or(""),
+            utc(s.t_us),
+            esc(&s.flight),
+            s.registration,
+            if objects.is_empty() { "nothing measured".to_string() } else { objects.join(", ") },
+        );
+    }
+    b += "</div>";
+    b
 }
 
 fn measurements(o: &ObjectHistory) -> String {

@@ -1,6 +1,7 @@
 //! What a page is made of: a site log as the dashboard names it, and a site as read now. Shared by
 //! the dashboard (which reads) and the pages (which draw), so neither depends on the other.
 
+use std::collections::HashSet;
 use std::path::PathBuf;
 use talus_measure::site::Record;
 use talus_measure::site::history::History;
@@ -13,8 +14,10 @@ pub struct SiteLog {
     pub path: PathBuf,
 }
 
-/// A site as read now: its records and its history.
+/// A site as read now: its records, its history, and which surveys have a report picture.
 pub struct SiteNow {
     pub records: Vec<Record>,
     pub history: History,
+    /// The picture keys the store holds (see `talus_measure::site::pictures`).
+    pub pictures: HashSet<String>,
 }

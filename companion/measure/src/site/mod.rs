@@ -6,6 +6,7 @@
 //! - [`pg`]: the same records in PostgreSQL, shared by many companions (`postgres://...?site=NAME`).
 //! - [`identity`]: registers a flight's local frame to the site's and matches sightings to objects.
 //! - [`history`]: per-object series, change rates with their uncertainty, significant changes.
+//! - [`pictures`]: each survey's report picture, kept with the site.
 //! - [`plot`]: volume over time as a PNG.
 //! - [`export`]: CSV and GeoJSON of every measurement.
 //! - [`geo`]: the site frame on the globe (WGS84), where the log has a geographic origin.
@@ -16,6 +17,7 @@ pub mod history;
 pub mod identity;
 pub mod log;
 pub mod pg;
+pub mod pictures;
 pub mod plot;
 
 use serde::{Deserialize, Serialize};

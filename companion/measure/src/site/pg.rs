@@ -6,6 +6,8 @@
 //! once (a digest of its JSON is unique per site) however often it is synced; a site that already
 //! holds another log's records is refused, since two logs' ids and site frames do not merge.
 //!
+//! Each survey's report picture sits in a second table, `talus_site_pictures`, keyed by the survey.
+//!
 //! A store is named by a URL, `postgres://user:password@host:port/database?site=NAME` (`site`
 //! defaults to `default`); everything but `site` goes to the client as it is.
 
@@ -24,6 +26,12 @@ const SCHEMA: &str = "CREATE TABLE IF NOT EXISTS talus_site_records (
     record JSONB NOT NULL,
     PRIMARY KEY (site, seq),
     UNIQUE (site, digest)
+);
+CREATE TABLE IF NOT EXISTS talus_site_pictures (
+    site TEXT NOT NULL,
+    survey TEXT NOT NULL,
+    png BYTEA NOT NULL,
+    PRIMARY KEY (site, survey)
 )";
 
 /// The advisory lock key the schema is created under ("talus" in ASCII).
@@ -88,7 +96,8 @@ impl PgSite {
         // own (one batch would be one transaction, releasing the lock before the table commits). A
         // role that may only read finds the table and creates nothing.
         let exists = |c: &mut Client| -> Result<bool> {
-            Ok(c.query_one("SELECT to_regclass('talus_site_records') IS NOT NULL", &[])?.get(0))
+            let q = "SELECT to_regclass('talus_site_records') IS NOT NULL AND to_regclass('talus_site_pictures') IS NOT NULL";
+            Ok(c.query_one(q, &[])?.get(0))
         };
         if !exists(&mut c)? {
             c.execute("SELECT pg_advisory_lock($1)", &[&SCHEMA_LOCK])?;
@@ -115,6 +124,32 @@ impl PgSite {
         insert(&mut tx, &self.site, &added)?;
         tx.commit().context("committing the hover to the site store")?;
         Ok(added)
+    }
+
+    /// Stores a survey's report picture (see [`super::pictures`]); one already stored is kept.
+    pub fn put_picture(&self, key: &str, png: &[u8]) -> Result<()> {
+        let mut c = self.connect()?;
+        c.execute(
+            "INSERT INTO talus_site_pictures (site, survey, png) VALUES ($1, $2, $3) ON CONFLICT (site, survey) DO NOTHING",
+            &[&self.site, &key, &png],
+        )
+        .context("storing a report picture")?;
+        Ok(())
+    }
+
+    /// A survey's report picture, if stored.
+    pub fn picture(&self, key: &str) -> Result<Option<Vec<u8>>> {
+        let mut c = self.connect()?;
+        let row =
+            c.query_opt("SELECT png FROM talus_site_pictures WHERE site = $1 AND survey = $2", &[&self.site, &key])?;
+        Ok(row.map(|r| r.get(0)))
+    }
+
+    /// The keys of every picture the site has.
+    pub fn picture_keys(&self) -> Result<std::collections::HashSet<String>> {
+        let mut c = self.connect()?;
+        let rows = c.query("SELECT survey FROM talus_site_pictures WHERE site = $1", &[&self.site])?;
+        Ok(rows.iter().map(|r| r.get(0)).collect())
     }
 
     /// Stores records as they are (an origin), in one transaction under the site's lock.
