@@ -12,7 +12,7 @@ use super::{Closed, Measurement, Record, Survey};
 use talus_core::ObjectKind;
 
 /// One object as measured in one hover, in the flight's local frame.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Sighting {
     pub kind: ObjectKind,
     pub volume_m3: f64,
@@ -26,7 +26,7 @@ pub struct Sighting {
 }
 
 /// A sighting's material, tonnage and outline: carried into its record for exports, never matched on.
-#[derive(Debug, Clone, PartialEq, Default)]
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct Details {
     pub material: Option<String>,
     pub mass_t: Option<f64>,
@@ -36,7 +36,7 @@ pub struct Details {
 }
 
 /// One hover's results to file.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Hover {
     pub t_us: u64,
     pub flight: String,
@@ -62,6 +62,8 @@ pub struct Site {
     pub objects: Vec<Object>,
     /// Flights registered so far, with their offset.
     pub flights: Vec<(String, [f64; 2])>,
+    /// Every survey filed, by flight and time: a hover filed again adds nothing.
+    pub surveys: std::collections::HashSet<(String, u64)>,
 }
 
 impl Site {
@@ -71,6 +73,7 @@ impl Site {
         for r in records {
             match r {
                 Record::Survey(v) => {
+                    s.surveys.insert((v.flight.clone(), v.t_us));
                     if !s.flights.iter().any(|f| f.0 == v.flight) {
                         s.flights.push((v.flight.clone(), v.offset_m));
                     }
@@ -190,6 +193,10 @@ fn inside_by(poly: &[[f64; 2]], p: [f64; 2]) -> Option<f64> {
 /// The records one hover adds to the site: its survey, a measurement per sighting (matched or new),
 /// and a closing for every open object it should have seen and did not.
 pub fn assign(site: &Site, hover: &Hover) -> Vec<Record> {
+    // Filed already (a spool replayed after a crash, a retry whose first try did commit): once only.
+    if site.surveys.contains(&(hover.flight.clone(), hover.t_us)) {
+        return Vec::new();
+    }
     let (offset, registration) = register(site, hover);
     let view_m: Vec<[f64; 2]> = hover.view_local_m.iter().map(|&p| shifted(p, offset)).collect();
     let mut out = vec![Record::Survey(Survey {
