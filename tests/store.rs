@@ -226,5 +226,74 @@ fn a_flight_files_its_report_in_the_postgres_store() {
     for (f, r) in filed.iter().zip(&reported) {
         assert!((f - r).abs() < 1e-9, "filed {f} m3, reported {r} m3");
     }
-    assert!(!o.log.iter().any(|l| l.contains("not filed")), "{:?}", o.log);
+    assert!(!o.log.iter().any(|l| l.contains("not filed") || l.contains("kept on board")), "{:?}", o.log);
+}
+
+/// The store away for a whole flight (no network at the yard): the vehicle flies and measures as it
+/// would, its report is kept on board in the spool (said in the log and to the ground station), and
+/// `talus site flush` files it afterwards, once, into a log and, where a server is configured, the
+/// store; the emptied spool goes. Needs no server: the store that is away is a closed port.
+#[test]
+fn a_flight_keeps_its_reports_on_board_while_the_store_is_away() {
+    let _one = crate::support::exclusive();
+    let dir = tmp("store-away");
+    let spool = dir.join("spool.jsonl");
+    let away = PathBuf::from("postgres://talus:pw@127.0.0.1:1/none?site=yard");
+    let s = talus_sim::scenario::scenario("single", talus_fly::vehicle::Autopilot::ArduPilot).unwrap();
+    let o = talus_sim::scenario::run_with(
+        &s,
+        |_| {},
+        |opts| {
+            opts.site = Some(away.clone());
+            opts.site_spool = Some(spool.clone());
+        },
+    )
+    .unwrap();
+    assert!(o.passed(), "{:?}", o.violations);
+    let reported: Vec<f64> = o.heaps.iter().flat_map(|h| h.reports.iter().map(|r| r.volume_m3)).collect();
+    assert!(!reported.is_empty());
+    let kept = site::spool::read(&spool).unwrap();
+    assert_eq!(kept.len(), reported.len(), "every report kept on board");
+    assert!(o.log.iter().any(|l| l.contains("kept on board") && l.contains("talus site flush")), "{:?}", o.log);
+    assert!(o.statustexts.iter().any(|t| t.contains("kept on board")), "{:?}", o.statustexts);
+    assert!(!o.log.iter().any(|l| l.contains(":pw@")), "no password in the log: {:?}", o.log);
+    let copy = dir.join("spool-copy.jsonl");
+    std::fs::copy(&spool, &copy).unwrap();
+
+    let yard = dir.join("yard.jsonl");
+    let flush = |sp: &Path, to: &str| run(&["site", "flush", sp.to_str().unwrap(), to]);
+    let out = flush(&spool, yard.to_str().unwrap());
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success() && said.contains(&format!("{n} of {n} hover(s) filed", n = reported.len())), "{said}");
+    assert!(!spool.exists(), "the emptied spool goes");
+    let filed: Vec<f64> = log::read(&yard)
+        .unwrap()
+        .records
+        .iter()
+        .filter_map(|r| match r {
+            Record::Measurement(m) => Some(m.volume_m3),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(filed, reported);
+    let again = flush(&spool, yard.to_str().unwrap());
+    assert_eq!(again.status.code(), Some(2), "{}", String::from_utf8_lossy(&again.stderr));
+    // Still away: the hovers stay, and the command fails (exit 1) saying so.
+    let still = flush(&copy, away.to_str().unwrap());
+    assert_eq!(still.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&still.stderr).contains("still kept"),
+        "{}",
+        String::from_utf8_lossy(&still.stderr)
+    );
+    assert_eq!(site::spool::read(&copy).unwrap(), kept);
+    if let Some(pg) = store("away") {
+        for _ in 0..2 {
+            std::fs::copy(&copy, &spool).unwrap();
+            let out = flush(&spool, pg.to_str().unwrap());
+            assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        }
+        let n = site::read_store(&pg).unwrap().records.iter().filter(|r| matches!(r, Record::Measurement(_))).count();
+        assert_eq!(n, reported.len(), "flushed twice, filed once");
+    }
 }

@@ -22,6 +22,7 @@ pub struct Overrides {
     pub accept_unsigned: bool,
     pub system_id: Option<u8>,
     pub site: Option<PathBuf>,
+    pub site_spool: Option<PathBuf>,
     pub monitor: bool,
 }
 
@@ -42,6 +43,8 @@ pub struct Settings {
     pub signing_state_file: Option<PathBuf>,
     pub system_id: u8,
     pub site: Option<PathBuf>,
+    /// Where hovers the site store did not take wait on board.
+    pub site_spool: Option<PathBuf>,
     pub params: Params,
 }
 
@@ -95,6 +98,7 @@ impl Settings {
             signing_state_file,
             system_id,
             site: o.site.or_else(|| text("site").map(PathBuf::from)),
+            site_spool: o.site_spool.or_else(|| text("site_spool").map(PathBuf::from)),
             params,
             config_path: o.config,
         })

@@ -36,6 +36,8 @@ pub struct FlyOptions {
     pub link_label: String,
     /// Append every report to this site log (`talus history`).
     pub site: Option<PathBuf>,
+    /// Where hovers a site store did not take wait (default: [`default_spool`]).
+    pub site_spool: Option<PathBuf>,
     pub frames: Frames,
     /// Parameters set from the ground station are saved back here.
     pub config_path: Option<PathBuf>,
@@ -77,6 +79,7 @@ impl FlyOptions {
         Self {
             link_label,
             site: None,
+            site_spool: None,
             frames,
             config_path: None,
             record: None,
@@ -104,6 +107,7 @@ impl FlyOptions {
     pub fn from_settings(s: crate::config::Settings, frames: Frames) -> Self {
         let mut o = FlyOptions::new(s.link.to_string(), frames, Arc::new(crate::clock::WallClock::unix()));
         o.site = s.site;
+        o.site_spool = s.site_spool;
         o.config_path = s.config_path;
         o.signing = s.signing;
         o.signing_state_file = s.signing_state_file;
@@ -167,35 +171,77 @@ fn report_hover(flight: &str, r: &Report) -> Result<talus_measure::site::identit
 
 /// Where in-flight reports are filed. A local log is appended within the tick (one fsync'd write); a
 /// PostgreSQL store is written by a thread of its own, so a slow or unreachable database never stalls
-/// the tick loop and its setpoints: its failures come back on a later tick.
+/// the tick loop and its setpoints: its failures come back on a later tick. A hover the store does not
+/// take is kept on board in a spool (see `talus_measure::site::spool`) and filed, in order, as soon as
+/// the store answers again: before the next hover, or by `talus site flush` after the flight.
 enum Filer {
     Off,
     Local(PathBuf),
     Remote {
         shown: String,
+        spool: PathBuf,
         tx: Option<mpsc::Sender<(u32, Hover)>>,
         failed: mpsc::Receiver<(u32, String)>,
         thread: Option<std::thread::JoinHandle<()>>,
     },
 }
 
+/// Where a store's unfiled hovers wait by default: the working directory, one spool a site.
+pub fn default_spool(site: &Path) -> PathBuf {
+    let name = talus_measure::site::store_name(site).unwrap_or_else(|| "site".into());
+    let safe: String =
+        name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '-' }).collect();
+    PathBuf::from(format!("talus-site-spool-{safe}.jsonl"))
+}
+
 impl Filer {
-    fn new(site: Option<&Path>) -> Filer {
+    fn new(site: Option<&Path>, spool: Option<&Path>) -> Filer {
+        use talus_measure::site::{file_hover, spool as sp};
         let Some(p) = site else { return Filer::Off };
         if !p.to_str().is_some_and(talus_measure::site::pg::is_url) {
             return Filer::Local(p.to_path_buf());
         }
+        let spool = spool.map_or_else(|| default_spool(p), Path::to_path_buf);
         let (tx, rx) = mpsc::channel::<(u32, Hover)>();
         let (ftx, failed) = mpsc::channel();
-        let path = p.to_path_buf();
+        let (path, spool_t) = (p.to_path_buf(), spool.clone());
         let thread = std::thread::spawn(move || {
-            for (heap, h) in rx {
-                if let Err(e) = talus_measure::site::file_hover(&path, &h) {
-                    let _ = ftx.send((heap, format!("{e:#}")));
+            // A backlog (this flight's, or one an earlier flight left) goes first: identity wants the
+            // hovers in the order they were flown. `None` while the store still does not answer.
+            let backlog_filed = |heap: u32| -> bool {
+                if !spool_t.exists() {
+                    return true;
                 }
+                match sp::flush(&spool_t, &path) {
+                    Ok(f) => f.kept == 0,
+                    Err(e) => {
+                        let _ = ftx.send((heap, format!("spool {}: {e:#}", spool_t.display())));
+                        false
+                    }
+                }
+            };
+            backlog_filed(0);
+            for (heap, h) in rx {
+                let error = if backlog_filed(heap) {
+                    match file_hover(&path, &h) {
+                        Ok(_) => continue,
+                        Err(e) => format!("{e:#}"),
+                    }
+                } else {
+                    "the store has not taken the hovers kept before this one".to_string()
+                };
+                let said = match sp::keep(&spool_t, &h) {
+                    Ok(()) => format!(
+                        "{error}; heap {heap} kept on board in {} and filed when the store answers (or: talus site flush {} URL)",
+                        spool_t.display(),
+                        spool_t.display()
+                    ),
+                    Err(k) => format!("{error}; and not kept on board either: {k:#}"),
+                };
+                let _ = ftx.send((heap, said));
             }
         });
-        Filer::Remote { shown: talus_measure::site::store_shown(p), tx: Some(tx), failed, thread: Some(thread) }
+        Filer::Remote { shown: talus_measure::site::store_shown(p), spool, tx: Some(tx), failed, thread: Some(thread) }
     }
 
     /// Files `r` (or queues it); an error now is a local log's, with what to say.
@@ -227,8 +273,8 @@ impl Filer {
         }
     }
 
-    /// Waits for what is queued to be filed (after the flight). Bounded: the store's connect,
-    /// statement and lock timeouts end every filing.
+    /// Waits for what is queued to be filed (after the flight), then says what is still on board.
+    /// Bounded: the store's connect, statement and lock timeouts end every filing.
     fn finish(&mut self) -> Vec<(u32, String)> {
         if let Filer::Remote { tx, thread, .. } = self {
             drop(tx.take());
@@ -236,7 +282,21 @@ impl Filer {
                 let _ = t.join();
             }
         }
-        self.failures()
+        let mut out = self.failures();
+        if let Filer::Remote { shown, spool, .. } = self {
+            let kept = talus_measure::site::spool::read(spool).map_or(0, |h| h.len());
+            if kept > 0 {
+                out.push((
+                    0,
+                    format!(
+                        "site store {shown}: {kept} hover(s) kept on board in {}; file them with: talus site flush {} URL",
+                        spool.display(),
+                        spool.display()
+                    ),
+                ));
+            }
+        }
+        out
     }
 }
 
@@ -346,7 +406,7 @@ pub fn fly(mut opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
     let mut signing_save_failed = false;
     // One flight, one local frame: named by when it started.
     let flight_name = format!("fly-{}", talus_measure::site::utc(t0.0).replace(['-', ':'], "").replace(' ', "-"));
-    let mut filer = Filer::new(opts.site.as_deref());
+    let mut filer = Filer::new(opts.site.as_deref(), opts.site_spool.as_deref());
     let mut reports = Vec::new();
     let mut setpoints = 0usize;
     let mut t = t0;
@@ -378,7 +438,7 @@ pub fn fly(mut opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
         }
         for (heap, e) in filer.failures() {
             emit(json, quiet, &e, &mut log);
-            runner.companion.warn(format!("talus: heap {heap} not filed in the site store"));
+            runner.companion.warn(format!("talus: heap {heap} kept on board, store away"));
         }
         if runner.companion.take_params_changed()
             && let Some(p) = &opts.config_path

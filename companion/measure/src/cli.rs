@@ -174,6 +174,20 @@ pub fn site_origin(site_path: &Path, o: site::Origin, out: &mut dyn Write) -> Re
     Ok(())
 }
 
+/// `talus site flush SPOOL STORE`: files the hovers a flight kept on board; what fails stays.
+pub fn site_flush(spool: &Path, store: &Path, out: &mut dyn Write) -> Result<()> {
+    let n = site::spool::read(spool)?.len();
+    if n == 0 {
+        return Err(InputError(format!("{}: no spooled hovers here", spool.display())).into());
+    }
+    let f = site::spool::flush(spool, store)?;
+    writeln!(out, "flushed {}: {} of {n} hover(s) filed in {}", spool.display(), f.filed, site::store_shown(store))?;
+    match f.error {
+        Some(e) => Err(anyhow::anyhow!("{} hover(s) still kept in {}: {e}", f.kept, spool.display())),
+        None => Ok(()),
+    }
+}
+
 pub fn site_sync(log: &Path, to: &str, out: &mut dyn Write) -> Result<()> {
     let store = site::pg::PgSite::parse(to)?;
     let c = site::log::read(log)?;

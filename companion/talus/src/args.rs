@@ -259,6 +259,10 @@ pub struct FlyArgs {
     /// Append every report to this site log (one file per site; `talus history` reads it).
     #[arg(long)]
     pub site: Option<PathBuf>,
+    /// Where hovers wait on board when the site store (postgres://...) does not answer; filed in
+    /// order once it does (default: talus-site-spool-SITE.jsonl in the working directory).
+    #[arg(long)]
+    pub site_spool: Option<PathBuf>,
 }
 
 /// `talus measure` arguments.
@@ -380,6 +384,14 @@ pub enum SiteCommand {
         log: PathBuf,
         /// The store: postgres://user:password@host/database?site=NAME.
         to: String,
+    },
+    /// File the hovers a flight kept on board (the store did not answer in flight), in order, each
+    /// once; what still fails stays in the spool.
+    Flush {
+        /// The spool (`talus fly` says where it kept them).
+        spool: PathBuf,
+        /// The store: postgres://user:password@host/database?site=NAME.
+        to: PathBuf,
     },
     /// Tie the site frame to the globe: the WGS84 latitude and longitude of one site-frame point (a
     /// surveyed marker, the take-off pad), so exports give degrees. Flights stay GPS-free.

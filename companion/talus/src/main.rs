@@ -60,6 +60,9 @@ fn run(cli: Cli) -> Result<()> {
         Command::Site { command: args::SiteCommand::Sync { log, to } } => {
             talus_measure::cli::site_sync(&log, &to, &mut stdout)
         }
+        Command::Site { command: args::SiteCommand::Flush { spool, to } } => {
+            talus_measure::cli::site_flush(&spool, &to, &mut stdout)
+        }
         Command::Site { command: args::SiteCommand::Origin { site, lat, lon, at, declination_deg, note } } => {
             let at_m = match at.as_deref() {
                 None => [0.0, 0.0],
@@ -234,6 +237,7 @@ fn fly(a: FlyArgs) -> Result<()> {
         accept_unsigned: a.accept_unsigned,
         system_id: a.system_id,
         site: a.site,
+        site_spool: a.site_spool,
         monitor: a.monitor,
     })?;
     let detector = flight_detector(&a.detector, &a.provider)?;

@@ -33,12 +33,27 @@ pub fn crc32(bytes: &[u8]) -> u32 {
 
 /// One record as its log line (newline included).
 pub fn line(r: &Record) -> Result<String> {
+    line_of(r)
+}
+
+/// Anything as a line of the log's framing (the spool's hovers too).
+pub fn line_of<T: serde::Serialize>(r: &T) -> Result<String> {
     let body = serde_json::to_string(r)?;
     Ok(format!("{PREFIX}{body}{CRC_KEY}{:08x}\"}}\n", crc32(body.as_bytes())))
 }
 
 /// Appends `records` to the log at `path` (created if missing) and makes them durable.
 pub fn append(path: &Path, records: &[Record]) -> Result<()> {
+    let mut text = String::new();
+    for r in records {
+        text += &line(r)?;
+    }
+    append_lines(path, &text)
+}
+
+/// Appends whole lines (each ending in a newline) to the file at `path`, created if missing, in one
+/// write after cutting off a torn tail, then makes them durable.
+pub fn append_lines(path: &Path, text: &str) -> Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
@@ -60,10 +75,6 @@ pub fn append(path: &Path, records: &[Record]) -> Result<()> {
         let bytes = std::fs::read(path).with_context(|| format!("reading site log {}", path.display()))?;
         let keep = bytes.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
         f.set_len(keep as u64).with_context(|| format!("cutting the torn tail of {}", path.display()))?;
-    }
-    let mut text = String::new();
-    for r in records {
-        text += &line(r)?;
     }
     f.write_all(text.as_bytes()).with_context(|| format!("writing site log {}", path.display()))?;
     f.sync_data().with_context(|| format!("syncing site log {}", path.display()))?;
@@ -101,6 +112,11 @@ pub fn parse(bytes: &[u8]) -> Contents {
 }
 
 fn decode(l: &str) -> Option<Record> {
+    decode_of(l)
+}
+
+/// A line of the log's framing, if whole and its CRC matches.
+pub fn decode_of<T: serde::de::DeserializeOwned>(l: &str) -> Option<T> {
     let rest = l.strip_prefix(PREFIX)?;
     let at = rest.rfind(CRC_KEY)?;
     let (body, tail) = rest.split_at(at);

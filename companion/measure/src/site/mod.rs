@@ -8,6 +8,7 @@
 //! - [`history`]: per-object series, change rates with their uncertainty, significant changes.
 //! - [`pictures`]: each survey's report picture, kept with the site.
 //! - [`plot`]: volume over time as a PNG.
+//! - [`spool`]: hovers a flight could not file yet, kept until the store takes them.
 //! - [`export`]: CSV and GeoJSON of every measurement.
 //! - [`geo`]: the site frame on the globe (WGS84), where the log has a geographic origin.
 
@@ -19,6 +20,7 @@ pub mod log;
 pub mod pg;
 pub mod pictures;
 pub mod plot;
+pub mod spool;
 
 use serde::{Deserialize, Serialize};
 use std::path::Path;
