@@ -432,3 +432,43 @@ fn torn_and_garbage_tlogs_never_hang_a_measurement() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The bases a user can pick, on the swelling yard: each says which it was and how far the ground
+/// around the piles lies from it. The plane reads the swell as pile; the triangulated base (a TIN over
+/// the toe, as other stockpile tools offer) follows it, closer than the plane but not as close as the
+/// quadratic ring, which auto picks here.
+#[test]
+fn bases_on_a_swelling_yard_say_what_they_are() {
+    let dir = tmp("bases-swell");
+    assert!(run(&["synth", dir.to_str().unwrap(), "--preset", "field-swell-720p"]).status.success());
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
+    let truths: Vec<f64> =
+        truth["heaps"].as_array().unwrap().iter().map(|h| h["volume_m3"].as_f64().unwrap()).collect();
+    let with = |base: &str| {
+        let out = run(&["measure", dir.to_str().unwrap(), "--json", "--base", base]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let heaps = v["heaps"].as_array().unwrap().clone();
+        assert_eq!(heaps.len(), truths.len(), "{base}: {v}");
+        let worst = truths
+            .iter()
+            .map(|t| heaps.iter().map(|h| ((h["volume_m3"].as_f64().unwrap() - t) / t).abs()).fold(f64::MAX, f64::min))
+            .fold(0.0, f64::max);
+        let rms = heaps.iter().map(|h| h["base"]["rms_m"].as_f64().unwrap()).fold(0.0, f64::max);
+        for h in &heaps {
+            assert_eq!(h["base"]["surface"], base, "{h}");
+        }
+        (worst, rms)
+    };
+    let (plane, tin, ring) = (with("plane"), with("triangulated"), with("ring"));
+    assert!(ring.0 <= 0.01, "ring off by {:.2} %", 100.0 * ring.0);
+    assert!(tin.0 < 0.5 * plane.0, "triangulated off by {:.2} %, plane {:.2} %", 100.0 * tin.0, 100.0 * plane.0);
+    assert!(
+        tin.1 < 0.2 * plane.1,
+        "the ground lies {} m from the triangulated base, {} m from the plane",
+        tin.1,
+        plane.1
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -6,7 +6,8 @@
 //! outside the toe is measured ground on every side of the pile: a quadratic surface fitted to it
 //! (heights over the plane, trimmed of outliers at 3 sigma once) follows a swell or a dip across the
 //! footprint, as a triangulated base over the toe does in stockpile tools, and smooths the ring's
-//! noise instead of passing it into the volume. Its uncertainty (the fit's residual over the number
+//! noise instead of passing it into the volume. A triangulated base ([`BaseSurface::Triangulated`],
+//! module `tin`) passes through the ring's sector means instead, as stockpile tools' TIN does. Its uncertainty (the fit's residual over the number
 //! of ring cells, per parameter) is part of the heap's sigma. All arithmetic is f64 with IEEE-exact
 //! operations only: the same bits on every target.
 
@@ -27,6 +28,11 @@ pub enum BaseSurface {
     /// Level with the lowest cell of the ring (the conservative choice of some stockpile tools: it
     /// counts the ground's relief as volume).
     Lowest,
+    /// A triangulated surface over the toe (WebODM's "triangulate", a TIN over the pile's boundary):
+    /// the ring's ground in sectors around the pile, each sector a vertex at its cells' mean place and
+    /// height, the polygon of vertices cut into triangles and the base linear on each. It passes
+    /// through the toe as measured (no smoothing across the pile), and any plane is reproduced exactly.
+    Triangulated,
     /// The ring where it moves the base under the heap by more than three of its own sigmas (the
     /// ground there clearly is not the plane), else the plane; reported as the one used.
     Auto,
@@ -39,6 +45,7 @@ impl BaseSurface {
             BaseSurface::Plane => "plane",
             BaseSurface::Ring => "ring",
             BaseSurface::Lowest => "lowest",
+            BaseSurface::Triangulated => "triangulated",
             BaseSurface::Auto => "auto",
         }
     }
@@ -165,6 +172,7 @@ pub(crate) fn apply(
     }
     let coef = match surface {
         BaseSurface::Plane => return plane,
+        BaseSurface::Triangulated => return tin::apply(cells, nx, ring, area).unwrap_or(plane),
         BaseSurface::Lowest => [lowest, 0.0, 0.0, 0.0, 0.0, 0.0],
         BaseSurface::Ring | BaseSurface::Auto => {
             // Least squares, then again without what lies beyond 3 sigma of that (a neighbour's toe
@@ -348,6 +356,265 @@ fn solve(mut a: [[f64; 7]; 6]) -> Option<[f64; 6]> {
     Some(x)
 }
 
+/// The triangulated base: sectors of the ring as the vertices of a polygon around the pile, cut into
+/// triangles by ear clipping (the best-shaped ear first, as a Delaunay triangulation would favour),
+/// the base linear on each triangle. Fixed-size arrays: no allocation.
+mod tin {
+    use super::{BaseFit, BaseSurface, Cell, Rect, Ring};
+    use crate::math;
+
+    /// Sectors along the ring (eight a side of its box).
+    const K: usize = 32;
+    /// A sector with fewer cells than this is no vertex; fewer vertices than `MIN_V` and there is no
+    /// surface.
+    const MIN_CELLS: u32 = 3;
+    const MIN_V: usize = 6;
+
+    #[derive(Clone, Copy, Default)]
+    struct Sector {
+        n: u32,
+        x: f64,
+        y: f64,
+        h: f64,
+        hh: f64,
+    }
+
+    /// Where along the ring's box a cell lies, 0..K: the box scaled to a square, the cell's
+    /// direction from the centre met with the square's edge, the perimeter split evenly. Divisions
+    /// and comparisons only (no trigonometry): the same sector on every target.
+    fn sector(ring: &Ring, x: u32, y: u32) -> usize {
+        let o = ring.own;
+        let (cx, cy) = (0.5 * (f64::from(o.x0) + f64::from(o.x1)), 0.5 * (f64::from(o.y0) + f64::from(o.y1)));
+        let (hw, hh) = (
+            (0.5 * f64::from(o.x1.saturating_sub(o.x0))).max(0.5),
+            (0.5 * f64::from(o.y1.saturating_sub(o.y0))).max(0.5),
+        );
+        let (dx, dy) = ((f64::from(x) + 0.5 - cx) / hw, (f64::from(y) + 0.5 - cy) / hh);
+        let m = dx.abs().max(dy.abs()).max(1e-12);
+        let (sx, sy) = (dx / m, dy / m);
+        // Perimeter parameter t in [0, 8): bottom edge (y = -1) left to right, right edge upward, top
+        // edge right to left, left edge downward.
+        let t = if sy <= -1.0 && sx < 1.0 {
+            sx + 1.0
+        } else if sx >= 1.0 && sy < 1.0 {
+            3.0 + sy
+        } else if sy >= 1.0 && sx > -1.0 {
+            5.0 - sx
+        } else {
+            7.0 - sy
+        };
+        let k = (t * (K as f64 / 8.0)) as usize;
+        k.min(K - 1)
+    }
+
+    fn gather(cells: &[Cell], nx: u32, ring: &Ring, trim: Option<&[Sector; K]>) -> [Sector; K] {
+        let mut s = [Sector::default(); K];
+        ring.visit(cells, nx, |x, y, h| {
+            let k = sector(ring, x, y);
+            if let Some(t) = trim.and_then(|t| t.get(k))
+                && t.n > 0
+            {
+                let mean = t.h / f64::from(t.n);
+                let var = (t.hh / f64::from(t.n) - mean * mean).max(0.0);
+                if (h - mean).abs() > 3.0 * math::sqrt_f64(var) {
+                    return;
+                }
+            }
+            if let Some(e) = s.get_mut(k) {
+                e.n = e.n.saturating_add(1);
+                e.x += f64::from(x) + 0.5;
+                e.y += f64::from(y) + 0.5;
+                e.h += h;
+                e.hh += h * h;
+            }
+        });
+        s
+    }
+
+    fn cross(o: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    }
+
+    /// Barycentric coordinates of `p` in triangle (a, b, c).
+    fn bary(p: [f64; 2], a: [f64; 2], b: [f64; 2], c: [f64; 2]) -> [f64; 3] {
+        let d = cross(a, b, c);
+        if d == 0.0 {
+            return [-1.0; 3];
+        }
+        [cross(p, b, c) / d, cross(a, p, c) / d, cross(a, b, p) / d]
+    }
+
+    /// The triangles (vertex indices) of the polygon `v` (counter-clockwise), by ear clipping; the
+    /// number made. 0 when the polygon has no ear (degenerate).
+    fn triangulate(v: &[[f64; 2]], out: &mut [[usize; 3]; K]) -> usize {
+        let mut idx = [0usize; K];
+        let mut m = v.len().min(K);
+        for (i, e) in idx.iter_mut().enumerate().take(m) {
+            *e = i;
+        }
+        let at = |i: usize| v.get(i).copied().unwrap_or([0.0, 0.0]);
+        let ix = |idx: &[usize; K], j: usize| idx.get(j).copied().unwrap_or(0);
+        let mut made = 0;
+        while m > 3 {
+            // The best-shaped ear: area over the sum of squared sides (equilateral is best).
+            let mut best: Option<(usize, f64)> = None;
+            for j in 0..m {
+                let (ia, ib, ic) = (ix(&idx, (j + m - 1) % m), ix(&idx, j), ix(&idx, (j + 1) % m));
+                let (a, b, c) = (at(ia), at(ib), at(ic));
+                let area2 = cross(a, b, c);
+                if area2 <= 0.0 {
+                    continue;
+                }
+                let inside = (0..m).map(|q| ix(&idx, q)).filter(|&q| q != ia && q != ib && q != ic).any(|q| {
+                    let l = bary(at(q), a, b, c);
+                    l.iter().all(|&x| x >= 0.0)
+                });
+                if inside {
+                    continue;
+                }
+                let sq = |p: [f64; 2], q: [f64; 2]| (p[0] - q[0]) * (p[0] - q[0]) + (p[1] - q[1]) * (p[1] - q[1]);
+                let quality = area2 / (sq(a, b) + sq(b, c) + sq(c, a));
+                if best.is_none_or(|(_, q)| quality > q) {
+                    best = Some((j, quality));
+                }
+            }
+            let Some((j, _)) = best else { return 0 };
+            if let Some(t) = out.get_mut(made) {
+                *t = [ix(&idx, (j + m - 1) % m), ix(&idx, j), ix(&idx, (j + 1) % m)];
+            }
+            made += 1;
+            // Drop the ear's tip.
+            if let Some(tail) = idx.get_mut(j..m) {
+                tail.rotate_left(1);
+            }
+            m -= 1;
+        }
+        if let Some(t) = out.get_mut(made) {
+            *t = [ix(&idx, 0), ix(&idx, 1), ix(&idx, 2)];
+        }
+        made + 1
+    }
+
+    /// Fits the triangulated base to the ring and subtracts it from every measured cell of `area`;
+    /// `None` (the caller keeps the plane) where too few sectors hold ground to make a polygon.
+    pub(super) fn apply(cells: &mut [Cell], nx: u32, ring: Ring, area: Rect) -> Option<BaseFit> {
+        // Means per sector, then again without what lies beyond 3 sigma of its sector (a neighbour's
+        // toe, a machine).
+        let first = gather(cells, nx, &ring, None);
+        let sec = gather(cells, nx, &ring, Some(&first));
+        let mut place = [[0.0f64; 2]; K];
+        let mut height = [0.0f64; K];
+        let mut of_sector = [0usize; K];
+        let mut nv = 0usize;
+        for (k, s) in sec.iter().enumerate().filter(|(_, s)| s.n >= MIN_CELLS) {
+            let n = f64::from(s.n);
+            if let (Some(p), Some(h), Some(o)) = (place.get_mut(nv), height.get_mut(nv), of_sector.get_mut(k)) {
+                *p = [s.x / n, s.y / n];
+                *h = s.h / n;
+                *o = nv;
+            }
+            nv += 1;
+        }
+        if nv < MIN_V {
+            return None;
+        }
+        // Sectors run along the box's perimeter one way round; make the polygon counter-clockwise.
+        let poly = place.get(..nv)?;
+        let pt = |i: usize| poly.get(i % nv).copied().unwrap_or([0.0, 0.0]);
+        let area2: f64 = (0..nv).map(|i| cross([0.0, 0.0], pt(i), pt(i + 1))).sum();
+        let mut order = [0usize; K];
+        for (i, o) in order.iter_mut().enumerate().take(nv) {
+            *o = if area2 >= 0.0 { i } else { nv - 1 - i };
+        }
+        let mut v = [[0.0f64; 2]; K];
+        for (e, &o) in v.iter_mut().zip(order.iter()).take(nv) {
+            *e = pt(o);
+        }
+        let vx = |i: usize| v.get(i).copied().unwrap_or([0.0, 0.0]);
+        let mut tris = [[0usize; 3]; K];
+        let nt = triangulate(v.get(..nv)?, &mut tris);
+        if nt == 0 {
+            return None;
+        }
+        // The base at a place: linear on the triangle holding it (or, outside the polygon, on the one
+        // it is least outside of), with the weight each vertex (by its sector's index) carries.
+        let base = |p: [f64; 2]| {
+            let mut best = (f64::MIN, [0usize; 3], [0.0f64; 3]);
+            for t in tris.iter().take(nt) {
+                let l = bary(p, vx(t[0]), vx(t[1]), vx(t[2]));
+                let worst = l[0].min(l[1]).min(l[2]);
+                if worst > best.0 {
+                    best = (worst, *t, l);
+                }
+            }
+            let (_, t, l) = best;
+            let mut b = 0.0f64;
+            let mut w = [(0usize, 0.0f64); 3];
+            for ((&vi, &li), wi) in t.iter().zip(l.iter()).zip(w.iter_mut()) {
+                let i = order.get(vi).copied().unwrap_or(0);
+                b += li * height.get(i).copied().unwrap_or(0.0);
+                *wi = (i, li);
+            }
+            (b, w)
+        };
+        // The ring's residuals about the base, per vertex (the sector's cells inside its 3 sigma):
+        // the reported fit and each vertex's uncertainty.
+        let mut res = [(0u32, 0.0f64); K];
+        ring.visit(cells, nx, |x, y, h| {
+            let k = sector(&ring, x, y);
+            let Some(t) = first.get(k).filter(|t| t.n > 0) else { return };
+            let mean = t.h / f64::from(t.n);
+            let var = (t.hh / f64::from(t.n) - mean * mean).max(0.0);
+            if (h - mean).abs() > 3.0 * math::sqrt_f64(var) || sec.get(k).is_none_or(|s| s.n < MIN_CELLS) {
+                return;
+            }
+            let r = h - base([f64::from(x) + 0.5, f64::from(y) + 0.5]).0;
+            if let Some(e) = of_sector.get(k).and_then(|&i| res.get_mut(i)) {
+                e.0 = e.0.saturating_add(1);
+                e.1 += r * r;
+            }
+        });
+        let mut weight = [0.0f64; K];
+        let mut count = 0u32;
+        for (y, rows) in (area.y0..area.y1).zip(area.rows(nx)) {
+            let Some(row) = cells.get_mut(rows) else { continue };
+            for (x, c) in (area.x0..area.x1).zip(row.iter_mut()) {
+                if c.samples() == 0 {
+                    continue;
+                }
+                let (b, w) = base([f64::from(x) + 0.5, f64::from(y) + 0.5]);
+                for (i, li) in w {
+                    if let Some(e) = weight.get_mut(i) {
+                        *e += li;
+                    }
+                }
+                c.acc_um = c.acc_um.saturating_sub(math::round_i64(b));
+                count = count.saturating_add(1);
+            }
+        }
+        let n = f64::from(count.max(1));
+        // Each vertex is its sector's mean: its variance is the sector's residual variance over its
+        // cells; the base's mean under the pile weighs them by the share each carries.
+        let var_mean: f64 = weight
+            .iter()
+            .zip(res.iter())
+            .take(nv)
+            .map(|(w, &(k, ss))| {
+                let k = f64::from(k.max(1));
+                (w / n) * (w / n) * (ss / k) / k
+            })
+            .sum();
+        let (used, ss) = res.iter().take(nv).fold((0u32, 0.0f64), |(a, b), &(k, s)| (a.saturating_add(k), b + s));
+        let rms_um = math::sqrt_f64(ss / f64::from(used.max(1)));
+        Some(BaseFit {
+            surface: BaseSurface::Triangulated,
+            rms_m: (rms_um * 1e-6) as f32,
+            ring_cells: used,
+            sigma_mean_m: math::sqrt_f64(var_mean) * 1e-6,
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -406,6 +673,39 @@ mod tests {
         let before: Vec<i64> = cells.iter().map(|c| c.acc_um).collect();
         assert_eq!(apply(&mut cells, (40, 40), OWN, area, 4, BaseSurface::Auto).surface, BaseSurface::Plane);
         assert!(cells.iter().zip(&before).all(|(c, b)| c.acc_um == *b), "the plane leaves the cells as they were");
+    }
+
+    /// The triangulated base reproduces a tilted plane exactly, follows a swell, and trims a
+    /// neighbour's toe out of a sector.
+    #[test]
+    fn the_triangulated_base_passes_through_the_toe() {
+        let tilt = |x: f64, y: f64| 2.0e4 * x - 1.5e4 * y + 3.0e5;
+        let (mut cells, area) = yard(tilt);
+        let fit = apply(&mut cells, (40, 40), OWN, area, 4, BaseSurface::Triangulated);
+        assert_eq!(fit.surface, BaseSurface::Triangulated);
+        assert!(fit.rms_m < 1e-6 && fit.ring_cells > 100, "{fit:?}");
+        for c in cells.iter().filter(|c| c.has(F_HEAP)) {
+            assert!((c.acc_um - 1_000_000).abs() <= 2, "a plane is reproduced: {}", c.acc_um);
+        }
+        // A swell under the heap: the triangulated base, linear between the toe's sectors, follows
+        // most of it (the plane none); over a smooth dome the quadratic ring does better still, since
+        // a surface linear between the toe's points cuts under the dome's crown.
+        let swell = |x: f64, y: f64| 3.0e5 - 400.0 * ((x - 20.0).powi(2) + (y - 18.0).powi(2));
+        let err = |surface| {
+            let (mut cells, area) = yard(swell);
+            let _ = apply(&mut cells, (40, 40), OWN, area, 4, surface);
+            let heap: Vec<i64> = cells.iter().filter(|c| c.has(F_HEAP)).map(|c| c.acc_um - 1_000_000).collect();
+            (heap.iter().sum::<i64>() as f64 / heap.len() as f64).abs()
+        };
+        let (tin, plane) = (err(BaseSurface::Triangulated), err(BaseSurface::Plane));
+        assert!(tin < 0.5 * plane, "triangulated {tin} um, plane {plane} um off under the heap");
+        // A sector's outlier (a neighbour's toe in the ring) is trimmed.
+        let (mut cells, area) = yard(|_, _| 0.0);
+        for x in 8..12u32 {
+            cells[(20 * 40 + x) as usize].acc_um = 5.0e5 as i64;
+        }
+        let fit = apply(&mut cells, (40, 40), OWN, area, 4, BaseSurface::Triangulated);
+        assert!(cells.iter().filter(|c| c.has(F_HEAP)).all(|c| (c.acc_um - 1_000_000).abs() < 20_000), "{fit:?}");
     }
 
     #[test]

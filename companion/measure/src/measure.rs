@@ -38,8 +38,12 @@ fn base_of(name: Option<&str>) -> Result<Option<talus_core::BaseSurface>> {
         Some("plane") => Some(B::Plane),
         Some("ring") => Some(B::Ring),
         Some("lowest") => Some(B::Lowest),
+        Some("triangulated") => Some(B::Triangulated),
         Some(other) => {
-            return Err(InputError(format!("--base: unknown base {other:?}; known: auto, plane, ring, lowest")).into());
+            return Err(InputError(format!(
+                "--base: unknown base {other:?}; known: auto, plane, ring, triangulated, lowest"
+            ))
+            .into());
         }
     })
 }

@@ -315,7 +315,8 @@ pub struct MeasureArgs {
     pub min_score: Option<f32>,
     /// The surface volumes stand on: auto (default: ring at survey height, plane at close range),
     /// plane (the fitted ground), ring (a quadratic fitted to the ground around each pile, clear of
-    /// its skirt) or lowest (level with that ring's lowest cell).
+    /// its skirt), triangulated (a TIN over that ring's sectors, as other stockpile tools offer) or
+    /// lowest (level with that ring's lowest cell).
     #[arg(long)]
     pub base: Option<String>,
     /// Append the results to this site log (one file per site; `talus history` reads it): each
