@@ -17,6 +17,7 @@ fn scene(radius_m: f32, height_m: f32, hole_px: u32) -> ConeScene {
         noise_m: 0.0,
         hole_px,
         pit: false,
+        base: talus_core::BaseSurface::Plane,
     }
 }
 

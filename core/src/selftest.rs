@@ -4,6 +4,7 @@
 //! The same code runs on the host and on a Cortex-M (`cargo xtask qemu`); equal [`Digest`]s prove the
 //! fixed-point path is bit-identical across targets. The benchmark renders a large version of it.
 
+use crate::base::BaseSurface;
 use crate::camera::Intrinsics;
 use crate::frame::{DepthFrame, FrameError, Mask, Observation};
 use crate::grid::Cell;
@@ -33,6 +34,9 @@ pub struct ConeScene {
     pub hole_px: u32,
     /// The cone is dug into the ground (a pit) instead of standing on it.
     pub pit: bool,
+    /// The surface the volume stands on (the ring's and the triangulated base's arithmetic are
+    /// compared across targets too).
+    pub base: BaseSurface,
 }
 
 /// Depth units per metre of the rendered frames (0.1 mm).
@@ -50,10 +54,21 @@ impl ConeScene {
         noise_m: 0.003,
         hole_px: 3,
         pit: false,
+        base: BaseSurface::Plane,
     };
 
     /// [`ConeScene::REFERENCE`] dug in: a pit whose floor has no depth (standing water).
     pub const REFERENCE_PIT: ConeScene = ConeScene { pit: true, hole_px: 6, ..ConeScene::REFERENCE };
+
+    /// [`ConeScene::REFERENCE`] measured from the quadratic ring base.
+    pub const REFERENCE_RING: ConeScene = ConeScene { base: BaseSurface::Ring, ..ConeScene::REFERENCE };
+
+    /// [`ConeScene::REFERENCE`] measured from the triangulated base.
+    pub const REFERENCE_TIN: ConeScene = ConeScene { base: BaseSurface::Triangulated, ..ConeScene::REFERENCE };
+
+    /// Every known-answer vector, in the order their DIGEST lines are printed on every target.
+    pub const VECTORS: [ConeScene; 4] =
+        [ConeScene::REFERENCE, ConeScene::REFERENCE_PIT, ConeScene::REFERENCE_RING, ConeScene::REFERENCE_TIN];
 
     /// The benchmark frame: 1280 x 720, ZED Mini focal length, the cone covering about a quarter of it.
     pub const BENCH_720P: ConeScene = ConeScene {
@@ -66,6 +81,7 @@ impl ConeScene {
         noise_m: 0.004,
         hole_px: 12,
         pit: false,
+        base: BaseSurface::Plane,
     };
 
     /// Pixels in one frame.
@@ -151,6 +167,10 @@ pub struct Digest {
     pub sigma_bits: u64,
     /// The ground plane's normal and distance, `to_bits()`.
     pub plane_bits: [u32; 4],
+    /// The base used.
+    pub base: BaseSurface,
+    /// The base's residual, `to_bits()`.
+    pub base_rms_bits: u32,
 }
 
 impl From<&HeapMeasurement> for Digest {
@@ -164,6 +184,8 @@ impl From<&HeapMeasurement> for Digest {
             volume_bits: m.volume_m3.to_bits(),
             sigma_bits: m.sigma_m3.to_bits(),
             plane_bits: [n[0].to_bits(), n[1].to_bits(), n[2].to_bits(), m.ground.plane.distance_m().to_bits()],
+            base: m.base.surface,
+            base_rms_bits: m.base.rms_m.to_bits(),
         }
     }
 }
@@ -174,7 +196,7 @@ impl core::fmt::Display for Digest {
         let p = self.plane_bits;
         write!(
             f,
-            "DIGEST sum_um={} cell_um={} measured={} infilled={} volume={:016x} sigma={:016x} plane={:08x},{:08x},{:08x},{:08x}",
+            "DIGEST sum_um={} cell_um={} measured={} infilled={} volume={:016x} sigma={:016x} plane={:08x},{:08x},{:08x},{:08x} base={}:{:08x}",
             self.height_sum_um,
             self.cell_um,
             self.cells_measured,
@@ -184,7 +206,9 @@ impl core::fmt::Display for Digest {
             p[0],
             p[1],
             p[2],
-            p[3]
+            p[3],
+            self.base.name(),
+            self.base_rms_bits
         )
     }
 }
@@ -225,6 +249,7 @@ pub fn run(
     if scene.pit {
         cfg.grid.kind = crate::grid::ObjectKind::Pit;
     }
+    cfg.base = scene.base;
     measure_heap(&obs, 1, &cfg, cells).map_err(SelftestError::Measure)
 }
 
@@ -250,5 +275,16 @@ mod tests {
         // The unseen floor is filled level with its rim; the cone's tip below it (2 % of the volume
         // here) is not seen, so a pit with a holed apex reads low by that much on top of the coarse grid.
         assert!(err < 0.0 && err > -0.07 && pit.cells_infilled > 0, "pit error {err}, {pit:?}");
+        // The ring and triangulated vectors really stand on their bases (the band around the cone is
+        // in view), and measure the cone as closely as the plane.
+        for (scene, base) in
+            [(ConeScene::REFERENCE_RING, BaseSurface::Ring), (ConeScene::REFERENCE_TIN, BaseSurface::Triangulated)]
+        {
+            let b = run(&scene, &mut depth, &mut mask, &mut cells).unwrap();
+            assert_eq!(b.base.surface, base, "{b:?}");
+            let err = (b.volume_m3 - s.true_volume_m3()) / s.true_volume_m3();
+            assert!(err.abs() < 0.03 && b.base.ring_cells > 0, "{base:?}: error {err}, {b:?}");
+            assert_ne!(Digest::from(&b), Digest::from(&m), "{base:?} is not the plane's arithmetic");
+        }
     }
 }

@@ -227,7 +227,7 @@ fn qemu() -> Result<()> {
     Ok(())
 }
 
-/// Runs the firmware on QEMU and returns its DIGEST lines (the cone's, then the pit's).
+/// Runs the firmware on QEMU and returns its DIGEST lines (one per `ConeScene::VECTORS`).
 fn run_firmware() -> Result<String> {
     let elf = firmware_elf();
     eprintln!("\n== qemu: mps2-an386 (Cortex-M4F)");
@@ -252,7 +252,7 @@ fn run_firmware() -> Result<String> {
 fn host_digest() -> Result<String> {
     use talus_core::selftest::{self, ConeScene, Digest};
     let mut lines = Vec::new();
-    for s in [ConeScene::REFERENCE, ConeScene::REFERENCE_PIT] {
+    for s in ConeScene::VECTORS {
         let mut depth = vec![0u16; s.pixels()];
         let mut mask = vec![0u8; s.pixels()];
         let mut cells = vec![talus_core::Cell::default(); 4096];

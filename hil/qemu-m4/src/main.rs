@@ -20,7 +20,7 @@ fn main() -> ! {
     let mut depth = [0u16; PIXELS];
     let mut mask = [0u8; PIXELS];
     let mut cells = [Cell::default(); 4096];
-    for scene in [ConeScene::REFERENCE, ConeScene::REFERENCE_PIT] {
+    for scene in ConeScene::VECTORS {
         match selftest::run(&scene, &mut depth, &mut mask, &mut cells) {
             Ok(m) => hprintln!("{}", Digest::from(&m)),
             Err(e) => {
