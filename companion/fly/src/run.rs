@@ -404,8 +404,11 @@ pub fn fly(mut opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
     }
     let mut signing_saved_at = t0;
     let mut signing_save_failed = false;
-    // One flight, one local frame: named by when it started.
-    let flight_name = format!("fly-{}", talus_measure::site::utc(t0.0).replace(['-', ':'], "").replace(' ', "-"));
+    // One flight, one local frame: named by when it started, and by this run (a simulated clock starts
+    // every run at the same epoch, and two runs are two flights: never the same survey filed twice).
+    let run_tag = (crate::clock::unix_now_us() ^ (u64::from(std::process::id()) << 20)) & 0xff_ffff;
+    let flight_name =
+        format!("fly-{}-{run_tag:06x}", talus_measure::site::utc(t0.0).replace(['-', ':'], "").replace(' ', "-"));
     let mut filer = Filer::new(opts.site.as_deref(), opts.site_spool.as_deref());
     let mut reports = Vec::new();
     let mut setpoints = 0usize;
