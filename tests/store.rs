@@ -185,6 +185,12 @@ fn sync_is_idempotent_and_a_torn_log_syncs_to_its_last_record() {
     assert_eq!((pic.status, pic.body), (200, png.clone()));
     assert!(!secret().is_some_and(|pw| page.text().contains(&pw)), "no password on the page");
 
+    // An origin set on the store is the site's place, not another log's records: syncs go on.
+    let origin = run(&["site", "origin", url, "--lat", "45.5", "--lon", "9.2"]);
+    assert!(origin.status.success(), "{}", String::from_utf8_lossy(&origin.stderr));
+    let after = sync();
+    assert!(after.contains(&format!("0 new record(s) of {n}")), "{after}");
+
     // Another companion's log does not merge into this site: its ids and site frame are its own.
     let other = dir.join("other.jsonl");
     site::file_hover(&other, &hover("z", 50, &[([3.0, 3.0], 2.0)], [[-9.0, -9.0], [9.0, 9.0]])).unwrap();
@@ -192,7 +198,7 @@ fn sync_is_idempotent_and_a_torn_log_syncs_to_its_last_record() {
     let err = String::from_utf8_lossy(&refused.stderr);
     assert_eq!(refused.status.code(), Some(2), "{err}");
     assert!(err.contains("not in this log"), "{err}");
-    assert_eq!(site::read_store(&pg).unwrap().records.len(), n, "nothing of the other log stored");
+    assert_eq!(site::read_store(&pg).unwrap().records.len(), n + 1, "nothing of the other log stored (the origin is)");
 
     // A bad URL and an unreachable server are one line each, exit 2 and 1.
     let bad = run(&["site", "sync", jsonl.to_str().unwrap(), "postgres://localhost/db?site="]);

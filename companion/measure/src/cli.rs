@@ -46,12 +46,13 @@ pub fn measure(
     };
     if let Some((log, place)) = &outputs.site {
         let reported = site::Reported { heaps: &r.heaps, mask: &mask };
-        let added = site::file_dataset(log, ds, &measured, reported, &cfg.noise, place.clone())?;
+        let filed = site::file_dataset(log, ds, &measured, reported, &cfg.noise, place.clone())?;
+        // Also where the hover was filed before (a retry after a failed picture): once stored, kept.
         if let Some(png) = &picture {
-            site::pictures::put_for(log, &added, png)?;
+            site::pictures::put(log, &site::pictures::key_of(&filed.flight, filed.t_us), png)?;
         }
         if !outputs.json {
-            write!(out, "{}", site::summary(log, &added))?;
+            write!(out, "{}", site::summary(log, &filed.added))?;
         }
     }
     if let (Some(p), Some(png)) = (&outputs.picture, &picture) {
@@ -159,9 +160,6 @@ pub fn history(path: &Path, format: HistoryFormat, plot: Option<&Path>, out: &mu
     Ok(())
 }
 
-/// `talus site sync LOG URL`: uploads a companion's JSONL log to the PostgreSQL store. Idempotent: a
-/// record already stored is not stored again; a torn last line is left out (it was never written
-/// whole) and corrupt lines are skipped, both said.
 /// `talus site origin`: checks the origin and appends it to the site log or store.
 pub fn site_origin(site_path: &Path, o: site::Origin, out: &mut dyn Write) -> Result<()> {
     site::geo::check(&o).map_err(|e| InputError(format!("talus site origin: {e}")))?;
@@ -169,8 +167,9 @@ pub fn site_origin(site_path: &Path, o: site::Origin, out: &mut dyn Write) -> Re
     if c.records.is_empty() {
         return Err(InputError(format!("{}: no site log here (or it is empty)", site::store_shown(site_path))).into());
     }
-    writeln!(out, "site {}: origin {}", site::store_shown(site_path), site::geo::describe(&o))?;
+    let said = format!("site {}: origin {}", site::store_shown(site_path), site::geo::describe(&o));
     site::append_records(site_path, &[site::Record::Origin(o)])?;
+    writeln!(out, "{said}")?;
     Ok(())
 }
 
@@ -188,6 +187,9 @@ pub fn site_flush(spool: &Path, store: &Path, out: &mut dyn Write) -> Result<()>
     }
 }
 
+/// `talus site sync LOG URL`: uploads a companion's JSONL log to the PostgreSQL store. Idempotent: a
+/// record already stored is not stored again; a torn last line is left out (it was never written
+/// whole) and corrupt lines are skipped, both said.
 pub fn site_sync(log: &Path, to: &str, out: &mut dyn Write) -> Result<()> {
     let store = site::pg::PgSite::parse(to)?;
     let c = site::log::read(log)?;

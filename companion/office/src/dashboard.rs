@@ -71,7 +71,8 @@ impl Dashboard {
     pub fn read(&self, site: &SiteLog) -> Result<SiteNow> {
         let c = site::read_store(&site.path)?;
         let history = history::build(&c.records, c.corrupt, c.torn);
-        let pictures = site::pictures::keys(&site.path)?;
+        // Pictures that cannot be listed are surveys shown without them, never a site unreadable.
+        let pictures = site::pictures::keys(&site.path).unwrap_or_default();
         Ok(SiteNow { records: c.records, history, pictures })
     }
 

@@ -122,8 +122,9 @@ pub struct Origin {
     pub lon_deg: f64,
     /// That point in the site frame (north, east), metres: a marker, the take-off pad.
     pub at_m: [f64; 2],
-    /// The site frame's north is the compass's: true north lies this many degrees east of it (the
-    /// magnetic declination at the site, from a chart or a surveyed second marker).
+    /// The site frame's north is the compass's; this is the magnetic declination at the site (from a
+    /// chart or a surveyed second marker): the compass's north lies this many degrees east of true
+    /// north, so a site bearing B is the true bearing B + declination.
     pub declination_deg: f64,
     /// Where the coordinates came from (a survey, a GNSS receiver on the marker).
     #[serde(default, skip_serializing_if = "String::is_empty")]
@@ -356,14 +357,29 @@ fn pg_site(path: &Path) -> Option<pg::PgSite> {
     path.to_str().filter(|s| pg::is_url(s)).and_then(|s| pg::PgSite::parse(s).ok())
 }
 
-/// The store at `path` as people read it: the file, or the URL without its password.
+/// The store at `path` as people read it: the file, or the URL without its password (even where the
+/// URL does not parse).
 pub fn store_shown(path: &Path) -> String {
-    pg_site(path).map_or_else(|| path.display().to_string(), |p| p.shown())
+    match path.to_str().filter(|s| pg::is_url(s)) {
+        Some(url) => pg_site(path).map_or_else(|| pg::redact(url), |p| p.shown()),
+        None => path.display().to_string(),
+    }
 }
 
-/// The site's name: a store's `site=`, or the log file's name without its extension.
+/// The site's name: a store's `site=`, or the log file's name without its extension (`None` for a
+/// URL that does not parse: its text may hold a password).
 pub fn store_name(path: &Path) -> Option<String> {
-    pg_site(path).map(|p| p.site).or_else(|| path.file_stem().map(|s| s.to_string_lossy().into_owned()))
+    if path.to_str().is_some_and(pg::is_url) {
+        return pg_site(path).map(|p| p.site);
+    }
+    path.file_stem().map(|s| s.to_string_lossy().into_owned())
+}
+
+/// A short name for the store itself (server, database and site, never the password): the first 8 hex
+/// digits of the SHA-256 of [`store_shown`]. Two stores with one site name get two names.
+pub fn store_tag(path: &Path) -> String {
+    use sha2::{Digest, Sha256};
+    Sha256::digest(store_shown(path).as_bytes()).iter().take(4).map(|b| format!("{b:02x}")).collect()
 }
 
 /// What the command line says of where and when a hover was (each `None` comes from the dataset's
@@ -379,8 +395,17 @@ pub struct PlaceOverrides {
     pub yaw_deg: Option<f64>,
 }
 
+/// What filing a measured dataset did: the records added (none where this hover was filed before),
+/// and the survey's flight and time (its picture's key, [`pictures::key`]).
+#[derive(Debug, Clone)]
+pub struct Filed {
+    pub added: Vec<Record>,
+    pub flight: String,
+    pub t_us: u64,
+}
+
 /// Places a measured dataset in its site log (`talus measure --site`): where and when from the
-/// overrides or the dataset's telemetry, then matched and appended. Returns what was added.
+/// overrides or the dataset's telemetry, then matched and appended.
 pub fn file_dataset(
     log: &Path,
     ds: &Dataset,
@@ -388,7 +413,7 @@ pub fn file_dataset(
     reported: Reported<'_>,
     noise: &talus_core::StereoNoise,
     o: PlaceOverrides,
-) -> anyhow::Result<Vec<Record>> {
+) -> anyhow::Result<Filed> {
     let PlaceOverrides { flight, time, position, yaw_deg } = o;
     let tel = ds.telemetry.clone().unwrap_or_default();
     let where_ = || format!("{} (--site)", ds.root.display());
@@ -428,12 +453,15 @@ pub fn file_dataset(
         .or_else(|| tel.flight_uuid.map(|u| format!("uuid-{u:016x}")))
         .unwrap_or_else(|| ds.root.display().to_string());
     let hover = hover_from_dataset(ds, measured, reported, noise, &place, &flight)?;
-    file_hover(log, &hover)
+    Ok(Filed { added: file_hover(log, &hover)?, flight: hover.flight, t_us: hover.t_us })
 }
 
 /// One line per record `talus measure --site` added.
 pub fn summary(log: &Path, added: &[Record]) -> String {
     let mut s = String::new();
+    if added.is_empty() {
+        return format!("site {}: this hover was filed before; nothing added\n", store_shown(log));
+    }
     for r in added {
         match r {
             Record::Survey(v) => {

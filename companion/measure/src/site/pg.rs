@@ -95,15 +95,19 @@ impl PgSite {
         // companions starting at once take a session lock around it, each statement committed on its
         // own (one batch would be one transaction, releasing the lock before the table commits). A
         // role that may only read finds the table and creates nothing.
-        let exists = |c: &mut Client| -> Result<bool> {
-            let q = "SELECT to_regclass('talus_site_records') IS NOT NULL AND to_regclass('talus_site_pictures') IS NOT NULL";
-            Ok(c.query_one(q, &[])?.get(0))
+        let exists = |c: &mut Client, table: &str| -> Result<bool> {
+            Ok(c.query_one("SELECT to_regclass($1) IS NOT NULL", &[&table])?.get(0))
         };
-        if !exists(&mut c)? {
+        let records = exists(&mut c, "talus_site_records")?;
+        if !records || !exists(&mut c, "talus_site_pictures")? {
             c.execute("SELECT pg_advisory_lock($1)", &[&SCHEMA_LOCK])?;
-            let made = c.batch_execute(SCHEMA).context("creating the site store's table");
+            let made = c.batch_execute(SCHEMA).context("creating the site store's tables");
             c.execute("SELECT pg_advisory_unlock($1)", &[&SCHEMA_LOCK])?;
-            made?;
+            // A store made before pictures were kept, read by a role that may not create: its records
+            // read as ever, and it has no pictures (see `picture`).
+            if !records {
+                made?;
+            }
         }
         Ok(c)
     }
@@ -137,19 +141,25 @@ impl PgSite {
         Ok(())
     }
 
-    /// A survey's report picture, if stored.
+    /// A survey's report picture, if stored (none in a store made before pictures were kept).
     pub fn picture(&self, key: &str) -> Result<Option<Vec<u8>>> {
         let mut c = self.connect()?;
-        let row =
-            c.query_opt("SELECT png FROM talus_site_pictures WHERE site = $1 AND survey = $2", &[&self.site, &key])?;
-        Ok(row.map(|r| r.get(0)))
+        let q = "SELECT png FROM talus_site_pictures WHERE site = $1 AND survey = $2";
+        match c.query_opt(q, &[&self.site, &key]) {
+            Ok(row) => Ok(row.map(|r| r.get(0))),
+            Err(e) if no_table(&e) => Ok(None),
+            Err(e) => Err(e.into()),
+        }
     }
 
     /// The keys of every picture the site has.
     pub fn picture_keys(&self) -> Result<std::collections::HashSet<String>> {
         let mut c = self.connect()?;
-        let rows = c.query("SELECT survey FROM talus_site_pictures WHERE site = $1", &[&self.site])?;
-        Ok(rows.iter().map(|r| r.get(0)).collect())
+        match c.query("SELECT survey FROM talus_site_pictures WHERE site = $1", &[&self.site]) {
+            Ok(rows) => Ok(rows.iter().map(|r| r.get(0)).collect()),
+            Err(e) if no_table(&e) => Ok(Default::default()),
+            Err(e) => Err(e.into()),
+        }
     }
 
     /// Stores records as they are (an origin), in one transaction under the site's lock.
@@ -171,7 +181,12 @@ impl PgSite {
         let mut tx = c.transaction()?;
         tx.execute("SELECT pg_advisory_xact_lock(hashtext($1))", &[&self.site])?;
         let ours: std::collections::HashSet<String> = records.iter().map(digest).collect::<Result<_>>()?;
-        let stored = tx.query("SELECT digest FROM talus_site_records WHERE site = $1", &[&self.site])?;
+        // An origin set on the store (`talus site origin URL`) is the site's place on the globe, not
+        // another log's identity: it does not make the site foreign.
+        let stored = tx.query(
+            "SELECT digest FROM talus_site_records WHERE site = $1 AND record_type <> 'origin'",
+            &[&self.site],
+        )?;
         let foreign = stored.iter().filter(|r| !ours.contains(&r.get::<_, String>(0))).count();
         if foreign > 0 {
             return Err(InputError(format!(
@@ -184,6 +199,11 @@ impl PgSite {
         tx.commit().context("committing the sync")?;
         Ok(n)
     }
+}
+
+/// The table is not there (SQLSTATE 42P01).
+fn no_table(e: &postgres::Error) -> bool {
+    e.code() == Some(&postgres::error::SqlState::UNDEFINED_TABLE)
 }
 
 fn read_site(c: &mut impl postgres::GenericClient, site: &str) -> Result<Vec<Record>> {

@@ -6,7 +6,7 @@
 //! The log stays the record of truth: a picture is written after its survey is filed, and a missing
 //! picture is a survey shown without one.
 
-use super::{Record, Survey, pg};
+use super::{Survey, pg};
 
 use anyhow::{Context, Result};
 use std::collections::HashSet;
@@ -16,8 +16,13 @@ use std::path::{Path, PathBuf};
 /// identity: one hover a flight at a time). Not of the whole record, whose decimals need not read back
 /// bit for bit.
 pub fn key(s: &Survey) -> String {
+    key_of(&s.flight, s.t_us)
+}
+
+/// The key of the survey of `flight` at `t_us`.
+pub fn key_of(flight: &str, t_us: u64) -> String {
     use sha2::{Digest, Sha256};
-    let d = Sha256::digest(format!("{}\n{}", s.flight, s.t_us).as_bytes());
+    let d = Sha256::digest(format!("{flight}\n{t_us}").as_bytes());
     d.iter().take(8).map(|b| format!("{b:02x}")).collect()
 }
 
@@ -40,7 +45,9 @@ pub fn put(store: &Path, key: &str, png: &[u8]) -> Result<()> {
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     // Through a temporary file: a crash never leaves half a picture under a survey's name.
     let (tmp, path) = (dir.join(format!(".{key}.tmp")), dir.join(format!("{key}.png")));
-    std::fs::write(&tmp, png).with_context(|| format!("writing {}", tmp.display()))?;
+    let mut f = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    std::io::Write::write_all(&mut f, png).with_context(|| format!("writing {}", tmp.display()))?;
+    f.sync_all().with_context(|| format!("syncing {}", tmp.display()))?;
     std::fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
@@ -78,16 +85,6 @@ pub fn keys(store: &Path) -> Result<HashSet<String>> {
         .collect())
 }
 
-/// Files the report picture of the survey among `added` (what filing a hover added).
-pub fn put_for(store: &Path, added: &[Record], png: &[u8]) -> Result<()> {
-    for r in added {
-        if let Record::Survey(s) = r {
-            put(store, &key(s), png)?;
-        }
-    }
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -110,7 +107,8 @@ mod tests {
         let k = key(&s);
         assert_eq!(k.len(), 16);
         assert_eq!(get(&log, &k).unwrap(), None);
-        put_for(&log, &[Record::Survey(s)], b"\x89PNG fake").unwrap();
+        assert_eq!(key_of(&s.flight, s.t_us), k);
+        put(&log, &k, b"\x89PNG fake").unwrap();
         assert_eq!(get(&log, &k).unwrap().as_deref(), Some(&b"\x89PNG fake"[..]));
         assert!(folder(&log).join(format!("{k}.png")).is_file());
         assert_eq!(keys(&log).unwrap(), HashSet::from([k]));
