@@ -181,17 +181,33 @@ enum Filer {
         shown: String,
         spool: PathBuf,
         tx: Option<mpsc::Sender<(u32, Hover)>>,
-        failed: mpsc::Receiver<(u32, String)>,
+        failed: mpsc::Receiver<Unfiled>,
         thread: Option<std::thread::JoinHandle<()>>,
     },
 }
 
-/// Where a store's unfiled hovers wait by default: the working directory, one spool a site.
+/// Where a store's unfiled hovers wait by default: the working directory, one spool a store and site
+/// (`talus-site-spool-NAME-TAG.jsonl`, TAG a digest of the store's address without its password, so
+/// two databases with one site name never share a spool).
 pub fn default_spool(site: &Path) -> PathBuf {
-    let name = talus_measure::site::store_name(site).unwrap_or_else(|| "site".into());
+    use talus_measure::site::{store_name, store_tag};
+    let name = store_name(site).unwrap_or_else(|| "site".into());
     let safe: String =
         name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '-' }).collect();
-    PathBuf::from(format!("talus-site-spool-{safe}.jsonl"))
+    PathBuf::from(format!("talus-site-spool-{safe}-{}.jsonl", store_tag(site)))
+}
+
+/// A hover the store did not take: which heap, what to say, and whether it waits in the spool.
+struct Unfiled {
+    heap: u32,
+    said: String,
+    kept: bool,
+}
+
+/// What the flight says of a report the store did not take: the log line, and the ground station's.
+struct NotFiled {
+    log: String,
+    statustext: String,
 }
 
 impl Filer {
@@ -215,7 +231,8 @@ impl Filer {
                 match sp::flush(&spool_t, &path) {
                     Ok(f) => f.kept == 0,
                     Err(e) => {
-                        let _ = ftx.send((heap, format!("spool {}: {e:#}", spool_t.display())));
+                        let said = format!("spool {}: {e:#}", spool_t.display());
+                        let _ = ftx.send(Unfiled { heap, said, kept: true });
                         false
                     }
                 }
@@ -230,15 +247,18 @@ impl Filer {
                 } else {
                     "the store has not taken the hovers kept before this one".to_string()
                 };
-                let said = match sp::keep(&spool_t, &h) {
-                    Ok(()) => format!(
-                        "{error}; heap {heap} kept on board in {} and filed when the store answers (or: talus site flush {} URL)",
-                        spool_t.display(),
-                        spool_t.display()
+                let (said, kept) = match sp::keep(&spool_t, &h) {
+                    Ok(()) => (
+                        format!(
+                            "{error}; heap {heap} kept on board in {} and filed when the store answers (or: talus site flush {} URL)",
+                            spool_t.display(),
+                            spool_t.display()
+                        ),
+                        true,
                     ),
-                    Err(k) => format!("{error}; and not kept on board either: {k:#}"),
+                    Err(k) => (format!("{error}; heap {heap} LOST: not kept on board either: {k:#}"), false),
                 };
-                let _ = ftx.send((heap, said));
+                let _ = ftx.send(Unfiled { heap, said, kept });
             }
         });
         Filer::Remote { shown: talus_measure::site::store_shown(p), spool, tx: Some(tx), failed, thread: Some(thread) }
@@ -264,35 +284,40 @@ impl Filer {
     }
 
     /// Failures the filing thread reported since the last call.
-    fn failures(&self) -> Vec<(u32, String)> {
+    fn failures(&self) -> Vec<NotFiled> {
         match self {
-            Filer::Remote { shown, failed, .. } => {
-                failed.try_iter().map(|(h, e)| (h, format!("site store {shown}: {e}"))).collect()
-            }
+            Filer::Remote { shown, failed, .. } => failed
+                .try_iter()
+                .map(|u| NotFiled {
+                    log: format!("site store {shown}: {}", u.said),
+                    statustext: if u.kept {
+                        format!("talus: heap {} kept on board, store away", u.heap)
+                    } else {
+                        format!("talus: heap {} NOT filed, spool failed", u.heap)
+                    },
+                })
+                .collect(),
             _ => Vec::new(),
         }
     }
 
     /// Waits for what is queued to be filed (after the flight), then says what is still on board.
     /// Bounded: the store's connect, statement and lock timeouts end every filing.
-    fn finish(&mut self) -> Vec<(u32, String)> {
+    fn finish(&mut self) -> Vec<String> {
         if let Filer::Remote { tx, thread, .. } = self {
             drop(tx.take());
             if let Some(t) = thread.take() {
                 let _ = t.join();
             }
         }
-        let mut out = self.failures();
+        let mut out: Vec<String> = self.failures().into_iter().map(|f| f.log).collect();
         if let Filer::Remote { shown, spool, .. } = self {
             let kept = talus_measure::site::spool::read(spool).map_or(0, |h| h.len());
             if kept > 0 {
-                out.push((
-                    0,
-                    format!(
-                        "site store {shown}: {kept} hover(s) kept on board in {}; file them with: talus site flush {} URL",
-                        spool.display(),
-                        spool.display()
-                    ),
+                out.push(format!(
+                    "site store {shown}: {kept} hover(s) kept on board in {}; file them with: talus site flush {} URL",
+                    spool.display(),
+                    spool.display()
                 ));
             }
         }
@@ -439,9 +464,9 @@ pub fn fly(mut opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
                 Event::Setpoint { .. } => setpoints += 1,
             }
         }
-        for (heap, e) in filer.failures() {
-            emit(json, quiet, &e, &mut log);
-            runner.companion.warn(format!("talus: heap {heap} kept on board, store away"));
+        for f in filer.failures() {
+            emit(json, quiet, &f.log, &mut log);
+            runner.companion.warn(f.statustext);
         }
         if runner.companion.take_params_changed()
             && let Some(p) = &opts.config_path
@@ -474,7 +499,7 @@ pub fn fly(mut opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
         }
         t = t.plus_us(TICK_US);
     }
-    for (_, e) in filer.finish() {
+    for e in filer.finish() {
         emit(json, quiet, &e, &mut log);
     }
     let vehicle = runner.companion.vehicle.clone();

@@ -10,8 +10,37 @@ use super::log;
 use anyhow::{Context, Result};
 use std::path::Path;
 
+/// Holds the spool's lock (an advisory lock on `SPOOL.lock`, released when dropped or when the process
+/// dies): a flight keeping a hover and a `talus site flush` never interleave, so neither loses the
+/// other's hovers.
+struct Locked(std::fs::File);
+
+impl Locked {
+    fn take(path: &Path) -> Result<Locked> {
+        let lock = path.with_extension("lock");
+        if let Some(dir) = lock.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        let f = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&lock)
+            .with_context(|| format!("opening {}", lock.display()))?;
+        f.lock().with_context(|| format!("locking {}", lock.display()))?;
+        Ok(Locked(f))
+    }
+}
+
+impl Drop for Locked {
+    fn drop(&mut self) {
+        let _ = self.0.unlock();
+    }
+}
+
 /// Keeps `hover` in the spool at `path` (created if missing).
 pub fn keep(path: &Path, hover: &Hover) -> Result<()> {
+    let _lock = Locked::take(path)?;
     log::append_lines(path, &log::line_of(hover)?).with_context(|| format!("keeping a hover in {}", path.display()))
 }
 
@@ -40,6 +69,7 @@ pub struct Flushed {
 /// down: the rest would fail too, and order matters to identity) and keeps it and those after it. An
 /// emptied spool is removed.
 pub fn flush(path: &Path, store: &Path) -> Result<Flushed> {
+    let _lock = Locked::take(path)?;
     let hovers = read(path)?;
     let mut out = Flushed::default();
     for (i, h) in hovers.iter().enumerate() {
@@ -62,6 +92,7 @@ pub fn flush(path: &Path, store: &Path) -> Result<Flushed> {
     for h in &hovers[out.filed..] {
         text += &log::line_of(h)?;
     }
+    // Corrupt lines were never hovers (read left them out); the rewrite keeps only whole ones.
     let tmp = path.with_extension("tmp");
     std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::File::open(&tmp)?.sync_all()?;
@@ -119,6 +150,20 @@ mod tests {
         let records = log::read(&store).unwrap().records;
         let surveys = records.iter().filter(|r| matches!(r, crate::site::Record::Survey(_))).count();
         assert_eq!(surveys, 2, "each hover filed once: {records:?}");
+        // A flush holding the lock keeps a flight's `keep` waiting, never interleaved.
+        keep(&spool, &hover(30)).unwrap();
+        let held = Locked::take(&spool).unwrap();
+        let (tx, rx) = std::sync::mpsc::channel();
+        let sp = spool.clone();
+        let t = std::thread::spawn(move || {
+            keep(&sp, &hover(40)).unwrap();
+            tx.send(()).unwrap();
+        });
+        assert!(rx.recv_timeout(std::time::Duration::from_millis(200)).is_err(), "keep waits for the lock");
+        drop(held);
+        rx.recv_timeout(std::time::Duration::from_secs(10)).unwrap();
+        t.join().unwrap();
+        assert_eq!(read(&spool).unwrap(), vec![hover(30), hover(40)]);
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
