@@ -172,20 +172,20 @@ pub(crate) fn apply(
     }
     let coef = match surface {
         BaseSurface::Plane => return plane,
-        BaseSurface::Triangulated => return tin::apply(cells, nx, ring, area).unwrap_or(plane),
+        BaseSurface::Triangulated => {
+            // The ring's outliers (a neighbour's toe, a machine) are judged against the trimmed
+            // quadratic: a sector of a few cells cannot judge its own.
+            let Some((coef, rms)) = trimmed_fit(cells, nx, ring, &norm) else { return plane };
+            let band = Band { coef, lo_um: -3.0 * rms, hi_um: 3.0 * rms };
+            let ground = |x: u32, y: u32, h: f64| {
+                let (u, v) = norm(x, y);
+                band.residual(u, v, h).is_some()
+            };
+            return tin::apply(cells, nx, ring, area, &ground).unwrap_or(plane);
+        }
         BaseSurface::Lowest => [lowest, 0.0, 0.0, 0.0, 0.0, 0.0],
         BaseSurface::Ring | BaseSurface::Auto => {
-            // Least squares, then again without what lies beyond 3 sigma of that (a neighbour's toe
-            // reaching into the ring, a machine, a ditch).
-            let Some(mut coef) = fit(cells, nx, ring, &norm, None) else { return plane };
-            for _ in 0..2 {
-                let rms = residual_rms(cells, nx, ring, &norm, &Band { coef, ..flat }).0;
-                match fit(cells, nx, ring, &norm, Some(&Band { coef, lo_um: -3.0 * rms, hi_um: 3.0 * rms })) {
-                    Some(c) => coef = c,
-                    None => break,
-                }
-            }
-            let rms = residual_rms(cells, nx, ring, &norm, &Band { coef, ..flat }).0;
+            let Some((coef, rms)) = trimmed_fit(cells, nx, ring, &norm) else { return plane };
             let (rms_um, used) =
                 residual_rms(cells, nx, ring, &norm, &Band { coef, lo_um: -3.0 * rms, hi_um: 3.0 * rms });
             // Auto keeps the plane unless the surface moves the base under the heap by more than
@@ -213,6 +213,21 @@ pub(crate) fn apply(
     };
     let (rms_um, used) = residual_rms(cells, nx, ring, &norm, &flat_at(coef));
     subtract(cells, nx, area, &norm, &coef, surface, rms_um, used)
+}
+
+/// Least squares over the ring, then again twice without what lies beyond 3 sigma of that (a
+/// neighbour's toe reaching into the ring, a machine, a ditch): the quadratic and the RMS of all the
+/// ring's residuals about it.
+fn trimmed_fit(cells: &[Cell], nx: u32, ring: Ring, norm: &impl Fn(u32, u32) -> (f64, f64)) -> Option<([f64; 6], f64)> {
+    let mut coef = fit(cells, nx, ring, norm, None)?;
+    for _ in 0..2 {
+        let rms = residual_rms(cells, nx, ring, norm, &flat_at(coef)).0;
+        match fit(cells, nx, ring, norm, Some(&Band { coef, lo_um: -3.0 * rms, hi_um: 3.0 * rms })) {
+            Some(c) => coef = c,
+            None => break,
+        }
+    }
+    Some((coef, residual_rms(cells, nx, ring, norm, &flat_at(coef)).0))
 }
 
 /// All residuals about `coef`.
@@ -407,19 +422,13 @@ mod tin {
         k.min(K - 1)
     }
 
-    fn gather(cells: &[Cell], nx: u32, ring: &Ring, trim: Option<&[Sector; K]>) -> [Sector; K] {
+    fn gather(cells: &[Cell], nx: u32, ring: &Ring, ground: &dyn Fn(u32, u32, f64) -> bool) -> [Sector; K] {
         let mut s = [Sector::default(); K];
         ring.visit(cells, nx, |x, y, h| {
-            let k = sector(ring, x, y);
-            if let Some(t) = trim.and_then(|t| t.get(k))
-                && t.n > 0
-            {
-                let mean = t.h / f64::from(t.n);
-                let var = (t.hh / f64::from(t.n) - mean * mean).max(0.0);
-                if (h - mean).abs() > 3.0 * math::sqrt_f64(var) {
-                    return;
-                }
+            if !ground(x, y, h) {
+                return;
             }
+            let k = sector(ring, x, y);
             if let Some(e) = s.get_mut(k) {
                 e.n = e.n.saturating_add(1);
                 e.x += f64::from(x) + 0.5;
@@ -497,11 +506,15 @@ mod tin {
 
     /// Fits the triangulated base to the ring and subtracts it from every measured cell of `area`;
     /// `None` (the caller keeps the plane) where too few sectors hold ground to make a polygon.
-    pub(super) fn apply(cells: &mut [Cell], nx: u32, ring: Ring, area: Rect) -> Option<BaseFit> {
-        // Means per sector, then again without what lies beyond 3 sigma of its sector (a neighbour's
-        // toe, a machine).
-        let first = gather(cells, nx, &ring, None);
-        let sec = gather(cells, nx, &ring, Some(&first));
+    /// `ground`: whether a ring cell is ground (not an outlier) by the caller's judgement.
+    pub(super) fn apply(
+        cells: &mut [Cell],
+        nx: u32,
+        ring: Ring,
+        area: Rect,
+        ground: &dyn Fn(u32, u32, f64) -> bool,
+    ) -> Option<BaseFit> {
+        let sec = gather(cells, nx, &ring, ground);
         let mut place = [[0.0f64; 2]; K];
         let mut height = [0.0f64; K];
         let mut of_sector = [0usize; K];
@@ -562,10 +575,7 @@ mod tin {
         let mut res = [(0u32, 0.0f64); K];
         ring.visit(cells, nx, |x, y, h| {
             let k = sector(&ring, x, y);
-            let Some(t) = first.get(k).filter(|t| t.n > 0) else { return };
-            let mean = t.h / f64::from(t.n);
-            let var = (t.hh / f64::from(t.n) - mean * mean).max(0.0);
-            if (h - mean).abs() > 3.0 * math::sqrt_f64(var) || sec.get(k).is_none_or(|s| s.n < MIN_CELLS) {
+            if !ground(x, y, h) || sec.get(k).is_none_or(|s| s.n < MIN_CELLS) {
                 return;
             }
             let r = h - base([f64::from(x) + 0.5, f64::from(y) + 0.5]).0;
@@ -705,7 +715,8 @@ mod tests {
             cells[(20 * 40 + x) as usize].acc_um = 5.0e5 as i64;
         }
         let fit = apply(&mut cells, (40, 40), OWN, area, 4, BaseSurface::Triangulated);
-        assert!(cells.iter().filter(|c| c.has(F_HEAP)).all(|c| (c.acc_um - 1_000_000).abs() < 20_000), "{fit:?}");
+        assert!(cells.iter().filter(|c| c.has(F_HEAP)).all(|c| (c.acc_um - 1_000_000).abs() <= 2), "{fit:?}");
+        assert!(fit.rms_m < 1e-6, "the outliers are not ground: {fit:?}");
     }
 
     #[test]

@@ -284,7 +284,7 @@ mod tests {
             assert_eq!(b.base.surface, base, "{b:?}");
             let err = (b.volume_m3 - s.true_volume_m3()) / s.true_volume_m3();
             assert!(err.abs() < 0.03 && b.base.ring_cells > 0, "{base:?}: error {err}, {b:?}");
-            assert_ne!(Digest::from(&b), Digest::from(&m), "{base:?} is not the plane's arithmetic");
+            assert_ne!(b.height_sum_um, m.height_sum_um, "{base:?} is not the plane's arithmetic");
         }
     }
 }

@@ -409,7 +409,8 @@ pub enum SiteCommand {
         /// started).
         #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
         at: Option<Vec<f64>>,
-        /// True north lies this many degrees east of the compass's north (the magnetic declination).
+        /// The magnetic declination at the site, degrees east: the compass's north lies this many
+        /// degrees east of true north (as charts give it; west is negative).
         #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
         declination_deg: f64,
         /// Where the coordinates came from.

@@ -1,6 +1,7 @@
 //! The site frame on the globe. Talus flies GPS-free, so a site log is in metres from wherever its
 //! first flight started; an `origin` record (`talus site origin`) ties one site-frame point to its
-//! WGS84 latitude and longitude and says how far true north lies from the compass's. Exports then
+//! WGS84 latitude and longitude and gives the magnetic declination (the compass's north against true
+//! north). Exports then
 //! give degrees (GeoJSON as RFC 7946 wants it).
 //!
 //! The site frame is taken as the plane tangent to the ellipsoid at the origin (local east-north-up,
@@ -41,7 +42,8 @@ pub fn check(o: &Origin) -> Result<(), String> {
 /// A site-frame point (north, east, metres) on the globe.
 pub fn to_wgs84(o: &Origin, site_m: [f64; 2]) -> LatLon {
     let e2 = F * (2.0 - F);
-    // Site frame to true north and east about the origin point.
+    // Site frame to true north and east about the origin point: the site's north (the compass's) has
+    // the true bearing of the declination, so the frame turns by it clockwise seen from above.
     let (dn, de) = (site_m[0] - o.at_m[0], site_m[1] - o.at_m[1]);
     let (s, c) = o.declination_deg.to_radians().sin_cos();
     let (n, e) = (dn * c - de * s, dn * s + de * c);
@@ -67,7 +69,7 @@ pub fn to_wgs84(o: &Origin, site_m: [f64; 2]) -> LatLon {
 /// One line for people: where the origin is.
 pub fn describe(o: &Origin) -> String {
     format!(
-        "site point ({:+.2}, {:+.2}) m at {:.7}, {:.7} (WGS84), true north {:+.2} deg from the compass's{}",
+        "site point ({:+.2}, {:+.2}) m at {:.7}, {:.7} (WGS84), declination {:+.2} deg{}",
         o.at_m[0],
         o.at_m[1],
         o.lat_deg,
@@ -118,6 +120,13 @@ mod tests {
         let r = to_wgs84(&o, [50.0, -20.0]);
         assert!((r.lat_deg + 33.86).abs() < 1e-12 && (r.lon_deg - 151.21).abs() < 1e-12);
         assert!(check(&o).is_ok());
+        // A declination of +10 degrees (the compass's north 10 degrees east of true north): a step
+        // along the site's north goes 10 degrees east of true north.
+        let d = origin(0.0, 0.0, 10.0);
+        let p = to_wgs84(&d, [1000.0, 0.0]);
+        let (north_m, east_m) = (p.lat_deg * 110_574.3, p.lon_deg * 111_319.5);
+        let bearing = east_m.atan2(north_m).to_degrees();
+        assert!((bearing - 10.0).abs() < 0.01, "bearing {bearing}");
         assert!(check(&origin(91.0, 0.0, 0.0)).is_err());
         assert!(check(&origin(0.0, 181.0, 0.0)).is_err());
         assert!(check(&origin(0.0, 0.0, f64::NAN)).is_err());
