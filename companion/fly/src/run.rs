@@ -197,9 +197,10 @@ pub fn default_spool(site: &Path) -> PathBuf {
     PathBuf::from(format!("talus-site-spool-{safe}-{}.jsonl", store_tag(site)))
 }
 
-/// A hover the store did not take: which heap, what to say, and whether it waits in the spool.
+/// A hover the store did not take: which heap (`None`: the spool itself), what to say, and whether it
+/// waits in the spool.
 struct Unfiled {
-    heap: u32,
+    heap: Option<u32>,
     said: String,
     kept: bool,
 }
@@ -223,8 +224,8 @@ impl Filer {
         let (path, spool_t) = (p.to_path_buf(), spool.clone());
         let thread = std::thread::spawn(move || {
             // A backlog (this flight's, or one an earlier flight left) goes first: identity wants the
-            // hovers in the order they were flown. `None` while the store still does not answer.
-            let backlog_filed = |heap: u32| -> bool {
+            // hovers in the order they were flown. False while the store still does not take it.
+            let backlog_filed = |heap: Option<u32>| -> bool {
                 if !spool_t.exists() {
                     return true;
                 }
@@ -237,9 +238,9 @@ impl Filer {
                     }
                 }
             };
-            backlog_filed(0);
+            backlog_filed(None);
             for (heap, h) in rx {
-                let error = if backlog_filed(heap) {
+                let error = if backlog_filed(Some(heap)) {
                     match file_hover(&path, &h) {
                         Ok(_) => continue,
                         Err(e) => format!("{e:#}"),
@@ -258,7 +259,7 @@ impl Filer {
                     ),
                     Err(k) => (format!("{error}; heap {heap} LOST: not kept on board either: {k:#}"), false),
                 };
-                let _ = ftx.send(Unfiled { heap, said, kept });
+                let _ = ftx.send(Unfiled { heap: Some(heap), said, kept });
             }
         });
         Filer::Remote { shown: talus_measure::site::store_shown(p), spool, tx: Some(tx), failed, thread: Some(thread) }
@@ -290,10 +291,10 @@ impl Filer {
                 .try_iter()
                 .map(|u| NotFiled {
                     log: format!("site store {shown}: {}", u.said),
-                    statustext: if u.kept {
-                        format!("talus: heap {} kept on board, store away", u.heap)
-                    } else {
-                        format!("talus: heap {} NOT filed, spool failed", u.heap)
+                    statustext: match (u.heap, u.kept) {
+                        (None, _) => "talus: site spool unreadable".to_string(),
+                        (Some(h), true) => format!("talus: heap {h} kept on board, store away"),
+                        (Some(h), false) => format!("talus: heap {h} NOT filed, spool failed"),
                     },
                 })
                 .collect(),
