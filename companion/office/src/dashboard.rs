@@ -34,6 +34,11 @@ impl Reply {
         Reply { status, content_type: "text/html; charset=utf-8", body: body.into_bytes(), download: None }
     }
 
+    /// A site whose log stopped being readable: 500 with the reason, never an empty site.
+    fn unreadable(s: &SiteLog, e: &anyhow::Error) -> Self {
+        Reply::html(500, page::message("Site log unreadable", &format!("{}: {e:#}", site::store_shown(&s.path))))
+    }
+
     fn not_found(what: &str) -> Self {
         Reply::html(404, page::message("Not found", &format!("{what} is not on this dashboard.")))
     }
@@ -116,11 +121,13 @@ impl Dashboard {
                 Ok(r)
             }),
             ["site", name, "survey", file] => {
-                let key = file.strip_suffix(".png").unwrap_or("");
-                self.with_site(name, |s, _| match site::pictures::get(&s.path, key)? {
-                    Some(png) => Ok(Reply::ok("image/png", png)),
-                    None => Ok(Reply::not_found(&format!("a picture {file:?} of site {}", s.name))),
-                })
+                // Only the picture is read: not the site's records, history and picture list.
+                let Some(s) = self.find(name) else { return Reply::not_found(&format!("site {name:?}")) };
+                match site::pictures::get(&s.path, file.strip_suffix(".png").unwrap_or("")) {
+                    Ok(Some(png)) => Reply::ok("image/png", png),
+                    Ok(None) => Reply::not_found(&format!("a picture {file:?} of site {}", s.name)),
+                    Err(e) => Reply::unreadable(s, &e),
+                }
             }
             ["site", name, "object", id] => {
                 let Ok(id) = id.parse::<u32>() else { return Reply::not_found(&format!("object {id:?}")) };
@@ -143,10 +150,7 @@ impl Dashboard {
         let Some(s) = self.find(name) else { return Reply::not_found(&format!("site {name:?}")) };
         match self.read(s).and_then(|now| f(s, &now)) {
             Ok(r) => r,
-            Err(e) => Reply::html(
-                500,
-                page::message("Site log unreadable", &format!("{}: {e:#}", site::store_shown(&s.path))),
-            ),
+            Err(e) => Reply::unreadable(s, &e),
         }
     }
 
