@@ -230,6 +230,8 @@ pub struct GridPlan {
     toe_cells: u32,
     /// sigma(1/z)^2 of the stereo noise model, 1/m^2 (0: no correction).
     inv_depth_var: f32,
+    /// Grown by [`GridPlan::covering`]: cells beyond the first frame's view are seen by other frames.
+    mosaic: bool,
 }
 
 /// Ground-frame coordinates of a camera-frame point: (along e1, along e2, height), metres.
@@ -342,6 +344,7 @@ impl GridPlan {
             aggregate: cfg.aggregate,
             toe_cells,
             inv_depth_var: 0.0,
+            mosaic: false,
         })
     }
 
@@ -352,6 +355,47 @@ impl GridPlan {
         let s = noise.sigma_inv_depth(focal_px);
         self.inv_depth_var = if s.is_finite() { s * s } else { 0.0 };
         self
+    }
+
+    /// This plan grown to cover the ground-frame rectangle `lo_m`..`hi_m` as well (metres, this plan's
+    /// ground axes): a heap larger than its first frame's view, whose other frames are placed by
+    /// their offsets (a mosaic). The corner stays on the lattice of whole cells, so the cells already
+    /// planned keep their boundaries; at most `max_cells` cells.
+    pub fn covering(mut self, lo_m: [f32; 2], hi_m: [f32; 2], max_cells: u32) -> Result<Self, PlanError> {
+        let ok = lo_m.iter().chain(hi_m.iter()).all(|x| x.is_finite()) && hi_m[0] >= lo_m[0] && hi_m[1] >= lo_m[1];
+        if !ok {
+            return Err(PlanError::BadConfig);
+        }
+        let cell = self.cell_um as f32 * 1.0e-6;
+        let (ia0, ib0) = (math::round_i32(self.origin_m[0] / cell), math::round_i32(self.origin_m[1] / cell));
+        let (ia1, ib1) = (ia0.saturating_add(self.nx as i32), ib0.saturating_add(self.ny as i32));
+        let na0 = ia0.min(math::floor_i32(lo_m[0] / cell));
+        let nb0 = ib0.min(math::floor_i32(lo_m[1] / cell));
+        let na1 = ia1.max(math::ceil_i32(hi_m[0] / cell));
+        let nb1 = ib1.max(math::ceil_i32(hi_m[1] / cell));
+        let (nx, ny) = (na1.saturating_sub(na0).max(1) as u32, nb1.saturating_sub(nb0).max(1) as u32);
+        let needed = u64::from(nx).saturating_mul(u64::from(ny));
+        if needed > u64::from(max_cells) {
+            return Err(PlanError::TooManyCells { needed: u32::try_from(needed).unwrap_or(u32::MAX) });
+        }
+        self.nx = nx;
+        self.ny = ny;
+        self.origin_m = [na0 as f32 * cell, nb0 as f32 * cell];
+        self.mosaic = true;
+        Ok(self)
+    }
+
+    /// Scans this many pixels beyond each frame's heap box (at least what the plan chose): a
+    /// mosaic's frames each see part of the heap, and the band its base is fitted to lies beyond the
+    /// whole heap, not beyond the part the first frame saw.
+    pub fn with_scan_margin_px(mut self, px: u32) -> Self {
+        self.margin_px = self.margin_px.max(px.min(1 << 15));
+        self
+    }
+
+    /// Pixels scanned beyond each frame's heap box.
+    pub fn scan_margin_px(&self) -> u32 {
+        self.margin_px
     }
 
     /// Cells this plan needs in the caller's buffer.
@@ -573,5 +617,9 @@ impl GridPlan {
     /// Toe ring width, cells.
     pub fn toe_cells(&self) -> u32 {
         self.toe_cells
+    }
+    /// Grown to cover frames beyond the first one's view ([`GridPlan::covering`]).
+    pub fn is_mosaic(&self) -> bool {
+        self.mosaic
     }
 }

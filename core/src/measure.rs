@@ -228,7 +228,8 @@ impl HeapGrid<'_> {
             let reach = i32::try_from(plan.toe_cells().saturating_mul(5) / 4).unwrap_or(i32::MAX / 4);
             area.union(crate::base::ring_outer(own, (nx, ny), reach))
         };
-        if let Some((g, k)) = self.reference {
+        // A mosaic's cells beyond the first view are other frames' interiors: nothing to drop.
+        if let Some((g, k)) = self.reference.filter(|_| !plan.is_mosaic()) {
             drop_out_of_view(cells, &plan, (scanned, area), &g.plane, &k);
         }
         // 2-3. Region (own cells + toe ring), then single-cell gaps.
@@ -534,6 +535,70 @@ mod tests {
         let r = measure_heap(&obs, 1, &cfg, &mut cells).unwrap();
         assert!(r.volume_m3.is_finite() && r.volume_m3 >= 0.0 && r.sigma_m3.is_finite(), "{r:?}");
         assert_eq!(r.hole_pixels, 80);
+    }
+
+    /// A cone wider than the view, seen in four frames from cameras shifted by known offsets: the
+    /// first frame's plan grown to cover them all, each frame placed by its offset, measures the
+    /// cone as one; any one frame alone sees a fraction of it.
+    #[test]
+    fn a_mosaic_of_four_views_measures_the_whole_cone() {
+        let (w, h, f) = (200u32, 200u32, 400.0f32);
+        let k = Intrinsics::new(w, h, f, f, 99.5, 99.5).unwrap();
+        let (r1, peak) = (0.3f64, 0.2f64);
+        let surface = |x: f64, y: f64| (peak * (1.0 - (x * x + y * y).sqrt() / r1)).max(0.0);
+        let shifts = [[-0.17f64, -0.17f64], [0.17, -0.17], [-0.17, 0.17], [0.17, 0.17]];
+        let frames: Vec<(Vec<f32>, Vec<u8>)> = shifts
+            .iter()
+            .map(|s| {
+                let (mut z, mut m) = (vec![0.0f32; (w * h) as usize], vec![0u8; (w * h) as usize]);
+                for v in 0..h {
+                    for u in 0..w {
+                        let (a, b) = ((f64::from(u) - 99.5) / f64::from(f), (f64::from(v) - 99.5) / f64::from(f));
+                        let mut zz = 1.0f64;
+                        for _ in 0..40 {
+                            zz = 1.0 - surface(s[0] + a * zz, s[1] + b * zz);
+                        }
+                        let (x, y) = (s[0] + a * zz, s[1] + b * zz);
+                        let i = (v * w + u) as usize;
+                        m[i] = u8::from((x * x + y * y).sqrt() < r1 + 0.01);
+                        z[i] = zz as f32;
+                    }
+                }
+                (z, m)
+            })
+            .collect();
+        let obs: Vec<Observation<'_>> = frames
+            .iter()
+            .map(|(z, m)| {
+                Observation::new(k, DepthFrame::from_f32_m(w, h, z).unwrap(), Mask::from_u8(w, h, m).unwrap()).unwrap()
+            })
+            .collect();
+        let cfg = MeasureConfig {
+            noise: StereoNoise { sigma_disparity_px: 0.0, ..StereoNoise::ZED_MINI },
+            ground: GroundSpec::Given { plane: Plane::from_camera_height(1.0, 0.0, 0.0).unwrap(), sigma_m: 0.0 },
+            ..MeasureConfig::default()
+        };
+        let truth = core::f64::consts::PI * r1 * r1 * peak / 3.0;
+        let mut cells = vec![Cell::default(); 1 << 20];
+        let (g, plan) = plan_heap(&obs[0], 1, &cfg).unwrap();
+        let one = measure_heap(&obs[0], 1, &cfg, &mut cells).unwrap();
+        assert!(one.volume_m3 < 0.75 * truth, "one view alone: {one:?}");
+        // The other cameras sit at their shift from the first, in the ground axes (camera x, y here).
+        let offset = |s: [f64; 2]| [(s[0] - shifts[0][0]) as f32, (s[1] - shifts[0][1]) as f32];
+        let plan = plan.covering([-0.3, -0.3], [0.75, 0.75], cfg.grid.max_cells).unwrap().with_scan_margin_px(120);
+        assert_eq!(plan.scan_margin_px(), 120);
+        assert!(plan.covering([0.0, 0.0], [f32::NAN, 1.0], cfg.grid.max_cells).is_err());
+        let mut grid = HeapGrid::new(plan, &mut cells).unwrap();
+        for (o, s) in obs.iter().zip(shifts) {
+            let landed = grid.accumulate(o, &g, offset(s));
+            assert!(landed > 0, "{landed}");
+        }
+        let all = grid.finish(&MeasureConfig { base: BaseSurface::Ring, ..cfg });
+        let err = all.volume_m3 / truth - 1.0;
+        // The band around the toe is seen by all four frames, none alone.
+        assert!(all.base.ring_cells > 100, "{:?}", all.base);
+        assert!(err.abs() < 0.01, "mosaic {} vs {truth}: {err:+.4} ({all:?})", all.volume_m3);
+        assert_eq!(all.frames, 4);
     }
 
     /// A flat-floored pit (inverted frustum) seen from 1 m, exact depths, the middle of its floor
