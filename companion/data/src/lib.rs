@@ -6,6 +6,7 @@
 //! - [`dataset`]: dataset folders (16-bit PNG depth, masks, RGB, telemetry) read, checked, written.
 //! - [`wire`]: MAVLink frame boundaries and tlog records, the one framing parser.
 //! - [`tlog`]: what a hover's `telemetry.tlog` says (rangefinder, attitude, position, time, flight).
+//! - [`track`]: the vehicle's poses in a tlog, interpolated to a frame's capture time.
 //! - [`recording`]: what a flight recording says of its hovers (frame stamps, report times).
 //! - [`geometry`]: the frames of reference (camera, body, heading, local NED).
 //! - [`time`]: [`Micros`], a moment on the caller's clock.
@@ -20,6 +21,7 @@ pub mod recording;
 pub mod source;
 pub mod time;
 pub mod tlog;
+pub mod track;
 pub mod wire;
 
 pub use camera::{CameraJson, StereoSpec};
