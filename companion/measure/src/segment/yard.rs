@@ -62,8 +62,45 @@ pub fn segment(obs: &Observation<'_>, g: &GroundFit, cfg: &SegmentConfig) -> Yar
             }
         }
     }
-    let sigma_cell = cell_noise(&cell, w, h, 2);
-    let smooth = box_mean(&cell, w, h, SMOOTH_CELLS);
+    // A cell's ground footprint at the plane's distance (nadir-ish views; the measurement does the
+    // exact geometry).
+    let cell_m = c as f32 * g.plane.distance_m() / k.focal_px();
+    let found = segment_cells(&Cells { heights: &cell, w, h, cell_m, px_side: c }, cfg);
+    let mut ids = vec![0u16; fw * fh];
+    for v in 0..fh {
+        for u in 0..fw {
+            ids[v * fw + u] = found.labels[(v / c) * w + u / c];
+        }
+    }
+    Yard { ids, objects: found.objects, sigma_m: found.sigma_m }
+}
+
+/// A grid of cell heights over a ground, metres (NaN: no depth): one frame's, or a mosaic's.
+pub struct Cells<'a> {
+    pub heights: &'a [f32],
+    pub w: usize,
+    pub h: usize,
+    /// A cell's side on the ground, metres.
+    pub cell_m: f32,
+    /// Pixels across one cell (the smallest footprint is in pixels).
+    pub px_side: usize,
+}
+
+/// What [`segment_cells`] found on a grid.
+pub struct CellLabels {
+    /// Per cell its instance id (0 = ground), grown by the toe, numbered by centroid column.
+    pub labels: Vec<u16>,
+    /// The ids that are objects, not heaps or pits.
+    pub objects: Vec<u16>,
+    /// The measured noise of one smoothed cell height, metres.
+    pub sigma_m: f32,
+}
+
+/// The yard segmenter's decisions on a grid of cell heights (see the module docs).
+pub fn segment_cells(grid: &Cells<'_>, cfg: &SegmentConfig) -> CellLabels {
+    let Cells { heights: cell, w, h, cell_m, px_side } = *grid;
+    let sigma_cell = cell_noise(cell, w, h, 2);
+    let smooth = box_mean(cell, w, h, SMOOTH_CELLS);
     // The smoothed heights' noise, measured on them too (against boxes that do not overlap): cells
     // still correlated after the median keep it above sigma_cell / 5.
     let sigma = cell_noise(&smooth, w, h, 2 * SMOOTH_CELLS + 1).max(sigma_cell / (2 * SMOOTH_CELLS + 1) as f32);
@@ -73,13 +110,10 @@ pub fn segment(obs: &Observation<'_>, g: &GroundFit, cfg: &SegmentConfig) -> Yar
         min_peak_m: cfg.min_peak_m.max(6.0 * sigma),
         ..*cfg
     };
-    // A cell's ground footprint at the plane's distance (nadir-ish views; the measurement does the
-    // exact geometry).
-    let cell_m = c as f32 * g.plane.distance_m() / k.focal_px();
     let cell_m2 = cell_m * cell_m;
-    let (heap_label, heaps) = flood(&smooth, w, c, &scaled);
+    let (heap_label, heaps) = flood(&smooth, w, px_side, &scaled);
     let sunk: Vec<f32> = smooth.iter().map(|&x| -x).collect();
-    let (pit_label, pits) = flood(&sunk, w, c, &scaled);
+    let (pit_label, pits) = flood(&sunk, w, px_side, &scaled);
     // Every candidate's cells, so that rings leave the others out.
     let mut taken = vec![false; w * h];
     for (i, t) in taken.iter_mut().enumerate() {
@@ -110,7 +144,7 @@ pub fn segment(obs: &Observation<'_>, g: &GroundFit, cfg: &SegmentConfig) -> Yar
             let sigma_volume = 2.0 * sigma_cell * cell_m2 * (n + n * n / base.cells as f32).sqrt();
             let area = cells.len() as f32 * cell_m2;
             let radius = (area / std::f32::consts::PI).sqrt();
-            let big = cells.len() * c * c >= cfg.min_pixels;
+            let big = cells.len() * px_side * px_side >= cfg.min_pixels;
             let keep = big && peak >= scaled.min_peak_m && volume > 5.0 * sigma_volume && peak >= MIN_RISE * radius;
             if !keep {
                 continue;
@@ -133,16 +167,9 @@ pub fn segment(obs: &Observation<'_>, g: &GroundFit, cfg: &SegmentConfig) -> Yar
         }
     }
     // Grown onto the ground by the toe below the threshold (as high as the threshold on a 45 degree
-    // flank), then back to full resolution.
+    // flank).
     let grow = ((scaled.min_height_m.max(cfg.dilate_m)) / cell_m).ceil() as usize;
-    let small = super::grow_labels(small, w, h, grow);
-    let mut ids = vec![0u16; fw * fh];
-    for v in 0..fh {
-        for u in 0..fw {
-            ids[v * fw + u] = small[(v / c) * w + u / c];
-        }
-    }
-    Yard { ids, objects, sigma_m: sigma }
+    CellLabels { labels: super::grow_labels(small, w, h, grow), objects, sigma_m: sigma }
 }
 
 /// The noise of one cell's height: each cell against the mean of its eight neighbours `d` cells away
