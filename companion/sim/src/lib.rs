@@ -18,4 +18,5 @@ pub mod scene;
 pub mod seed;
 pub mod sequence;
 pub mod server;
+pub mod survey;
 pub mod synth;

@@ -446,8 +446,14 @@ impl Scene {
     /// Renders a hover, one frame per seed: the rays are cast once (the frames differ only in noise),
     /// each frame exactly what [`Scene::render`] gives for its seed.
     pub fn render_hover(&self, seeds: &[u64]) -> Vec<Frame> {
-        let k = self.camera;
         let (rows, c) = self.pose();
+        self.render_from(rows, c, seeds)
+    }
+
+    /// [`Scene::render_hover`] from another pose: `rows` the camera axes in world coordinates, `c` its
+    /// centre (a survey pattern's frames, each from where the vehicle was).
+    pub fn render_from(&self, rows: [[f64; 3]; 3], c: [f64; 3], seeds: &[u64]) -> Vec<Frame> {
+        let k = self.camera;
         let caster = &self.caster();
         let w = k.width as usize;
         let mut hits = vec![Hit { t: f64::NAN, id: 0 }; w * k.height as usize];
