@@ -15,10 +15,13 @@ pub struct Preset {
     pub frames: u32,
     /// Erode (negative: dilate) each heap's written mask by this many pixels: an imperfect detector.
     pub mask_erode_px: i32,
+    /// Frames from a survey pattern instead of a hover: one per shot, each from where the vehicle
+    /// was, with the drifting telemetry in `telemetry.tlog` and the capture times in `frames.jsonl`.
+    pub survey: Option<crate::survey::Pattern>,
 }
 
 /// Names `talus synth --preset` accepts: the lab's, then the yard's (`field-*`).
-pub const PRESETS: [&str; 18] = [
+pub const PRESETS: [&str; 19] = [
     "test-bed-4l",
     "test-bed-5l",
     "test-bed-10l",
@@ -37,6 +40,7 @@ pub const PRESETS: [&str; 18] = [
     "field-container-12m",
     "field-swell-720p",
     "field-coal-30m",
+    "field-big-pile",
 ];
 
 /// The field presets: yard piles from survey heights, what `cargo xtask accuracy` holds to the field
@@ -131,7 +135,7 @@ pub fn preset(name: &str, seed: u64) -> Result<Preset> {
     let mut rng = crate::scene::Rng::new(seed.wrapping_mul(0x9E37_79B9).wrapping_add(17));
     let mut jitter = |s: f64| (rng.uniform() - 0.5) * 2.0 * s;
     let mason = f64::from(Material::MasonSand.repose_deg());
-    let p = |scene, frames, erode| Preset { name: name.to_string(), scene, frames, mask_erode_px: erode };
+    let p = |scene, frames, erode| Preset { name: name.to_string(), scene, frames, mask_erode_px: erode, survey: None };
     if let Some(l) =
         name.strip_prefix("test-bed-").and_then(|s| s.strip_suffix('l')).and_then(|s| s.parse::<f64>().ok())
     {
@@ -272,6 +276,30 @@ pub fn preset(name: &str, seed: u64) -> Result<Preset> {
             );
             p(s, 5, 0)
         }
+        "field-big-pile" => {
+            // A 600 m3 gravel pile about 20 m across, 6 m tall, on a sloped, swelling yard: wider than
+            // the 720p camera's view from 14 m, flown in two lines of eight shots (57 % overlap
+            // across, 70 % along on the ground) with the reported position drifting 5 cm/sqrt(s).
+            let piles = vec![yard_pile(1, [jitter(0.5), jitter(0.5)], 600.0, Material::Gravel, seed)];
+            let mut s = field_scene(1280, 720, 14.0, piles);
+            s.ground_slope = [0.012, -0.008];
+            s.swells = vec![Swell { centre_m: [8.0, -10.0], sigma_m: 6.0, height_m: 0.3 }];
+            let survey = crate::survey::Pattern {
+                north_m: [-14.0, 14.0],
+                east_m: [-5.5, 5.5],
+                along_m: 4.0,
+                across_m: 11.0,
+                height_m: 14.0,
+                speed_ms: 2.0,
+                pause_s: 1.0,
+                drift_m_per_sqrt_s: 0.05,
+                drift_z_m_per_sqrt_s: 0.02,
+                sway_rad: 1.5f64.to_radians(),
+                att_noise_rad: 0.1f64.to_radians(),
+            };
+            let shots = survey.waypoints().len() as u32;
+            Preset { survey: Some(survey), ..p(s, shots, 0) }
+        }
         _ => return Err(InputError(format!("unknown preset {name:?}; presets: {}", PRESETS.join(", "))).into()),
     })
 }
@@ -291,6 +319,16 @@ struct Truth<'a> {
     preset: &'a str,
     seed: u64,
     heaps: Vec<TruthHeap<'a>>,
+    /// A survey's true camera poses, frame by frame (the telemetry drifts away from them).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    shots: Vec<TruthShot>,
+}
+
+#[derive(Serialize)]
+struct TruthShot {
+    frame: u32,
+    ned_m: [f64; 3],
+    attitude_rad: [f64; 3],
 }
 
 fn erode(mask: &[u16], w: usize, h: usize, r: i32) -> Vec<u16> {
@@ -356,7 +394,10 @@ pub fn write(preset: &Preset, seed: u64, out: &Path, masks: bool) -> Result<()> 
         Ok(())
     };
     // PNG compression is most of the time at 1080p: one frame per core.
-    let frames = s.render_hover(&seeds);
+    let frames = match preset.survey {
+        None => s.render_hover(&seeds),
+        Some(pattern) => write_flight(out, s, &pattern, seed, &seeds)?,
+    };
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let mut frames: Vec<_> = frames.into_iter().enumerate().collect();
     while !frames.is_empty() {
@@ -368,9 +409,16 @@ pub fn write(preset: &Preset, seed: u64, out: &Path, masks: bool) -> Result<()> 
         })?;
     }
     std::fs::write(out.join("scene.json"), serde_json::to_string_pretty(s)? + "\n")?;
+    let shots = preset.survey.map_or_else(Vec::new, |p| {
+        (0u32..)
+            .zip(p.fly(seed).shots)
+            .map(|(frame, s)| TruthShot { frame, ned_m: s.truth.ned_m, attitude_rad: s.truth.attitude_rad })
+            .collect()
+    });
     let truth = Truth {
         preset: &preset.name,
         seed,
+        shots,
         heaps: s
             .heaps
             .iter()
@@ -385,6 +433,48 @@ pub fn write(preset: &Preset, seed: u64, out: &Path, masks: bool) -> Result<()> 
     };
     std::fs::write(out.join("truth.json"), serde_json::to_string_pretty(&truth)? + "\n")?;
     Ok(())
+}
+
+/// A survey preset's frames, each rendered from its shot's true pose, and what the recording beside
+/// them says: `telemetry.tlog` (the reported, drifting poses at 10 Hz) and `frames.jsonl` (when each
+/// frame was captured).
+fn write_flight(
+    out: &Path,
+    s: &Scene,
+    pattern: &crate::survey::Pattern,
+    seed: u64,
+    seeds: &[u64],
+) -> Result<Vec<crate::scene::Frame>> {
+    use mavlink::dialects::common::{ATTITUDE_DATA, LOCAL_POSITION_NED_DATA, MavMessage};
+    let flight = pattern.fly(seed);
+    let mut records = Vec::with_capacity(2 * flight.telemetry.len());
+    for &(t_us, pose) in &flight.telemetry {
+        let [x, y, z] = pose.ned_m.map(|v| v as f32);
+        let [roll, pitch, yaw] = pose.attitude_rad.map(|v| v as f32);
+        let boot_ms = (t_us.saturating_sub(crate::scene::EPOCH_US) / 1000) as u32;
+        let pos = LOCAL_POSITION_NED_DATA { time_boot_ms: boot_ms, x, y, z, ..Default::default() };
+        records.push((t_us, MavMessage::LOCAL_POSITION_NED(pos)));
+        let att = ATTITUDE_DATA { time_boot_ms: boot_ms, roll, pitch, yaw, ..Default::default() };
+        records.push((t_us, MavMessage::ATTITUDE(att)));
+    }
+    std::fs::write(out.join("telemetry.tlog"), talus_data::tlog::encode(&records))
+        .with_context(|| format!("writing {}", out.join("telemetry.tlog").display()))?;
+    let mut stamps = String::new();
+    for (i, shot) in flight.shots.iter().enumerate() {
+        let t = talus_data::Micros(shot.captured_us);
+        let stamp = talus_data::recording::FrameStamp { index: i as u32, t_us: t, captured_us: t };
+        stamps += &(serde_json::to_string(&stamp)? + "\n");
+    }
+    std::fs::write(out.join("frames.jsonl"), stamps)?;
+    Ok(flight
+        .shots
+        .iter()
+        .zip(seeds)
+        .flat_map(|(shot, &seed)| {
+            let pose = crate::camera::camera_pose(shot.truth.ned_m, shot.truth.attitude_rad);
+            s.render_from(pose.rows, pose.centre_m, &[seed])
+        })
+        .collect())
 }
 
 /// Writes what a side-by-side stereo camera would have recorded over the preset's hover into
