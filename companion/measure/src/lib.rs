@@ -15,6 +15,7 @@ pub mod cli;
 pub mod detect;
 pub mod font;
 pub mod measure;
+pub mod mosaic;
 pub mod pipeline;
 pub mod report;
 pub mod segment;

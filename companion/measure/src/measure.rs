@@ -222,6 +222,9 @@ pub struct Report {
     /// Frames left out, and why.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub skipped_frames: Vec<SkippedJson>,
+    /// A survey pattern's frames registered into one mosaic: how well.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mosaic: Option<crate::mosaic::MosaicJson>,
 }
 
 /// A frame left out of the measurement.
@@ -320,6 +323,12 @@ pub fn measure(
     {
         cfg.ground = GroundSpec::FitElse { plane, sigma_m: (0.01 * plane.distance_m()).max(0.01) };
     }
+    if let Some(poses) = crate::mosaic::pattern_poses(ds)? {
+        if let Some(b) = base_of(opts.base.as_deref())? {
+            cfg.base = b;
+        }
+        return crate::mosaic::measure(ds, opts, cfg, &poses, progress);
+    }
     let k = ds.intrinsics;
     let scale = ds.camera.depth_scale as f32;
     let first = &ds.frames[0];
@@ -393,8 +402,35 @@ pub fn measure(
         }),
         heaps,
         skipped_frames: ds.skipped.iter().map(|s| SkippedJson { frame: s.index, why: s.why.clone() }).collect(),
+        mosaic: None,
     };
     Ok((report, measured, mask))
+}
+
+/// The report of a survey pattern's mosaic: its heaps (`objects` flags those that are not stock) and
+/// how the registration went.
+pub(crate) fn mosaic_report(
+    ds: &Dataset,
+    opts: &Options,
+    measured: &[(HeapMeasurement, bool)],
+    mosaic: crate::mosaic::MosaicJson,
+) -> Report {
+    let material = opts.material.as_deref().and_then(Material::from_name);
+    let density = opts.density_t_m3.map(Density::given).or(material.map(Density::of));
+    let heaps: Vec<HeapJson> = measured
+        .iter()
+        .map(|(m, object)| heap_json(m, if *object { crate::detect::OBJECT } else { "heap" }, *object, density))
+        .collect();
+    Report {
+        dataset: ds.root.display().to_string(),
+        frames_used: mosaic.frames_used,
+        segmentation: "geometric (mosaic)".into(),
+        ground: heaps.first().map(|h| h.ground.clone()),
+        telemetry: None,
+        heaps,
+        skipped_frames: ds.skipped.iter().map(|s| SkippedJson { frame: s.index, why: s.why.clone() }).collect(),
+        mosaic: Some(mosaic),
+    }
 }
 
 /// The dataset without the frames that hold no usable depth (a recording's frames on the ground read
@@ -527,6 +563,19 @@ pub fn table(r: &Report) -> String {
     }
     for k in &r.skipped_frames {
         s += &format!("frame {:06} skipped: {}\n", k.frame, k.why);
+    }
+    if let Some(m) = &r.mosaic {
+        s += &format!(
+            "mosaic: {} frames registered, {} rejected; residual {:.3} m; largest pose correction {:.2} m across, {:.2} m in height\n",
+            m.frames_used,
+            m.frames_rejected.len(),
+            m.residual_m,
+            m.max_shift_m,
+            m.max_shift_z_m
+        );
+        for k in &m.frames_rejected {
+            s += &format!("frame {:06} rejected: {}\n", k.frame, k.why);
+        }
     }
     if r.heaps.is_empty() {
         s += "no heaps found\n";

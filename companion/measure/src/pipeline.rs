@@ -6,6 +6,7 @@ use talus_core::{
 };
 
 /// Depth samples of one frame as they came from the source.
+#[derive(Clone, Copy)]
 pub enum Depth<'a> {
     /// Integers with `units_per_m` per metre (16-bit PNG).
     U16 { data: &'a [u16], units_per_m: f32 },

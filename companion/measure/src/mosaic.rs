@@ -1,0 +1,904 @@
+//! Frames of a survey pattern measured as one registered mosaic: a pile larger than the view, seen a
+//! part at a time from places the flight controller's GPS-free position only roughly knows.
+//!
+//! 1. **Poses.** Each frame's pose is the telemetry (LOCAL_POSITION_NED and ATTITUDE) interpolated
+//!    to its capture time (`frames.jsonl`). That pose places the frame's points in the local frame:
+//!    north, east and height above the takeoff ground.
+//! 2. **Registration.** Optical-flow positions drift a few centimetres per metre, and a height error
+//!    is a volume error over the whole pile. So each frame, in capture order, is aligned to the
+//!    mosaic of the frames before it. Both are height maps of coarse cells (medians, many matcher
+//!    blocks each). A search over whole-cell shifts around the pose comes first, then Gauss-Newton on
+//!    north, east and height with robust weights; a weak prior holds the pose where the ground is
+//!    flat and says nothing. A frame whose residual is far beyond its own noise, that overlaps too
+//!    little, or whose best shift lies at the search's edge is rejected, and the report says so.
+//! 3. **Detection** runs the yard segmenter on the mosaic's height map, over a robust plane of the
+//!    whole survey. Each frame's mask is that map seen through its registered pose.
+//! 4. **Measurement.** Per heap, one talus-core grid spans its whole extent
+//!    (`GridPlan::covering`). Every frame is accumulated into it at its offset, over the plane its
+//!    registered pose gives. There is one base from the toe ring around the whole pile, and one
+//!    volume. The sigma adds each frame's height-registration uncertainty over the share of the pile
+//!    that frame measured.
+
+use crate::measure::{Options, Report};
+use crate::pipeline::{Depth, FrameRef};
+use crate::segment::SegmentConfig;
+use anyhow::{Context, Result};
+use serde::Serialize;
+use talus_core::{BaseSurface, Cell, GridPlan, GroundFit, GroundMode, HeapGrid, HeapMeasurement, MeasureConfig, Plane};
+use talus_data::geometry::{cam_to_body, mul, rot_nb};
+use talus_data::{Dataset, InputError, Micros, VehiclePose};
+
+/// Frames whose poses spread further than this share of one frame's ground footprint (its shorter
+/// side) are a survey pattern, measured as a mosaic; closer, they are one hover.
+const PATTERN_SPREAD: f64 = 0.25;
+/// Cells of the registration map span about this many ground pixels: many matcher blocks, so the
+/// cell medians' noise is small and nearly independent.
+const CELL_GSD: f64 = 16.0;
+/// The search for a frame's shift reaches this far around its pose, metres.
+const SEARCH_M: f64 = 1.2;
+/// The prior on how fast the pose's error grows between frames, m/sqrt(s): twice what optical flow
+/// drifts, so the prediction only speaks where the surface does not.
+const DRIFT_M_PER_SQRT_S: f64 = 0.1;
+/// Fewest overlapping cells for a frame to be registered.
+const MIN_OVERLAP: usize = 40;
+
+/// What the registration did, in the report.
+#[derive(Debug, Clone, Serialize)]
+pub struct MosaicJson {
+    /// Frames registered into the mosaic, and those left out with why.
+    pub frames_used: usize,
+    pub frames_rejected: Vec<RejectedJson>,
+    /// Every registered frame, in capture order.
+    pub frames: Vec<RegisteredJson>,
+    /// Median over the registered frames of their robust residual against the mosaic, metres.
+    pub residual_m: f64,
+    /// The largest correction registration made to a pose: horizontal and vertical, metres.
+    pub max_shift_m: f64,
+    pub max_shift_z_m: f64,
+    /// Side of the registration map's cells, metres.
+    pub cell_m: f64,
+    /// Per heap, the parts of its `sigma_m3` that the mosaic adds.
+    pub sigma: Vec<SigmaJson>,
+    /// Rises the map's segmenter found that, measured, did not stand clearly above the ground
+    /// around them (left out).
+    pub not_heaps: usize,
+}
+
+/// A frame registered into the mosaic: the correction to its pose and how well it fits.
+#[derive(Debug, Clone, Serialize)]
+pub struct RegisteredJson {
+    pub frame: u32,
+    /// North, east and up, metres (the first frame is the reference: zero).
+    pub shift_m: [f64; 3],
+    pub residual_m: f64,
+    pub overlap_cells: usize,
+    /// 1-sigma of its height shift, metres.
+    pub sigma_z_m: f64,
+}
+
+/// What a mosaic adds to a heap's sigma (1-sigma, m^3): the frames' height registration, and the
+/// base interpolated under a pile wider than any one view.
+#[derive(Debug, Clone, Serialize)]
+pub struct SigmaJson {
+    pub id: u16,
+    pub registration_m3: f64,
+    pub base_m3: f64,
+}
+
+/// A frame the mosaic left out.
+#[derive(Debug, Clone, Serialize)]
+pub struct RejectedJson {
+    pub frame: u32,
+    pub why: String,
+}
+
+/// One frame's capture time (`frames.jsonl`) and the pose the telemetry gives it then.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FramePose {
+    pub pose: Option<VehiclePose>,
+    pub captured: Option<Micros>,
+}
+
+/// The frames' poses when the dataset is a survey pattern (capture times in `frames.jsonl`, a
+/// `telemetry.tlog` with positions, and poses spread wider than a hover's); `None` for a hover.
+pub fn pattern_poses(ds: &Dataset) -> Result<Option<Vec<FramePose>>> {
+    let (stamps_path, tlog_path) = (ds.root.join("frames.jsonl"), ds.root.join("telemetry.tlog"));
+    if !stamps_path.is_file() || !tlog_path.is_file() {
+        return Ok(None);
+    }
+    let stamps = talus_data::recording::read_stamps(&ds.root)?;
+    let bytes = std::fs::read(&tlog_path).map_err(|e| InputError::at(&tlog_path, format!("cannot read: {e}")))?;
+    let track = talus_data::track::Track::parse(&bytes);
+    if track.positions() == 0 {
+        return Ok(None);
+    }
+    let poses: Vec<FramePose> = ds
+        .frames
+        .iter()
+        .map(|f| {
+            let t = stamps.iter().find(|s| s.index == f.index).map(|s| s.captured_us);
+            FramePose { pose: t.and_then(|t| track.pose_at(t)), captured: t }
+        })
+        .collect();
+    let placed: Vec<&VehiclePose> = poses.iter().filter_map(|p| p.pose.as_ref()).collect();
+    let k = ds.intrinsics;
+    let Some(height_m) = placed.iter().map(|p| -p.ned_m[2]).reduce(f64::max) else { return Ok(None) };
+    let short_side_m = height_m * f64::from(k.width().min(k.height())) / f64::from(k.focal_px());
+    let spread = placed
+        .iter()
+        .flat_map(|a| placed.iter().map(move |b| (a.ned_m[0] - b.ned_m[0]).hypot(a.ned_m[1] - b.ned_m[1])))
+        .fold(0.0, f64::max);
+    Ok((placed.len() >= 2 && spread > PATTERN_SPREAD * short_side_m).then_some(poses))
+}
+
+/// A frame placed in the local frame: camera -> NED rotation and position (refined by registration).
+#[derive(Debug, Clone, Copy)]
+struct Placed {
+    rot: [[f64; 3]; 3],
+    ned_m: [f64; 3],
+}
+
+impl Placed {
+    fn new(p: &VehiclePose) -> Self {
+        let nb = rot_nb(p.attitude_rad[0], p.attitude_rad[1], p.attitude_rad[2]);
+        let col = |c: [f64; 3]| mul(&nb, cam_to_body(c));
+        let (x, y, z) = (col([1.0, 0.0, 0.0]), col([0.0, 1.0, 0.0]), col([0.0, 0.0, 1.0]));
+        Self { rot: [[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]], ned_m: p.ned_m }
+    }
+    /// North, east and height above the takeoff ground of a camera-frame point.
+    fn world(&self, p: [f32; 3]) -> [f64; 3] {
+        let p = p.map(f64::from);
+        let r = &self.rot;
+        let ned = [0, 1, 2].map(|i| r[i][0] * p[0] + r[i][1] * p[1] + r[i][2] * p[2] + self.ned_m[i]);
+        [ned[0], ned[1], -ned[2]]
+    }
+    /// The ground plane `up = a + b north + c east` (local frame) in camera coordinates: its downward
+    /// normal, and the camera's height over it.
+    fn plane_of(&self, [a, b, c]: [f64; 3]) -> Option<Plane> {
+        let l = (1.0 + b * b + c * c).sqrt();
+        let down = [b / l, c / l, 1.0 / l];
+        let n = [0, 1, 2].map(|k| (0..3).map(|i| self.rot[i][k] * down[i]).sum::<f64>() as f32);
+        let t = self.ned_m;
+        Plane::new(n, ((-b * t[0] - c * t[1] - t[2] - a) / l) as f32)
+    }
+    /// A ground-frame axis of this camera (`Plane::axes`) in NED.
+    fn axis_ned(&self, e: [f32; 3]) -> [f64; 3] {
+        let e = e.map(f64::from);
+        [0, 1, 2].map(|i| self.rot[i][0] * e[0] + self.rot[i][1] * e[1] + self.rot[i][2] * e[2])
+    }
+}
+
+/// A coarse height map in the local frame: per cell the sum and count of heights.
+struct Map {
+    n0: f64,
+    e0: f64,
+    cell_m: f64,
+    w: usize,
+    h: usize,
+    sum: Vec<f64>,
+    count: Vec<u32>,
+}
+
+impl Map {
+    fn index(&self, n: f64, e: f64) -> Option<usize> {
+        let (i, j) = (((n - self.n0) / self.cell_m).floor(), ((e - self.e0) / self.cell_m).floor());
+        (i >= 0.0 && j >= 0.0 && (i as usize) < self.h && (j as usize) < self.w)
+            .then(|| i as usize * self.w + j as usize)
+    }
+    fn height(&self, c: usize) -> f64 {
+        if self.count[c] == 0 { f64::NAN } else { self.sum[c] / f64::from(self.count[c]) }
+    }
+    /// The heights, each the mean of its 3 x 3 neighbourhood (NaN where the cell is empty). Sampled
+    /// between cell centres, raw cells would be averaged into less noise halfway between them than
+    /// at the centres, and a least-squares fit would slide every frame by half a cell towards
+    /// that; smoothed, neighbouring cells share most of their noise and the pull all but goes.
+    fn smoothed(&self) -> Vec<f64> {
+        let mut out = vec![f64::NAN; self.w * self.h];
+        for i in 0..self.h {
+            for j in 0..self.w {
+                if self.count[i * self.w + j] == 0 {
+                    continue;
+                }
+                let (mut s, mut k) = (0.0, 0);
+                for a in i.saturating_sub(1)..(i + 2).min(self.h) {
+                    for b in j.saturating_sub(1)..(j + 2).min(self.w) {
+                        let c = a * self.w + b;
+                        if self.count[c] > 0 {
+                            s += self.height(c);
+                            k += 1;
+                        }
+                    }
+                }
+                out[i * self.w + j] = s / f64::from(k);
+            }
+        }
+        out
+    }
+
+    /// Bilinear height and gradient at (n, e) of `heights` (this map's lattice) from the four cell
+    /// centres around it (NaN where any is empty).
+    fn sample(&self, heights: &[f64], n: f64, e: f64) -> (f64, f64, f64) {
+        let (x, y) = ((n - self.n0) / self.cell_m - 0.5, (e - self.e0) / self.cell_m - 0.5);
+        let (i, j) = (x.floor(), y.floor());
+        if i < 0.0 || j < 0.0 || i as usize + 1 >= self.h || j as usize + 1 >= self.w {
+            return (f64::NAN, 0.0, 0.0);
+        }
+        let (i, j, fx, fy) = (i as usize, j as usize, x - i, y - j);
+        let at = |a: usize, b: usize| heights[a * self.w + b];
+        let (h00, h01, h10, h11) = (at(i, j), at(i, j + 1), at(i + 1, j), at(i + 1, j + 1));
+        let v = (1.0 - fx) * ((1.0 - fy) * h00 + fy * h01) + fx * ((1.0 - fy) * h10 + fy * h11);
+        let dn = ((1.0 - fy) * (h10 - h00) + fy * (h11 - h01)) / self.cell_m;
+        let de = ((1.0 - fx) * (h01 - h00) + fx * (h11 - h10)) / self.cell_m;
+        (v, dn, de)
+    }
+}
+
+/// One frame's coarse cells: each a plane fitted to its pixels, given by its height at the cell's
+/// centre and its slope. The centre, not the pixels' mean place: a flank seen at a glancing angle
+/// fills only part of a cell, and its mean height belongs to where those pixels are.
+struct Points {
+    /// North, east, height at the centre, and the slope along north and east.
+    pts: Vec<[f64; 5]>,
+    /// The cells' own noise (each against its neighbours), metres.
+    sigma_m: f64,
+}
+
+/// Per cell: sums over its pixels of 1, dn, de, h, dn^2, dn de, de^2, dn h, de h (offsets from the
+/// cell's centre).
+type Moments = [f64; 9];
+
+fn frame_points(obs: &talus_core::Observation<'_>, at: &Placed, grid: (f64, f64, f64, usize, usize)) -> Points {
+    let (n0, e0, cell_m, w, h) = grid;
+    let k = obs.camera();
+    let (fw, fh) = (obs.width() as usize, obs.height() as usize);
+    let mut bins: std::collections::BTreeMap<usize, Moments> = Default::default();
+    for v in (0..fh).step_by(2) {
+        for u in (0..fw).step_by(2) {
+            let Some(z) = obs.depth().depth_m(v * fw + u) else { continue };
+            let p = at.world(k.back_project(u as f32, v as f32, z));
+            let (i, j) = (((p[0] - n0) / cell_m).floor(), ((p[1] - e0) / cell_m).floor());
+            if i < 0.0 || j < 0.0 || i as usize >= h || j as usize >= w {
+                continue;
+            }
+            let (dn, de) = (p[0] - (n0 + (i + 0.5) * cell_m), p[1] - (e0 + (j + 0.5) * cell_m));
+            let m = bins.entry(i as usize * w + j as usize).or_insert([0.0; 9]);
+            for (s, x) in m.iter_mut().zip([1.0, dn, de, p[2], dn * dn, dn * de, de * de, dn * p[2], de * p[2]]) {
+                *s += x;
+            }
+        }
+    }
+    let mut pts = Vec::with_capacity(bins.len());
+    let mut by_cell: std::collections::HashMap<usize, f64> = Default::default();
+    for (c, m) in bins {
+        if m[0] < 8.0 {
+            continue;
+        }
+        let a = [[m[0], m[1], m[2]], [m[1], m[4], m[5]], [m[2], m[5], m[6]]];
+        let mean = m[3] / m[0];
+        // Too few or too bunched pixels for a slope: the mean height at the pixels' mean place.
+        let (hc, gn, ge) = match solve3(a, [m[3], m[7], m[8]]) {
+            Some(x) if x.iter().all(|v| v.is_finite()) && x[1].abs() < 5.0 && x[2].abs() < 5.0 => (x[0], x[1], x[2]),
+            _ => (mean, 0.0, 0.0),
+        };
+        let (i, j) = (c / w, c % w);
+        pts.push([n0 + (i as f64 + 0.5) * cell_m, e0 + (j as f64 + 0.5) * cell_m, hc, gn, ge]);
+        by_cell.insert(c, hc);
+    }
+    // Noise: each cell against the mean of its four neighbours two cells away (slopes cancel).
+    let mut r: Vec<f64> = by_cell
+        .iter()
+        .filter_map(|(&c, &x)| {
+            let (i, j) = (c / w, c % w);
+            let nb = [(i.wrapping_sub(2), j), (i + 2, j), (i, j.wrapping_sub(2)), (i, j + 2)]
+                .map(|(a, b)| if a < h && b < w { by_cell.get(&(a * w + b)).copied() } else { None });
+            let all: Option<Vec<f64>> = nb.into_iter().collect();
+            all.map(|v| (x - v.iter().sum::<f64>() / 4.0).abs())
+        })
+        .collect();
+    let sigma_m = if r.is_empty() {
+        f64::NAN
+    } else {
+        let mid = r.len() / 2;
+        1.4826 * *r.select_nth_unstable_by(mid, f64::total_cmp).1 / 1.25f64.sqrt()
+    };
+    Points { pts, sigma_m }
+}
+
+/// Where registration put one frame: the shift of its pose (north, east, up; m), the robust residual
+/// (m), the overlap (cells), and the 1-sigma of its height shift (m).
+#[derive(Debug, Clone, Copy)]
+struct Fit {
+    shift: [f64; 3],
+    residual_m: f64,
+    overlap: usize,
+    sigma_z_m: f64,
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let mid = v.len() / 2;
+    *v.select_nth_unstable_by(mid, f64::total_cmp).1
+}
+
+/// How well `pts` shifted by (dn, de) fit the map's nearest cells: the mean square of the residuals
+/// about their median, each clipped at four robust sigmas. A mean and not a robust spread: the
+/// flanks that say where a frame lies are few among the flat cells that say nothing, and a robust
+/// spread would ignore exactly them. Returns the cost, the median (the height shift) and the overlap.
+fn coarse_cost(map: &Map, pts: &[[f64; 5]], dn: f64, de: f64) -> Option<(f64, f64, usize)> {
+    let mut r: Vec<f64> = pts
+        .iter()
+        .filter_map(|p| map.index(p[0] + dn, p[1] + de).map(|c| map.height(c) - p[2]))
+        .filter(|r| r.is_finite())
+        .collect();
+    if r.len() < MIN_OVERLAP {
+        return None;
+    }
+    let m = median(&mut r);
+    let mut a: Vec<f64> = r.iter().map(|x| (x - m).abs()).collect();
+    let clip = 4.0 * 1.4826 * median(&mut a);
+    let cost = r.iter().map(|x| (x - m).abs().min(clip).powi(2)).sum::<f64>() / r.len() as f64;
+    Some((cost, m, r.len()))
+}
+
+/// Registers one frame's points to the map (see the module docs); `None` when too little overlaps.
+fn register(map: &Map, pts: &[[f64; 5]], predicted: [f64; 3], prior_sigma_m: f64) -> Result<Fit, String> {
+    let steps = (SEARCH_M / map.cell_m).ceil() as i32;
+    let at = |a: i32, b: i32| (predicted[0] + f64::from(a) * map.cell_m, predicted[1] + f64::from(b) * map.cell_m);
+    // The search compares shifts over the same cells: those the map holds at every shift tried.
+    // Otherwise a shift that slides the frame's noisier edge off the map would look better.
+    let reach = f64::from(steps) * map.cell_m;
+    let seen = |n: f64, e: f64| map.index(n, e).is_some_and(|c| map.count[c] > 0);
+    let inner: Vec<[f64; 5]> = pts
+        .iter()
+        .copied()
+        .filter(|p| {
+            let (n, e) = (p[0] + predicted[0], p[1] + predicted[1]);
+            [
+                (-1.0, -1.0),
+                (-1.0, 1.0),
+                (1.0, -1.0),
+                (1.0, 1.0),
+                (0.0, 0.0),
+                (-1.0, 0.0),
+                (1.0, 0.0),
+                (0.0, -1.0),
+                (0.0, 1.0),
+            ]
+            .iter()
+            .all(|(a, b)| seen(n + a * reach, e + b * reach))
+        })
+        .collect();
+    let pts_all = pts;
+    let pts = &inner[..];
+    let centre = coarse_cost(map, pts, predicted[0], predicted[1]);
+    let mut best: Option<(f64, i32, i32, f64)> = centre.map(|c| (c.0, 0, 0, c.1));
+    for a in -steps..=steps {
+        for b in -steps..=steps {
+            let (dn, de) = at(a, b);
+            let Some((spread, dz, _)) = coarse_cost(map, pts, dn, de) else { continue };
+            if best.is_none_or(|b| spread < b.0) {
+                best = Some((spread, a, b, dz));
+            }
+        }
+    }
+    let Some((spread, mut a, mut b, mut dz0)) = best else {
+        return Err(format!("overlaps the mosaic in fewer than {MIN_OVERLAP} cells"));
+    };
+    // On flat ground every shift fits alike, within the noise of the cost itself (the best of many
+    // noisy costs is always a little lower): a shift away from the prediction must fit clearly
+    // better than the prediction does.
+    if let Some((c, dz, n)) = centre
+        && spread > c * (1.0 - 5.0 / (n as f64).sqrt())
+    {
+        (a, b, dz0) = (0, 0, dz);
+    }
+    if a.abs() == steps || b.abs() == steps {
+        return Err(format!("its best alignment lies {SEARCH_M} m or more from where the track puts it"));
+    }
+    let (dn, de) = at(a, b);
+    // Gauss-Newton on (dn, de, dz), over every overlapping cell: residual M(n + dn, e + de) -
+    // (h + dz), Huber weights.
+    let pts = pts_all;
+    let smooth = map.smoothed();
+    let mut s = [dn, de, dz0];
+    let mut scale = f64::NAN;
+    let mut used = 0;
+    for _ in 0..10 {
+        let mut res = Vec::with_capacity(pts.len());
+        for p in pts {
+            let (m, gn, ge) = map.sample(&smooth, p[0] + s[0], p[1] + s[1]);
+            if m.is_finite() && gn.is_finite() && ge.is_finite() {
+                res.push((m - p[2] - s[2], gn, ge));
+            }
+        }
+        if res.len() < MIN_OVERLAP {
+            return Err(format!("overlaps the mosaic in fewer than {MIN_OVERLAP} cells"));
+        }
+        let mut a: Vec<f64> = res.iter().map(|r| r.0.abs()).collect();
+        scale = (1.4826 * median(&mut a)).max(1e-4);
+        used = res.len();
+        let mut jtj = [[0.0f64; 3]; 3];
+        let mut jtr = [0.0f64; 3];
+        for &(r, gn, ge) in &res {
+            let wgt = if r.abs() <= 2.0 * scale { 1.0 } else { 2.0 * scale / r.abs() };
+            let j = [gn, ge, -1.0];
+            for x in 0..3 {
+                jtr[x] += wgt * j[x] * r;
+                for y in 0..3 {
+                    jtj[x][y] += wgt * j[x] * j[y];
+                }
+            }
+        }
+        // The prediction as a prior on the horizontal shift (residual s - predicted), as strong as
+        // that many cells' worth of the residual.
+        let lam = (scale / prior_sigma_m).powi(2);
+        for x in 0..2 {
+            jtj[x][x] += lam;
+            jtr[x] += lam * (s[x] - predicted[x]);
+        }
+        // J^T W J dx = -J^T W r: the step is the solution, negated.
+        let Some(step) = solve3(jtj, jtr) else { break };
+        for x in 0..3 {
+            s[x] -= step[x];
+        }
+        if step.iter().map(|v| v.abs()).fold(0.0, f64::max) < 1e-4 {
+            break;
+        }
+    }
+    // The height shift's uncertainty: the residual spread over the cells, doubled for what
+    // correlation between neighbouring cells leaves.
+    let sigma_z_m = 2.0 * scale / (used as f64).sqrt();
+    Ok(Fit { shift: s, residual_m: scale, overlap: used, sigma_z_m })
+}
+
+/// Solves the 3x3 system `a x = b` (Gaussian elimination with partial pivoting).
+fn solve3(mut a: [[f64; 3]; 3], mut b: [f64; 3]) -> Option<[f64; 3]> {
+    for c in 0..3 {
+        let p = (c..3).max_by(|&x, &y| a[x][c].abs().total_cmp(&a[y][c].abs()))?;
+        if a[p][c].abs() < 1e-12 {
+            return None;
+        }
+        a.swap(c, p);
+        b.swap(c, p);
+        let pivot = a[c];
+        for r in c + 1..3 {
+            let f = a[r][c] / pivot[c];
+            for (x, p) in a[r].iter_mut().zip(pivot).skip(c) {
+                *x -= f * p;
+            }
+            b[r] -= f * b[c];
+        }
+    }
+    let mut x = [0.0; 3];
+    for r in (0..3).rev() {
+        let s: f64 = (r + 1..3).map(|k| a[r][k] * x[k]).sum();
+        x[r] = (b[r] - s) / a[r][r];
+    }
+    Some(x)
+}
+
+/// Measures a survey pattern (see the module docs): the report with its `mosaic` block, the heaps,
+/// and the first registered frame's mask.
+pub fn measure(
+    ds: &Dataset,
+    opts: &Options,
+    mut cfg: MeasureConfig,
+    poses: &[FramePose],
+    mut progress: impl FnMut(usize, usize),
+) -> Result<(Report, Vec<HeapMeasurement>, Vec<u16>)> {
+    let k = ds.intrinsics;
+    let scale = ds.camera.depth_scale as f32;
+    let n = ds.frames.len();
+    progress(0, n);
+    // One base for the whole pile from its toe ring: the takeoff ground is no base on a sloped yard.
+    if opts.base.is_none() {
+        cfg.base = BaseSurface::Ring;
+    }
+    let empty = vec![0u16; k.width() as usize * k.height() as usize];
+    let refs: Vec<FrameRef<'_>> = ds
+        .frames
+        .iter()
+        .map(|f| FrameRef { depth: Depth::U16 { data: &f.depth, units_per_m: scale }, mask: &empty })
+        .collect();
+    let mut rejected = Vec::new();
+    let mut placed: Vec<Option<Placed>> = Vec::with_capacity(n);
+    let times: Vec<Option<Micros>> = poses.iter().map(|p| p.captured).collect();
+    for (f, p) in ds.frames.iter().zip(poses) {
+        match &p.pose {
+            Some(p) => placed.push(Some(Placed::new(p))),
+            None => {
+                rejected.push(RejectedJson { frame: f.index, why: "no telemetry pose at its capture time".into() });
+                placed.push(None);
+            }
+        }
+    }
+    let obs: Vec<talus_core::Observation<'_>> = refs
+        .iter()
+        .zip(&ds.frames)
+        .map(|(r, f)| {
+            crate::pipeline::observation(k, r).with_context(|| format!("{}: frame {:06}", ds.root.display(), f.index))
+        })
+        .collect::<Result<_>>()?;
+    // The map covers every frame's view at its pose, and then some for the search.
+    let mut lo = [f64::MAX; 2];
+    let mut hi = [f64::MIN; 2];
+    let mut range_m = Vec::new();
+    for p in placed.iter().flatten() {
+        let h = -p.ned_m[2];
+        range_m.push(h);
+        for (u, v) in
+            [(0.0, 0.0), (k.width() as f32, 0.0), (0.0, k.height() as f32), (k.width() as f32, k.height() as f32)]
+        {
+            let w = p.world(k.back_project(u, v, h as f32 * 1.3));
+            for a in 0..2 {
+                lo[a] = lo[a].min(w[a]);
+                hi[a] = hi[a].max(w[a]);
+            }
+        }
+    }
+    if range_m.len() < 2 {
+        return Err(
+            InputError(format!("{}: fewer than two frames have a pose to place them", ds.root.display())).into()
+        );
+    }
+    let gsd = median(&mut range_m) / f64::from(k.focal_px());
+    let cell_m = (CELL_GSD * gsd).clamp(0.02, 1.0);
+    let margin = SEARCH_M + 2.0 * cell_m;
+    let (n0, e0) = (lo[0] - margin, lo[1] - margin);
+    let (h_cells, w_cells) =
+        (((hi[0] - n0 + margin) / cell_m).ceil() as usize, ((hi[1] - e0 + margin) / cell_m).ceil() as usize);
+    if h_cells.saturating_mul(w_cells) > 4_000_000 {
+        return Err(InputError(format!(
+            "{}: the survey spans {:.0} x {:.0} m, too wide to map at {cell_m:.2} m cells",
+            ds.root.display(),
+            hi[0] - lo[0],
+            hi[1] - lo[1]
+        ))
+        .into());
+    }
+    let mut map = Map {
+        n0,
+        e0,
+        cell_m,
+        w: w_cells,
+        h: h_cells,
+        sum: vec![0.0; w_cells * h_cells],
+        count: vec![0; w_cells * h_cells],
+    };
+    let grid = (n0, e0, cell_m, w_cells, h_cells);
+    // A frame's cells, shifted, land off the lattice: each is carried to the centre of the cell it
+    // lands in along its own slope.
+    let add = |map: &mut Map, pts: &[[f64; 5]], s: [f64; 3]| {
+        for p in pts {
+            let (n, e) = (p[0] + s[0], p[1] + s[1]);
+            if let Some(c) = map.index(n, e) {
+                let (cn, ce) = (
+                    map.n0 + ((c / map.w) as f64 + 0.5) * map.cell_m,
+                    map.e0 + ((c % map.w) as f64 + 0.5) * map.cell_m,
+                );
+                map.sum[c] += p[2] + s[2] + p[3] * (cn - n) + p[4] * (ce - e);
+                map.count[c] += 1;
+            }
+        }
+    };
+    // Registration. The reference is the frame with the most relief (the pile's flanks fix where
+    // a frame lies; flat ground does not); then, one at a time, the frame that overlaps the mosaic
+    // most, predicted by the registered frame nearest it in time (drift is a random walk).
+    let mut fits: Vec<Option<Fit>> = vec![None; n];
+    let points: Vec<Option<Points>> = (0..n).map(|i| placed[i].map(|at| frame_points(&obs[i], &at, grid))).collect();
+    let relief = |p: &Points| {
+        let mut h: Vec<f64> = p.pts.iter().map(|q| q[2]).collect();
+        h.sort_by(f64::total_cmp);
+        if h.is_empty() { 0.0 } else { h[h.len() * 19 / 20] - h[h.len() / 20] }
+    };
+    let first = (0..n).filter(|&i| points[i].is_some()).max_by(|&a, &b| {
+        let (ra, rb) = (points[a].as_ref().map_or(0.0, relief), points[b].as_ref().map_or(0.0, relief));
+        ra.total_cmp(&rb).then(b.cmp(&a))
+    });
+    if let (Some(i), Some(p)) = (first, first.and_then(|i| points[i].as_ref())) {
+        add(&mut map, &p.pts, [0.0; 3]);
+        fits[i] = Some(Fit { shift: [0.0; 3], residual_m: p.sigma_m, overlap: p.pts.len(), sigma_z_m: 0.0 });
+    }
+    let mut pending: Vec<usize> = (0..n).filter(|&i| points[i].is_some() && Some(i) != first).collect();
+    let mut done = 1;
+    while !pending.is_empty() {
+        progress(done, n);
+        done += 1;
+        let overlap = |i: usize| {
+            points[i]
+                .as_ref()
+                .map_or(0, |p| p.pts.iter().filter(|q| map.index(q[0], q[1]).is_some_and(|c| map.count[c] > 0)).count())
+        };
+        let (k, _) = pending
+            .iter()
+            .enumerate()
+            .map(|(k, &i)| (k, overlap(i)))
+            .max_by_key(|&(k, o)| (o, usize::MAX - k))
+            .unwrap_or((0, 0));
+        let i = pending.remove(k);
+        let Some(pts) = points[i].as_ref() else { continue };
+        let nearest = (0..n)
+            .filter(|&j| fits[j].is_some())
+            .min_by_key(|&j| times[i].zip(times[j]).map_or(u64::MAX, |(a, b)| a.0.abs_diff(b.0)));
+        let (predicted, since_s) = nearest.and_then(|j| fits[j].map(|f| (j, f))).map_or(([0.0; 3], 5.0), |(j, f)| {
+            (f.shift, times[i].zip(times[j]).map_or(5.0, |(a, b)| (a.0.abs_diff(b.0)) as f64 * 1e-6))
+        });
+        let prior_sigma_m = DRIFT_M_PER_SQRT_S * since_s.max(1.0).sqrt();
+        let verdict = register(&map, &pts.pts, predicted, prior_sigma_m).and_then(|fit| {
+            // Two maps of this noise differ by sqrt(2) of it; a frame far beyond that is not the
+            // same surface where its pose says (a wrong pose, a moved object, a bad frame).
+            let expected = std::f64::consts::SQRT_2 * pts.sigma_m.max(1e-3);
+            if fit.residual_m > 3.0 * expected + 0.02 {
+                Err(format!("residual {:.3} m against the mosaic, {:.3} m expected", fit.residual_m, expected))
+            } else {
+                Ok(fit)
+            }
+        });
+        match verdict {
+            Ok(fit) => {
+                add(&mut map, &pts.pts, fit.shift);
+                fits[i] = Some(fit);
+                if let Some(p) = placed[i].as_mut() {
+                    p.ned_m = [p.ned_m[0] + fit.shift[0], p.ned_m[1] + fit.shift[1], p.ned_m[2] - fit.shift[2]];
+                }
+            }
+            Err(why) => {
+                rejected.push(RejectedJson { frame: ds.frames[i].index, why: format!("does not align: {why}") });
+                placed[i] = None;
+            }
+        }
+    }
+    let used: Vec<usize> = (0..n).filter(|&i| placed[i].is_some()).collect();
+    // Detection on the mosaic: heights over a robust plane of the whole survey.
+    let (heights, survey_ground) = over_plane(&map);
+    let px_side = (cell_m / gsd).round().max(1.0) as usize;
+    let cells =
+        crate::segment::yard::Cells { heights: &heights, w: w_cells, h: h_cells, cell_m: cell_m as f32, px_side };
+    let found = crate::segment::yard::segment_cells(&cells, &SegmentConfig::default());
+    // Each frame's mask: the mosaic's labels where its registered pose puts each pixel.
+    let masks: Vec<Vec<u16>> = (0..n)
+        .map(|i| match placed[i] {
+            Some(at) => frame_mask(&obs[i], &at, &map, &found.labels),
+            None => Vec::new(),
+        })
+        .collect();
+    let ids: Vec<u16> = {
+        let mut v: Vec<u16> = found.labels.iter().copied().filter(|&l| l != 0).collect();
+        v.sort_unstable();
+        v.dedup();
+        v
+    };
+    let mut buffer: Vec<Cell> = Vec::new();
+    // Measured, a candidate that does not stand clearly above its ground is not a heap: it is
+    // left out and the others measured again with its cells as ground (not as a foreign object
+    // cutting their rings).
+    let mut masks = masks;
+    let mut ids = ids;
+    let mut dropped: Vec<u16> = Vec::new();
+    let (measured, sigma_reg) = loop {
+        let mut measured = Vec::new();
+        let mut sigma_reg = Vec::new();
+        let mut unclear = Vec::new();
+        for &id in &ids {
+            // The reference: the frame that sees most of it; the others are placed against it.
+            let count = |i: usize| masks[i].iter().filter(|&&m| m == id).count();
+            let Some(r) = used.iter().copied().max_by_key(|&i| count(i)).filter(|&i| count(i) > 0) else { continue };
+            let rebuilt: Vec<FrameRef<'_>> = (0..n)
+                .map(|i| FrameRef { depth: refs[i].depth, mask: if masks[i].is_empty() { &empty } else { &masks[i] } })
+                .collect();
+            let obs_of = |i: usize| crate::pipeline::observation(k, &rebuilt[i]);
+            let ground = |i: usize| -> Option<GroundFit> {
+                let at = placed[i]?;
+                let sigma = fits[i].map_or(0.0, |f| f.sigma_z_m) as f32;
+                Some(GroundFit::fixed(at.plane_of(survey_ground)?, GroundMode::Given, sigma))
+            };
+            let (Some(g_ref), Some(at_ref)) = (ground(r), placed[r]) else { continue };
+            let o_ref = obs_of(r)?;
+            let Some(bbox) = o_ref.mask().bbox(id) else { continue };
+            let mut grid_cfg = cfg.grid;
+            grid_cfg.kind = talus_core::ObjectKind::Heap;
+            // Every frame scans out to the band its base is fitted to (as `plan_heap` does).
+            if cfg.base != BaseSurface::Plane {
+                grid_cfg.ring_scan_fraction = grid_cfg.ring_scan_fraction.max(0.1);
+            }
+            // A region of the map the frames saw no depth of has nothing to measure.
+            let plan = match GridPlan::for_box(&o_ref, id, bbox, &g_ref, &grid_cfg) {
+                Ok(p) => p.with_stereo_debias(&cfg.noise, k.focal_px()),
+                Err(talus_core::grid::PlanError::NoHeapPixels) => continue,
+                Err(e) => return Err(anyhow::anyhow!("heap {id}: {e:?}")),
+            };
+            // The heap's extent on the mosaic, in the reference frame's ground axes, with the toe margin.
+            let (e1, e2) = g_ref.plane.axes();
+            let (a1, a2) = (at_ref.axis_ned(e1), at_ref.axis_ned(e2));
+            let to_ref = |nn: f64, ee: f64| {
+                let d = [nn - at_ref.ned_m[0], ee - at_ref.ned_m[1], -at_ref.ned_m[2]];
+                [a1[0] * d[0] + a1[1] * d[1] + a1[2] * d[2], a2[0] * d[0] + a2[1] * d[1] + a2[2] * d[2]]
+            };
+            let (mut lo, mut hi) = ([f64::MAX; 2], [f64::MIN; 2]);
+            for (c, _) in found.labels.iter().enumerate().filter(|(_, l)| **l == id) {
+                let (ci, cj) = (c / w_cells, c % w_cells);
+                for (di, dj) in [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)] {
+                    let p = to_ref(n0 + (ci as f64 + di) * cell_m, e0 + (cj as f64 + dj) * cell_m);
+                    for a in 0..2 {
+                        lo[a] = lo[a].min(p[a]);
+                        hi[a] = hi[a].max(p[a]);
+                    }
+                }
+            }
+            let size = (hi[0] - lo[0]).max(hi[1] - lo[1]);
+            let margin =
+                f64::from(grid_cfg.toe_margin_m) + f64::from(grid_cfg.margin_fraction) * size + 2.0 * plan.cell_m();
+            let plan = plan
+                .covering(
+                    [(lo[0] - margin) as f32, (lo[1] - margin) as f32],
+                    [(hi[0] + margin) as f32, (hi[1] + margin) as f32],
+                    grid_cfg.max_cells,
+                )
+                .map_err(|e| InputError(format!("{}: heap {id} is too large to grid: {e:?}", ds.root.display())))?;
+            // The band around the whole heap: the toe margin and a tenth of its size beyond it, and
+            // the ring's gap and width (a twentieth each), at the ground's range.
+            let scan_m = f64::from(grid_cfg.toe_margin_m) + 0.2 * size + 4.0 * plan.cell_m();
+            let range_m = f64::from(g_ref.plane.distance_m()).max(1.0);
+            let plan = plan.with_scan_margin_px((scan_m * f64::from(k.focal_px()) / range_m).ceil() as u32 + 2);
+            if buffer.len() < plan.cells() {
+                buffer.resize(plan.cells(), Cell::default());
+            }
+            let mut grid = HeapGrid::new(plan, &mut buffer).map_err(|e| anyhow::anyhow!("heap {id}: {e:?}"))?;
+            let mut seen: Vec<(usize, usize)> = Vec::new();
+            for i in std::iter::once(r).chain(used.iter().copied().filter(|&i| i != r)) {
+                let (Some(g), Some(at)) = (ground(i), placed[i]) else { continue };
+                let d = [at.ned_m[0] - at_ref.ned_m[0], at.ned_m[1] - at_ref.ned_m[1], at.ned_m[2] - at_ref.ned_m[2]];
+                let off = [
+                    (a1[0] * d[0] + a1[1] * d[1] + a1[2] * d[2]) as f32,
+                    (a2[0] * d[0] + a2[1] * d[1] + a2[2] * d[2]) as f32,
+                ];
+                let o = obs_of(i)?;
+                let landed = grid.accumulate(&o, &g, off);
+                if landed > 0 {
+                    seen.push((i, landed as usize));
+                }
+            }
+            let mut m = grid.finish(&cfg);
+            // What the map's segmenter found must rise clearly above the ground around it once measured:
+            // a positive volume beyond three sigmas, and a mean height beyond three times the scatter of
+            // that ground about its base (a swell's crest, a seam between frames, do not).
+            let mean_height_m = m.volume_m3 / m.footprint_m2.max(1e-9);
+            let scatter_m = if m.base.ring_cells > 0 { f64::from(m.base.rms_m) } else { 0.0 };
+            if m.volume_m3 <= 3.0 * m.sigma_m3 || mean_height_m <= 3.0 * scatter_m {
+                unclear.push(id);
+                continue;
+            }
+            // Each frame's height registration moves the share of the pile it measured.
+            let total: f64 = seen.iter().map(|s| s.1 as f64).sum();
+            let var: f64 = seen
+                .iter()
+                .map(|&(i, px)| {
+                    let s = fits[i].map_or(0.0, |f| f.sigma_z_m) * m.footprint_m2 * px as f64 / total.max(1.0);
+                    s * s
+                })
+                .sum();
+            // The base under a pile this wide is an interpolation across many metres of unseen
+            // ground: it can be off by what the band's ground does that the base does not follow
+            // (its scatter about the base), averaged over the band's independent stretches of
+            // ground, taken a metre long each (swells and ruts are longer than cells are wide).
+            let perimeter_m = 2.0 * (std::f64::consts::PI * m.footprint_m2).sqrt();
+            let base_m3 = scatter_m * m.footprint_m2 / perimeter_m.max(1.0).sqrt();
+            m.sigma_m3 = (m.sigma_m3 * m.sigma_m3 + var + base_m3 * base_m3).sqrt();
+            sigma_reg.push(SigmaJson { id, registration_m3: var.sqrt(), base_m3 });
+            measured.push((m, found.objects.contains(&id)));
+        }
+        if unclear.is_empty() || dropped.len() > 64 {
+            break (measured, sigma_reg);
+        }
+        ids.retain(|id| !unclear.contains(id));
+        for m in masks.iter_mut() {
+            for px in m.iter_mut().filter(|px| unclear.contains(px)) {
+                *px = 0;
+            }
+        }
+        dropped.extend(unclear);
+    };
+    let not_clear = dropped.len();
+    progress(n, n);
+    let residuals: Vec<f64> = used.iter().skip(1).filter_map(|&i| fits[i].map(|f| f.residual_m)).collect();
+    let max_shift = |f: &dyn Fn(&Fit) -> f64| used.iter().filter_map(|&i| fits[i].as_ref().map(f)).fold(0.0, f64::max);
+    let registered = used
+        .iter()
+        .filter_map(|&i| {
+            let f = fits[i]?;
+            Some(RegisteredJson {
+                frame: ds.frames[i].index,
+                shift_m: f.shift,
+                residual_m: f.residual_m,
+                overlap_cells: f.overlap,
+                sigma_z_m: f.sigma_z_m,
+            })
+        })
+        .collect();
+    let mosaic = MosaicJson {
+        frames: registered,
+        frames_used: used.len(),
+        frames_rejected: rejected,
+        residual_m: median(&mut residuals.clone()),
+        max_shift_m: max_shift(&|f| f.shift[0].hypot(f.shift[1])),
+        max_shift_z_m: max_shift(&|f| f.shift[2].abs()),
+        cell_m,
+        sigma: sigma_reg,
+        not_heaps: not_clear,
+    };
+    let first_mask = first.and_then(|i| masks.get(i).cloned()).filter(|m| !m.is_empty()).unwrap_or(empty.clone());
+    let report = crate::measure::mosaic_report(ds, opts, &measured, mosaic);
+    Ok((report, measured.into_iter().map(|m| m.0).collect(), first_mask))
+}
+
+/// The map's heights over a robust plane through its lowest-lying cells (the yard under the piles):
+/// least squares, then again on the cells within a few robust sigmas, a few times. Returns the
+/// heights and that plane, `up = a + b north + c east` in the local frame.
+fn over_plane(map: &Map) -> (Vec<f32>, [f64; 3]) {
+    let centre = |c: usize| (((c / map.w) as f64 + 0.5) * map.cell_m, ((c % map.w) as f64 + 0.5) * map.cell_m);
+    let cells: Vec<(f64, f64, f64)> = (0..map.w * map.h)
+        .filter(|&c| map.count[c] > 0)
+        .map(|c| {
+            let (x, y) = centre(c);
+            (x, y, map.height(c))
+        })
+        .collect();
+    let mut plane = [0.0f64; 3];
+    let mut keep: Vec<bool> = vec![true; cells.len()];
+    for round in 0..8 {
+        let mut a = [[0.0f64; 3]; 3];
+        let mut b = [0.0f64; 3];
+        for (c, _) in cells.iter().zip(&keep).filter(|(_, k)| **k) {
+            let x = [1.0, c.0, c.1];
+            for i in 0..3 {
+                b[i] += x[i] * c.2;
+                for j in 0..3 {
+                    a[i][j] += x[i] * x[j];
+                }
+            }
+        }
+        let Some(s) = solve3(a, b) else { break };
+        plane = s;
+        let res: Vec<f64> = cells.iter().map(|c| c.2 - plane[0] - plane[1] * c.0 - plane[2] * c.1).collect();
+        let mut abs: Vec<f64> = res.iter().zip(&keep).filter(|(_, k)| **k).map(|(r, _)| r.abs()).collect();
+        let sigma = 1.4826 * median(&mut abs);
+        // The piles stand above: trim from the top harder than from below.
+        let cut = if round < 4 { 2.0 } else { 3.0 } * sigma.max(1e-3);
+        for (k, r) in keep.iter_mut().zip(&res) {
+            *k = *r < cut && *r > -2.0 * cut;
+        }
+    }
+    let heights = (0..map.w * map.h)
+        .map(|c| {
+            if map.count[c] == 0 {
+                f32::NAN
+            } else {
+                let (x, y) = centre(c);
+                (map.height(c) - plane[0] - plane[1] * x - plane[2] * y) as f32
+            }
+        })
+        .collect();
+    // The same plane in local coordinates: x, y above are from the map's corner.
+    let [p0, p1, p2] = plane;
+    (heights, [p0 - p1 * map.n0 - p2 * map.e0, p1, p2])
+}
+
+/// A frame's id mask: each pixel's label on the mosaic where its registered pose places it.
+fn frame_mask(obs: &talus_core::Observation<'_>, at: &Placed, map: &Map, labels: &[u16]) -> Vec<u16> {
+    let k = obs.camera();
+    let (fw, fh) = (obs.width() as usize, obs.height() as usize);
+    let mut out = vec![0u16; fw * fh];
+    for v in 0..fh {
+        for u in 0..fw {
+            // A pixel without depth takes the label where its ray meets the takeoff ground.
+            let z = obs.depth().depth_m(v * fw + u).unwrap_or((-at.ned_m[2]) as f32);
+            let p = at.world(k.back_project(u as f32, v as f32, z));
+            if let Some(c) = map.index(p[0], p[1]) {
+                out[v * fw + u] = labels[c];
+            }
+        }
+    }
+    out
+}
