@@ -11,6 +11,7 @@
 //!   the ground station, the recording replayed byte for byte
 //! - `hil`: the bench-rig files, and (feature `interop`) `talus hil` against the simulated FC over a pty
 //! - `office`: `talus serve` over HTTP and in headless Chromium (screenshots in target/test-artefacts)
+//! - `survey`: a pile wider than the view, flown in a pattern, measured as one registered mosaic
 //! - `store`: the PostgreSQL site store against a real server (`TALUS_TEST_POSTGRES`)
 //! - `onnx` (feature `onnx`): both model layouts through ONNX Runtime, and `talus measure --detector onnx:`
 
@@ -27,3 +28,4 @@ mod sitl;
 mod stereo;
 mod store;
 mod support;
+mod survey;
