@@ -45,8 +45,14 @@ pub const PRESETS: [&str; 19] = [
 
 /// The field presets: yard piles from survey heights, what `cargo xtask accuracy` holds to the field
 /// targets.
-pub const FIELD_PRESETS: [&str; 5] =
-    ["field-rough-8m", "field-three-15m", "field-container-12m", "field-swell-720p", "field-coal-30m"];
+pub const FIELD_PRESETS: [&str; 6] = [
+    "field-rough-8m",
+    "field-three-15m",
+    "field-container-12m",
+    "field-swell-720p",
+    "field-coal-30m",
+    "field-big-pile",
+];
 
 /// A ZED 2-class camera over a yard: 12 cm baseline, 84 deg across (f 1060 px at 1080p), 0.1 px of
 /// disparity noise correlated over the matcher's 5 px window, looking straight down from `height_m`.
