@@ -33,6 +33,15 @@ pub fn measure(
     }
     let ds = &measure::usable_frames(ds)?;
     let (cfg, _) = opts.config()?;
+    // A mosaic's piles are placed by its registered frames, not by one hover's position and
+    // heading, which is all the site log knows how to file yet: refused rather than filed wrong.
+    if outputs.site.is_some() && crate::mosaic::pattern_poses(ds)?.is_some() {
+        return Err(talus_data::InputError(format!(
+            "{}: a survey pattern (frames.jsonl and a telemetry.tlog that spread the frames) is measured as one mosaic, which --site cannot file yet; measure it without --site",
+            ds.root.display()
+        ))
+        .into());
+    }
     let (r, measured, mask) = measure::measure(ds, opts, progress)?;
     if outputs.json {
         writeln!(out, "{}", serde_json::to_string(&r)?)?;
@@ -42,7 +51,12 @@ pub fn measure(
     // The picture is drawn once, for the file and for the site (where the office sees it).
     let picture = match (&outputs.picture, &outputs.site) {
         (None, None) => None,
-        _ => Some(report::png(&ds.intrinsics, &ds.frames[0].depth, ds.camera.depth_scale as f32, &mask, &r)?),
+        _ => {
+            // A mosaic's picture is the frame its mask belongs to.
+            let shown = r.mosaic.as_ref().and_then(|m| ds.frames.iter().find(|f| f.index == m.picture_frame));
+            let frame = shown.unwrap_or(&ds.frames[0]);
+            Some(report::png(&ds.intrinsics, &frame.depth, ds.camera.depth_scale as f32, &mask, &r)?)
+        }
     };
     if let Some((log, place)) = &outputs.site {
         let reported = site::Reported { heaps: &r.heaps, mask: &mask };

@@ -5,19 +5,21 @@
 //!    to its capture time (`frames.jsonl`). That pose places the frame's points in the local frame:
 //!    north, east and height above the takeoff ground.
 //! 2. **Registration.** Optical-flow positions drift a few centimetres per metre, and a height error
-//!    is a volume error over the whole pile. So each frame, in capture order, is aligned to the
-//!    mosaic of the frames before it. Both are height maps of coarse cells (medians, many matcher
-//!    blocks each). A search over whole-cell shifts around the pose comes first, then Gauss-Newton on
-//!    north, east and height with robust weights; a weak prior holds the pose where the ground is
-//!    flat and says nothing. A frame whose residual is far beyond its own noise, that overlaps too
-//!    little, or whose best shift lies at the search's edge is rejected, and the report says so.
+//!    is a volume error over the whole pile. So the frames are aligned to each other: first the one
+//!    with most relief, then, one at a time, the one that overlaps the mosaic most. Both are height
+//!    maps of coarse cells (a plane per cell over many matcher blocks). A search over whole-cell
+//!    shifts around the predicted correction (the nearest registered frame's) comes first, then
+//!    Gauss-Newton on north, east and height with robust weights; a weak prior holds the
+//!    prediction where the ground is flat and says nothing. A frame whose residual is far beyond its
+//!    own noise, that overlaps too little, or whose best shift lies at the search's edge is rejected,
+//!    and the report says so.
 //! 3. **Detection** runs the yard segmenter on the mosaic's height map, over a robust plane of the
 //!    whole survey. Each frame's mask is that map seen through its registered pose.
 //! 4. **Measurement.** Per heap, one talus-core grid spans its whole extent
-//!    (`GridPlan::covering`). Every frame is accumulated into it at its offset, over the plane its
-//!    registered pose gives. There is one base from the toe ring around the whole pile, and one
-//!    volume. The sigma adds each frame's height-registration uncertainty over the share of the pile
-//!    that frame measured.
+//!    (`GridPlan::covering`). Every frame is accumulated into it at its offset, over the survey's
+//!    ground plane as its registered pose sees it. There is one base from the toe ring around the
+//!    whole pile, and one volume. The sigma adds each frame's height-registration uncertainty over
+//!    the share of the pile that frame measured, and the base's, interpolated across the pile.
 
 use crate::measure::{Options, Report};
 use crate::pipeline::{Depth, FrameRef};
@@ -48,6 +50,8 @@ pub struct MosaicJson {
     /// Frames registered into the mosaic, and those left out with why.
     pub frames_used: usize,
     pub frames_rejected: Vec<RejectedJson>,
+    /// The frame a report picture shows (the largest heap's reference), and whose mask is returned.
+    pub picture_frame: u32,
     /// Every registered frame, in capture order.
     pub frames: Vec<RegisteredJson>,
     /// Median over the registered frames of their robust residual against the mosaic, metres.
@@ -68,7 +72,7 @@ pub struct MosaicJson {
 #[derive(Debug, Clone, Serialize)]
 pub struct RegisteredJson {
     pub frame: u32,
-    /// North, east and up, metres (the first frame is the reference: zero).
+    /// North, east and up, metres (zero for the reference, the frame with most relief).
     pub shift_m: [f64; 3],
     pub residual_m: f64,
     pub overlap_cells: usize,
@@ -480,7 +484,7 @@ fn solve3(mut a: [[f64; 3]; 3], mut b: [f64; 3]) -> Option<[f64; 3]> {
 }
 
 /// Measures a survey pattern (see the module docs): the report with its `mosaic` block, the heaps,
-/// and the first registered frame's mask.
+/// and the mask of the frame its `picture_frame` names.
 pub fn measure(
     ds: &Dataset,
     opts: &Options,
@@ -677,10 +681,13 @@ pub fn measure(
     let mut masks = masks;
     let mut ids = ids;
     let mut dropped: Vec<u16> = Vec::new();
+    // Each heap's reference frame and volume: the picture shows the largest heap's.
+    let mut references: Vec<(usize, f64)> = Vec::new();
     let (measured, sigma_reg) = loop {
         let mut measured = Vec::new();
         let mut sigma_reg = Vec::new();
         let mut unclear = Vec::new();
+        references.clear();
         for &id in &ids {
             // The reference: the frame that sees most of it; the others are placed against it.
             let count = |i: usize| masks[i].iter().filter(|&&m| m == id).count();
@@ -787,6 +794,7 @@ pub fn measure(
             let base_m3 = scatter_m * m.footprint_m2 / perimeter_m.max(1.0).sqrt();
             m.sigma_m3 = (m.sigma_m3 * m.sigma_m3 + var + base_m3 * base_m3).sqrt();
             sigma_reg.push(SigmaJson { id, registration_m3: var.sqrt(), base_m3 });
+            references.push((r, m.volume_m3));
             measured.push((m, found.objects.contains(&id)));
         }
         if unclear.is_empty() || dropped.len() > 64 {
@@ -804,6 +812,20 @@ pub fn measure(
     progress(n, n);
     let residuals: Vec<f64> = used.iter().skip(1).filter_map(|&i| fits[i].map(|f| f.residual_m)).collect();
     let max_shift = |f: &dyn Fn(&Fit) -> f64| used.iter().filter_map(|&i| fits[i].as_ref().map(f)).fold(0.0, f64::max);
+    // The picture is of the largest heap's reference frame (its centroid and outline are in that
+    // frame), else of the first frame.
+    let shown = references.iter().max_by(|a, b| a.1.total_cmp(&b.1)).map_or(0, |r| r.0);
+    // The heaps kept are numbered 1, 2, ... in the order measured (the map's labels run higher).
+    let renumber: Vec<(u16, u16)> = (1u16..).zip(&measured).map(|(new, (m, _))| (m.id, new)).collect();
+    let new_id = |old: u16| renumber.iter().find(|r| r.0 == old).map_or(0, |r| r.1);
+    let mut measured = measured;
+    for (m, _) in &mut measured {
+        m.id = new_id(m.id);
+    }
+    let mut sigma_reg = sigma_reg;
+    for sg in &mut sigma_reg {
+        sg.id = new_id(sg.id);
+    }
     let registered = used
         .iter()
         .filter_map(|&i| {
@@ -818,6 +840,7 @@ pub fn measure(
         })
         .collect();
     let mosaic = MosaicJson {
+        picture_frame: ds.frames.get(shown).map_or(0, |f| f.index),
         frames: registered,
         frames_used: used.len(),
         frames_rejected: rejected,
@@ -828,9 +851,10 @@ pub fn measure(
         sigma: sigma_reg,
         not_heaps: not_clear,
     };
-    let first_mask = first.and_then(|i| masks.get(i).cloned()).filter(|m| !m.is_empty()).unwrap_or(empty.clone());
+    let shown_mask = masks.get(shown).cloned().filter(|m| !m.is_empty()).unwrap_or(empty.clone());
+    let shown_mask: Vec<u16> = shown_mask.iter().map(|&px| if px == 0 { 0 } else { new_id(px) }).collect();
     let report = crate::measure::mosaic_report(ds, opts, &measured, mosaic);
-    Ok((report, measured.into_iter().map(|m| m.0).collect(), first_mask))
+    Ok((report, measured.into_iter().map(|m| m.0).collect(), shown_mask))
 }
 
 /// The map's heights over a robust plane through its lowest-lying cells (the yard under the piles):
