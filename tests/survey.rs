@@ -72,6 +72,18 @@ fn a_pile_wider_than_the_view_is_measured_as_one_mosaic() {
     assert!(sig["registration_m3"].as_f64().unwrap() > 0.0 && sig["base_m3"].as_f64().unwrap() > 0.0, "{m}");
     let table = String::from_utf8(run(&["measure", dir.to_str().unwrap()]).stdout).unwrap();
     assert!(table.contains("mosaic: 16 frames registered, 0 rejected"), "{table}");
+    // The picture is of the frame that saw most of the pile; the site log cannot file a mosaic yet
+    // and says so (exit 2, one line) rather than place it by one hover's position.
+    let png = std::env::temp_dir().join(format!("talus-test-{}-survey.png", std::process::id()));
+    assert!(run(&["measure", dir.to_str().unwrap(), "--report", png.to_str().unwrap()]).status.success());
+    assert!(std::fs::metadata(&png).unwrap().len() > 10_000);
+    let _ = std::fs::remove_file(&png);
+    let site = std::env::temp_dir().join(format!("talus-test-{}-survey.site", std::process::id()));
+    let out = run(&["measure", dir.to_str().unwrap(), "--site", site.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.trim().lines().count() == 1 && err.contains("cannot file"), "{err}");
+    assert!(!site.exists());
     // The first frame alone is one view, not a pattern: measured as a hover, it holds a fraction.
     let one = copy(dir, "survey-one-frame", |i| i == 0);
     let v1 = measure_json(&one);
