@@ -44,15 +44,8 @@ pub const PRESETS: [&str; 19] = [
 ];
 
 /// The field presets: yard piles from survey heights, what `cargo xtask accuracy` holds to the field
-/// targets.
-pub const FIELD_PRESETS: [&str; 6] = [
-    "field-rough-8m",
-    "field-three-15m",
-    "field-container-12m",
-    "field-swell-720p",
-    "field-coal-30m",
-    "field-big-pile",
-];
+/// targets (the `field-*` end of [`PRESETS`]).
+pub const FIELD_PRESETS: &[&str] = PRESETS.as_slice().split_at(13).1;
 
 /// A ZED 2-class camera over a yard: 12 cm baseline, 84 deg across (f 1060 px at 1080p), 0.1 px of
 /// disparity noise correlated over the matcher's 5 px window, looking straight down from `height_m`.
@@ -560,4 +553,15 @@ pub fn write_preset(
         writeln!(say, "stereo: {} and {}", video.display(), conf.display())?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_field_presets_are_the_field_names() {
+        let named: Vec<&str> = PRESETS.iter().copied().filter(|p| p.starts_with("field-")).collect();
+        assert_eq!(named, FIELD_PRESETS);
+    }
 }
