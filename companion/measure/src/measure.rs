@@ -327,7 +327,9 @@ pub fn measure(
         if let Some(b) = base_of(opts.base.as_deref())? {
             cfg.base = b;
         }
-        return crate::mosaic::measure(ds, opts, cfg, &poses, progress);
+        let m = crate::mosaic::measure(ds, cfg, opts.base.is_some(), &poses, progress)?;
+        let report = mosaic_report(ds, opts, &m.heaps, m.mosaic);
+        return Ok((report, m.heaps.into_iter().map(|h| h.0).collect(), m.mask));
     }
     let k = ds.intrinsics;
     let scale = ds.camera.depth_scale as f32;
@@ -409,7 +411,7 @@ pub fn measure(
 
 /// The report of a survey pattern's mosaic: its heaps (`objects` flags those that are not stock) and
 /// how the registration went.
-pub(crate) fn mosaic_report(
+fn mosaic_report(
     ds: &Dataset,
     opts: &Options,
     measured: &[(HeapMeasurement, bool)],

@@ -21,7 +21,6 @@
 //!    whole pile, and one volume. The sigma adds each frame's height-registration uncertainty over
 //!    the share of the pile that frame measured, and the base's, interpolated across the pile.
 
-use crate::measure::{Options, Report};
 use crate::pipeline::{Depth, FrameRef};
 use crate::segment::SegmentConfig;
 use anyhow::{Context, Result};
@@ -483,21 +482,29 @@ fn solve3(mut a: [[f64; 3]; 3], mut b: [f64; 3]) -> Option<[f64; 3]> {
     Some(x)
 }
 
-/// Measures a survey pattern (see the module docs): the report with its `mosaic` block, the heaps,
-/// and the mask of the frame its `picture_frame` names.
+/// What a mosaic measured: each pile (flagged when it is an object, not stock), how the registration
+/// went, and the id mask of the frame `mosaic.picture_frame` names.
+pub struct Mosaic {
+    pub heaps: Vec<(HeapMeasurement, bool)>,
+    pub mosaic: MosaicJson,
+    pub mask: Vec<u16>,
+}
+
+/// Measures a survey pattern (see the module docs). `base_given`: the caller chose `cfg.base`; else
+/// the ring around the whole pile is used.
 pub fn measure(
     ds: &Dataset,
-    opts: &Options,
     mut cfg: MeasureConfig,
+    base_given: bool,
     poses: &[FramePose],
     mut progress: impl FnMut(usize, usize),
-) -> Result<(Report, Vec<HeapMeasurement>, Vec<u16>)> {
+) -> Result<Mosaic> {
     let k = ds.intrinsics;
     let scale = ds.camera.depth_scale as f32;
     let n = ds.frames.len();
     progress(0, n);
     // One base for the whole pile from its toe ring: the takeoff ground is no base on a sloped yard.
-    if opts.base.is_none() {
+    if !base_given {
         cfg.base = BaseSurface::Ring;
     }
     let empty = vec![0u16; k.width() as usize * k.height() as usize];
@@ -853,8 +860,7 @@ pub fn measure(
     };
     let shown_mask = masks.get(shown).cloned().filter(|m| !m.is_empty()).unwrap_or(empty.clone());
     let shown_mask: Vec<u16> = shown_mask.iter().map(|&px| if px == 0 { 0 } else { new_id(px) }).collect();
-    let report = crate::measure::mosaic_report(ds, opts, &measured, mosaic);
-    Ok((report, measured.into_iter().map(|m| m.0).collect(), shown_mask))
+    Ok(Mosaic { heaps: measured, mosaic, mask: shown_mask })
 }
 
 /// The map's heights over a robust plane through its lowest-lying cells (the yard under the piles):
