@@ -486,38 +486,66 @@ fn solve3(mut a: [[f64; 3]; 3], mut b: [f64; 3]) -> Option<[f64; 3]> {
 /// went, and the id mask of the frame `mosaic.picture_frame` names.
 pub struct Mosaic {
     pub heaps: Vec<(HeapMeasurement, bool)>,
+    /// Each heap's centre in the local frame (north, east, metres), in the order of `heaps`.
+    pub places_ned_m: Vec<[f64; 2]>,
     pub mosaic: MosaicJson,
     pub mask: Vec<u16>,
 }
 
-/// Measures a survey pattern (see the module docs). `base_given`: the caller chose `cfg.base`; else
-/// the ring around the whole pile is used.
+/// One frame of a survey pattern: its number (in the report), depth, and pose at capture.
+#[derive(Clone, Copy)]
+pub struct SurveyFrame<'a> {
+    pub index: u32,
+    pub depth: Depth<'a>,
+    pub pose: FramePose,
+}
+
+/// Measures a survey pattern dataset (see the module docs). `base_given`: the caller chose
+/// `cfg.base`; else the ring around the whole pile is used.
 pub fn measure(
     ds: &Dataset,
-    mut cfg: MeasureConfig,
+    cfg: MeasureConfig,
     base_given: bool,
     poses: &[FramePose],
+    progress: impl FnMut(usize, usize),
+) -> Result<Mosaic> {
+    let scale = ds.camera.depth_scale as f32;
+    let frames: Vec<SurveyFrame<'_>> = ds
+        .frames
+        .iter()
+        .zip(poses)
+        .map(|(f, p)| SurveyFrame {
+            index: f.index,
+            depth: Depth::U16 { data: &f.depth, units_per_m: scale },
+            pose: *p,
+        })
+        .collect();
+    measure_frames(&ds.root.display().to_string(), ds.intrinsics, &frames, cfg, base_given, progress)
+}
+
+/// Measures the frames of a survey pattern, wherever they come from (a dataset, or a flight's
+/// memory); `name` starts every error message.
+pub fn measure_frames(
+    name: &str,
+    k: talus_core::Intrinsics,
+    frames: &[SurveyFrame<'_>],
+    mut cfg: MeasureConfig,
+    base_given: bool,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<Mosaic> {
-    let k = ds.intrinsics;
-    let scale = ds.camera.depth_scale as f32;
-    let n = ds.frames.len();
+    let n = frames.len();
     progress(0, n);
     // One base for the whole pile from its toe ring: the takeoff ground is no base on a sloped yard.
     if !base_given {
         cfg.base = BaseSurface::Ring;
     }
     let empty = vec![0u16; k.width() as usize * k.height() as usize];
-    let refs: Vec<FrameRef<'_>> = ds
-        .frames
-        .iter()
-        .map(|f| FrameRef { depth: Depth::U16 { data: &f.depth, units_per_m: scale }, mask: &empty })
-        .collect();
+    let refs: Vec<FrameRef<'_>> = frames.iter().map(|f| FrameRef { depth: f.depth, mask: &empty }).collect();
     let mut rejected = Vec::new();
     let mut placed: Vec<Option<Placed>> = Vec::with_capacity(n);
-    let times: Vec<Option<Micros>> = poses.iter().map(|p| p.captured).collect();
-    for (f, p) in ds.frames.iter().zip(poses) {
-        match &p.pose {
+    let times: Vec<Option<Micros>> = frames.iter().map(|f| f.pose.captured).collect();
+    for f in frames {
+        match &f.pose.pose {
             Some(p) => placed.push(Some(Placed::new(p))),
             None => {
                 rejected.push(RejectedJson { frame: f.index, why: "no telemetry pose at its capture time".into() });
@@ -527,10 +555,8 @@ pub fn measure(
     }
     let obs: Vec<talus_core::Observation<'_>> = refs
         .iter()
-        .zip(&ds.frames)
-        .map(|(r, f)| {
-            crate::pipeline::observation(k, r).with_context(|| format!("{}: frame {:06}", ds.root.display(), f.index))
-        })
+        .zip(frames)
+        .map(|(r, f)| crate::pipeline::observation(k, r).with_context(|| format!("{name}: frame {:06}", f.index)))
         .collect::<Result<_>>()?;
     // The map covers every frame's view at its pose, and then some for the search.
     let mut lo = [f64::MAX; 2];
@@ -550,9 +576,7 @@ pub fn measure(
         }
     }
     if range_m.len() < 2 {
-        return Err(
-            InputError(format!("{}: fewer than two frames have a pose to place them", ds.root.display())).into()
-        );
+        return Err(InputError(format!("{name}: fewer than two frames have a pose to place them")).into());
     }
     let gsd = median(&mut range_m) / f64::from(k.focal_px());
     let cell_m = (CELL_GSD * gsd).clamp(0.02, 1.0);
@@ -562,8 +586,7 @@ pub fn measure(
         (((hi[0] - n0 + margin) / cell_m).ceil() as usize, ((hi[1] - e0 + margin) / cell_m).ceil() as usize);
     if h_cells.saturating_mul(w_cells) > 4_000_000 {
         return Err(InputError(format!(
-            "{}: the survey spans {:.0} x {:.0} m, too wide to map at {cell_m:.2} m cells",
-            ds.root.display(),
+            "{name}: the survey spans {:.0} x {:.0} m, too wide to map at {cell_m:.2} m cells",
             hi[0] - lo[0],
             hi[1] - lo[1]
         ))
@@ -656,7 +679,7 @@ pub fn measure(
                 }
             }
             Err(why) => {
-                rejected.push(RejectedJson { frame: ds.frames[i].index, why: format!("does not align: {why}") });
+                rejected.push(RejectedJson { frame: frames[i].index, why: format!("does not align: {why}") });
                 placed[i] = None;
             }
         }
@@ -690,9 +713,10 @@ pub fn measure(
     let mut dropped: Vec<u16> = Vec::new();
     // Each heap's reference frame and volume: the picture shows the largest heap's.
     let mut references: Vec<(usize, f64)> = Vec::new();
-    let (measured, sigma_reg) = loop {
+    let (measured, sigma_reg, places) = loop {
         let mut measured = Vec::new();
         let mut sigma_reg = Vec::new();
+        let mut places = Vec::new();
         let mut unclear = Vec::new();
         references.clear();
         for &id in &ids {
@@ -750,7 +774,7 @@ pub fn measure(
                     [(hi[0] + margin) as f32, (hi[1] + margin) as f32],
                     grid_cfg.max_cells,
                 )
-                .map_err(|e| InputError(format!("{}: heap {id} is too large to grid: {e:?}", ds.root.display())))?;
+                .map_err(|e| InputError(format!("{name}: heap {id} is too large to grid: {e:?}")))?;
             // The band around the whole heap: the toe margin and a tenth of its size beyond it, and
             // the ring's gap and width (a twentieth each), at the ground's range.
             let scan_m = f64::from(grid_cfg.toe_margin_m) + 0.2 * size + 4.0 * plan.cell_m();
@@ -803,9 +827,18 @@ pub fn measure(
             sigma_reg.push(SigmaJson { id, registration_m3: var.sqrt(), base_m3 });
             references.push((r, m.volume_m3));
             measured.push((m, found.objects.contains(&id)));
+            // Where the pile lies in the local frame: the mean of its map cells (the mosaic's frame is
+            // the reference frame's pose, so this is where the flight controller would fly to it).
+            let (mut sn, mut se, mut cells) = (0.0, 0.0, 0usize);
+            for (c, _) in found.labels.iter().enumerate().filter(|(_, l)| **l == id) {
+                sn += n0 + ((c / w_cells) as f64 + 0.5) * cell_m;
+                se += e0 + ((c % w_cells) as f64 + 0.5) * cell_m;
+                cells += 1;
+            }
+            places.push([sn / cells.max(1) as f64, se / cells.max(1) as f64]);
         }
         if unclear.is_empty() || dropped.len() > 64 {
-            break (measured, sigma_reg);
+            break (measured, sigma_reg, places);
         }
         ids.retain(|id| !unclear.contains(id));
         for m in masks.iter_mut() {
@@ -838,7 +871,7 @@ pub fn measure(
         .filter_map(|&i| {
             let f = fits[i]?;
             Some(RegisteredJson {
-                frame: ds.frames[i].index,
+                frame: frames[i].index,
                 shift_m: f.shift,
                 residual_m: f.residual_m,
                 overlap_cells: f.overlap,
@@ -847,7 +880,7 @@ pub fn measure(
         })
         .collect();
     let mosaic = MosaicJson {
-        picture_frame: ds.frames.get(shown).map_or(0, |f| f.index),
+        picture_frame: frames.get(shown).map_or(0, |f| f.index),
         frames: registered,
         frames_used: used.len(),
         frames_rejected: rejected,
@@ -860,7 +893,7 @@ pub fn measure(
     };
     let shown_mask = masks.get(shown).cloned().filter(|m| !m.is_empty()).unwrap_or(empty.clone());
     let shown_mask: Vec<u16> = shown_mask.iter().map(|&px| if px == 0 { 0 } else { new_id(px) }).collect();
-    Ok(Mosaic { heaps: measured, mosaic, mask: shown_mask })
+    Ok(Mosaic { heaps: measured, places_ned_m: places, mosaic, mask: shown_mask })
 }
 
 /// The map's heights over a robust plane through its lowest-lying cells (the yard under the piles):
