@@ -26,6 +26,9 @@ pub struct SeenHeap {
     pub in_view: bool,
     /// Its highest point seen above the ground plane, m.
     pub top_m: f64,
+    /// The box of its ground footprint in local NED (south-west and north-east corners), when the
+    /// FC's position was known: how far a pile larger than the view reaches, so far.
+    pub extent_ned_m: Option<[[f64; 2]; 2]>,
 }
 
 /// What one frame says.
@@ -43,6 +46,13 @@ pub struct Perception {
     pub below_m: Option<f64>,
     /// The 1-sigma of `below_m` (from the spread of the pixels it is the median of), metres.
     pub below_sigma_m: f64,
+    /// The view's extent on the ground plane along the heading (forward) and across it (right),
+    /// metres: the footprint a coverage pattern spaces its lines and frames by.
+    pub view_m: Option<[f64; 2]>,
+    /// The box in local NED of the surface standing clearly above the ground plane (half a metre and
+    /// three block sigmas), when it reaches the image border: a pile larger than the view goes on
+    /// there. Heights, not the segmenter's masks, whose toes bleed into noisy ground at range.
+    pub raised_ned_m: Option<[[f64; 2]; 2]>,
 }
 
 /// Segmenter thresholds for survey heights (metres of noise per pixel): what the test bed's
@@ -92,7 +102,16 @@ pub fn perceive(
     };
     let Some((mask, g)) = found else {
         return Ok((
-            Perception { at, heaps: Vec::new(), height_m: None, top_m: None, below_m: None, below_sigma_m: 0.0 },
+            Perception {
+                at,
+                heaps: Vec::new(),
+                height_m: None,
+                top_m: None,
+                below_m: None,
+                below_sigma_m: 0.0,
+                view_m: None,
+                raised_ned_m: None,
+            },
             None,
         ));
     };
@@ -100,6 +119,8 @@ pub fn perceive(
     let n_ids = mask.iter().copied().max().unwrap_or(0) as usize;
     // Per id: sum of 3-D points, count, footprint, touches the border.
     let mut acc = vec![([0.0f64; 3], 0usize, 0.0f64, false); n_ids + 1];
+    // Per id: the box of its ground points in the camera's x and y.
+    let mut boxes = vec![[f64::MAX, f64::MAX, f64::MIN, f64::MIN]; n_ids + 1];
     let plane = g.plane;
     for v in 0..h {
         for u in 0..w {
@@ -115,6 +136,8 @@ pub fn perceive(
             // whether the heap surface there had depth.
             if let Some(p) = plane.intersect(&k, u as f32, v as f32) {
                 let p = [f64::from(p[0]), f64::from(p[1]), f64::from(p[2])];
+                let b = &mut boxes[id];
+                *b = [b[0].min(p[0]), b[1].min(p[1]), b[2].max(p[0]), b[3].max(p[1])];
                 a.0 = [a.0[0] + p[0], a.0[1] + p[1], a.0[2] + p[2]];
                 a.1 += 1;
                 // A pixel's area on the plane: solid angle times distance squared over the
@@ -126,8 +149,28 @@ pub fn perceive(
             }
         }
     }
-    let surface = surface_view(k, depth_m, &plane, &mask, n_ids);
+    let surface = surface_view(k, depth_m, &plane, &mask, n_ids, noise);
+    // The plane's tilt from the level the attitude gives: a yard is within a few degrees of it.
+    let level = {
+        let n = plane.normal().map(f64::from);
+        let down = cam_to_heading(n, f64::from(attitude[0]), f64::from(attitude[1]));
+        down[2].abs() > 5f64.to_radians().cos()
+    };
     let (roll, pitch, yaw) = (f64::from(attitude[0]), f64::from(attitude[1]), f64::from(attitude[2]));
+    // A camera-frame point on the ground, in the level heading frame, then local NED.
+    let to_ned = |c: [f64; 3]| {
+        position.map(|p| {
+            let hd = cam_to_heading(c, roll, pitch);
+            let d = heading_to_ned([hd[0], hd[1]], yaw);
+            [f64::from(p.ned_m[0]) + d[0], f64::from(p.ned_m[1]) + d[1]]
+        })
+    };
+    // The box's corners lie on the plane: z from the plane's depth along their rays.
+    let ground_at = |x: f64, y: f64| -> [f64; 3] {
+        let n = plane.normal().map(f64::from);
+        let z = (f64::from(plane.distance_m()) - n[0] * x - n[1] * y) / n[2].max(1e-3);
+        [x, y, z]
+    };
     let heaps = acc
         .iter()
         .enumerate()
@@ -140,6 +183,12 @@ pub fn perceive(
                 let d = heading_to_ned([hd[0], hd[1]], yaw);
                 [f64::from(p.ned_m[0]) + d[0], f64::from(p.ned_m[1]) + d[1]]
             });
+            let b = boxes[id];
+            let corners =
+                [(b[0], b[1]), (b[2], b[1]), (b[0], b[3]), (b[2], b[3])].map(|(x, y)| to_ned(ground_at(x, y)));
+            let extent_ned_m = corners.iter().try_fold([[f64::MAX; 2], [f64::MIN; 2]], |[lo, hi], c| {
+                c.map(|c| [[lo[0].min(c[0]), lo[1].min(c[1])], [hi[0].max(c[0]), hi[1].max(c[1])]])
+            });
             SeenHeap {
                 mask_id: id as u16,
                 offset_m: [hd[0], hd[1]],
@@ -147,9 +196,23 @@ pub fn perceive(
                 footprint_m2: a.2,
                 in_view: !a.3,
                 top_m: surface.heap_top_m.get(id).copied().unwrap_or(0.0),
+                extent_ned_m,
             }
         })
         .collect();
+    // The view's footprint: the image corners on the ground plane, in the heading frame.
+    let view_m = {
+        let (wf, hf) = (w as f32, h as f32);
+        let hd: Vec<[f64; 3]> = [(0.0, 0.0), (wf, 0.0), (0.0, hf), (wf, hf)]
+            .iter()
+            .filter_map(|&(u, v)| plane.intersect(&k, u, v))
+            .map(|p| cam_to_heading([f64::from(p[0]), f64::from(p[1]), f64::from(p[2])], roll, pitch))
+            .collect();
+        let span = |a: usize| {
+            hd.iter().map(|p| p[a]).fold(f64::MIN, f64::max) - hd.iter().map(|p| p[a]).fold(f64::MAX, f64::min)
+        };
+        (hd.len() == 4).then(|| [span(0), span(1)])
+    };
     let p = Perception {
         at,
         heaps,
@@ -157,6 +220,16 @@ pub fn perceive(
         top_m: surface.top_m,
         below_m: surface.below_m,
         below_sigma_m: surface.below_sigma_m,
+        view_m,
+        // Only over a level plane: a view filled by a flank fits the flank as its ground.
+        raised_ned_m: surface.raised.filter(|r| r.at_border && level).and_then(|r| {
+            let b = r.box_xy_m;
+            let corners =
+                [(b[0], b[1]), (b[2], b[1]), (b[0], b[3]), (b[2], b[3])].map(|(x, y)| to_ned(ground_at(x, y)));
+            corners.iter().try_fold([[f64::MAX; 2], [f64::MIN; 2]], |[lo, hi], c| {
+                c.map(|c| [[lo[0].min(c[0]), lo[1].min(c[1])], [hi[0].max(c[0]), hi[1].max(c[1])]])
+            })
+        }),
     };
     Ok((p, Some(mask)))
 }
@@ -169,12 +242,28 @@ const BLOCK_PX: usize = 8;
 /// to the surface straight below.
 struct SurfaceView {
     top_m: Option<f64>,
+    raised: Option<Raised>,
     heap_top_m: Vec<f64>,
     below_m: Option<f64>,
     below_sigma_m: f64,
 }
 
-fn surface_view(k: Intrinsics, depth_m: &[f32], plane: &talus_core::Plane, mask: &[u16], n_ids: usize) -> SurfaceView {
+/// The blocks standing clearly above the ground plane: the box of their ground points (camera x and y,
+/// min then max) and whether any lies at the image border.
+#[derive(Debug, Clone, Copy)]
+struct Raised {
+    box_xy_m: [f64; 4],
+    at_border: bool,
+}
+
+fn surface_view(
+    k: Intrinsics,
+    depth_m: &[f32],
+    plane: &talus_core::Plane,
+    mask: &[u16],
+    n_ids: usize,
+    noise: &StereoNoise,
+) -> SurfaceView {
     let (w, h) = (k.width() as usize, k.height() as usize);
     let n = plane.normal().map(f64::from);
     let d0 = f64::from(plane.distance_m());
@@ -190,6 +279,10 @@ fn surface_view(k: Intrinsics, depth_m: &[f32], plane: &talus_core::Plane, mask:
     let mut top: Option<f64> = None;
     let mut heap_top = vec![0.0f64; n_ids + 1];
     let mut ids = vec![0usize; n_ids + 1];
+    let mut raised: Option<Raised> = None;
+    // A block's mean height over its pixels' noise at the ground's range.
+    let block_sigma_m = f64::from(noise.sigma_z_m(plane.distance_m(), k.focal_px())) / BLOCK_PX as f64;
+    let raised_m = (3.0 * block_sigma_m).max(0.5);
     for bv in (0..h.saturating_sub(BLOCK_PX - 1)).step_by(BLOCK_PX) {
         for bu in (0..w.saturating_sub(BLOCK_PX - 1)).step_by(BLOCK_PX) {
             let (mut sum, mut count) = (0.0, 0usize);
@@ -208,6 +301,16 @@ fn surface_view(k: Intrinsics, depth_m: &[f32], plane: &talus_core::Plane, mask:
             }
             let height = sum / count as f64;
             top = Some(top.map_or(height, |t: f64| t.max(height)));
+            if height > raised_m
+                && let Some(g) = plane.intersect(&k, (bu + BLOCK_PX / 2) as f32, (bv + BLOCK_PX / 2) as f32)
+            {
+                let (x, y) = (f64::from(g[0]), f64::from(g[1]));
+                let border = bu < BLOCK_PX || bv < BLOCK_PX || bu + 2 * BLOCK_PX > w || bv + 2 * BLOCK_PX > h;
+                let r = raised.get_or_insert(Raised { box_xy_m: [x, y, x, y], at_border: false });
+                let b = &mut r.box_xy_m;
+                *b = [b[0].min(x), b[1].min(y), b[2].max(x), b[3].max(y)];
+                r.at_border |= border;
+            }
             if let Some((id, _)) =
                 ids.iter().enumerate().skip(1).max_by_key(|(_, c)| **c).filter(|(_, c)| **c * 2 >= count)
             {
@@ -228,5 +331,5 @@ fn surface_view(k: Intrinsics, depth_m: &[f32], plane: &talus_core::Plane, mask:
         dev.sort_by(f64::total_cmp);
         1.25 * 1.48 * dev[dev.len() / 2] / (centre.len() as f64).sqrt()
     });
-    SurfaceView { top_m: top.map(|t| t.max(0.0)), heap_top_m: heap_top, below_m, below_sigma_m }
+    SurfaceView { top_m: top.map(|t| t.max(0.0)), raised, heap_top_m: heap_top, below_m, below_sigma_m }
 }
