@@ -52,6 +52,13 @@ pub struct GuidanceConfig {
     pub max_alt_m: f64,
     /// A heap not measured this long after it became the target is given up, seconds.
     pub centre_timeout_s: f64,
+    /// Climb to fit a pile in view up to this multiple of the clearance height (the depth noise
+    /// grows with the square of the range); a pile that needs more is covered by a pattern.
+    pub fit_climb: f64,
+    /// A coverage pattern not flown within this long is given up, seconds.
+    pub pattern_timeout_s: f64,
+    /// Overlap of neighbouring frames in a pattern, along and across its lines.
+    pub pattern_overlap: f64,
 }
 
 impl Default for GuidanceConfig {
@@ -76,6 +83,9 @@ impl Default for GuidanceConfig {
             min_clear_m: 2.0,
             max_alt_m: 30.0,
             centre_timeout_s: 60.0,
+            fit_climb: 10.0,
+            pattern_timeout_s: 300.0,
+            pattern_overlap: 0.35,
         }
     }
 }
@@ -158,6 +168,8 @@ pub enum Phase {
     Centre,
     Measure,
     Lost,
+    /// Flying a coverage pattern over a pile larger than the view, a frame at each stop.
+    Pattern,
 }
 
 impl Phase {
@@ -169,6 +181,7 @@ impl Phase {
             Phase::Centre => "centring",
             Phase::Measure => "measuring",
             Phase::Lost => "heap lost, holding",
+            Phase::Pattern => "flying a pattern over a pile larger than the view",
         }
     }
 }
@@ -228,6 +241,8 @@ pub struct Output {
     pub collect: Option<u16>,
     /// Throw away frames collected so far (the hover broke).
     pub discard: bool,
+    /// Keep this whole frame, with the pose of its capture, for the pattern's mosaic.
+    pub pattern_shot: bool,
 }
 
 /// The heap being centred over, measured, or looked for again.
@@ -245,6 +260,8 @@ struct Target {
     since: Micros,
     /// A camera height it needs to be wholly in view (it was not at the height held), m.
     fit_height_m: Option<f64>,
+    /// The box of its footprint in local NED, as last seen.
+    extent_ned_m: Option<[[f64; 2]; 2]>,
     /// Monitoring: each measurement in the window, and the trend last announced.
     series: Vec<Sample>,
     announced: Option<Trend>,
@@ -287,6 +304,26 @@ enum State {
     Lost {
         target: Target,
     },
+    Pattern {
+        target: Target,
+        pattern: Pattern,
+    },
+}
+
+/// A coverage pattern: lines across the pile's extent so far, a frame at each stop.
+#[derive(Debug, Clone)]
+struct Pattern {
+    /// The box of the pile in local NED, grown as more of it comes into view.
+    extent_ned_m: [[f64; 2]; 2],
+    /// The lines follow the heading held when the pattern began, radians.
+    yaw_rad: f64,
+    /// The view's footprint (forward, right) per metre of camera height.
+    view_per_m: [f64; 2],
+    /// Where frames were taken, local NED.
+    shots_ned_m: Vec<[f64; 2]>,
+    /// The stop being flown to; None once the extent is covered.
+    next_ned_m: Option<[f64; 2]>,
+    since: Micros,
 }
 
 impl State {
@@ -298,19 +335,26 @@ impl State {
             State::Centre { .. } => Phase::Centre,
             State::Measure { .. } => Phase::Measure,
             State::Lost { .. } => Phase::Lost,
+            State::Pattern { .. } => Phase::Pattern,
         }
     }
 
     fn target(&self) -> Option<&Target> {
         match self {
-            State::Centre { target } | State::Measure { target, .. } | State::Lost { target } => Some(target),
+            State::Centre { target }
+            | State::Measure { target, .. }
+            | State::Lost { target }
+            | State::Pattern { target, .. } => Some(target),
             _ => None,
         }
     }
 
     fn target_mut(&mut self) -> Option<&mut Target> {
         match self {
-            State::Centre { target } | State::Measure { target, .. } | State::Lost { target } => Some(target),
+            State::Centre { target }
+            | State::Measure { target, .. }
+            | State::Lost { target }
+            | State::Pattern { target, .. } => Some(target),
             _ => None,
         }
     }
@@ -318,7 +362,10 @@ impl State {
     /// The target, taken out (the state becomes `Wait`).
     fn take_target(&mut self) -> Option<Target> {
         match std::mem::replace(self, State::Wait) {
-            State::Centre { target } | State::Measure { target, .. } | State::Lost { target } => Some(target),
+            State::Centre { target }
+            | State::Measure { target, .. }
+            | State::Lost { target }
+            | State::Pattern { target, .. } => Some(target),
             other => {
                 *self = other;
                 None
@@ -500,6 +547,7 @@ impl Guidance {
         match self.state {
             State::Wait | State::Transit { .. } => self.look_for_heap(i, p, &mut out),
             State::Centre { .. } | State::Measure { .. } | State::Lost { .. } => self.follow_target(i, p, &mut out),
+            State::Pattern { .. } => self.follow_pattern(i, p, &mut out),
             State::Off => {}
         }
         out
@@ -546,6 +594,7 @@ impl Guidance {
         t.seen = p.at;
         t.in_view = seen.in_view;
         t.top_m = seen.top_m;
+        t.extent_ned_m = seen.extent_ned_m.or(t.extent_ned_m);
         let heap = t.heap;
         if matches!(self.state, State::Lost { .. })
             && let Some(target) = self.state.take_target()
@@ -554,7 +603,10 @@ impl Guidance {
             self.state = State::Centre { target };
         }
         if matches!(self.state, State::Centre { .. }) {
-            self.fit_in_view(out);
+            self.fit_in_view(i, p, out);
+            if matches!(self.state, State::Pattern { .. }) {
+                return;
+            }
         }
         let measuring = matches!(self.state, State::Measure { .. });
         let steady = self.state.target().is_some_and(|t| self.steady(i, t, measuring));
@@ -583,29 +635,168 @@ impl Guidance {
     }
 
     /// A heap larger than the view: centred over it, at the height asked for, and it still reaches
-    /// the image border: climb by a quarter (at least a metre) and look again; at `max_alt_m`, give
-    /// up on it with a message.
-    fn fit_in_view(&mut self, out: &mut Output) {
+    /// the image border. Climb by a quarter (at least a metre) and look again, while that stays
+    /// within `fit_climb` times the clearance height and `max_alt_m` (the depth noise grows with the
+    /// square of the range); beyond, cover it with a pattern at the clearance height.
+    fn fit_in_view(&mut self, i: &Inputs, p: &Perception, out: &mut Output) {
         let (Some(h), required) = (self.height_m, self.required_height()) else { return };
         let (tol, max_alt) = (self.cfg.centre_tol_m, self.cfg.max_alt_m);
         let height_tol = self.cfg.height_tol_m;
+        let climb_limit_m = (self.cfg.fit_climb * self.clear_height()).min(max_alt);
         let Some(t) = self.state.target_mut() else { return };
         if t.in_view || norm(t.offset_m) >= 2.0 * tol || (h - required).abs() > height_tol {
             return;
         }
-        if required >= max_alt - 1e-6 {
-            out.texts.push(format!(
-                "talus: heap {} does not fit in view below {max_alt:.0} m (TAL_MAX_ALT); skipped",
-                t.heap
-            ));
-            self.give_up_target();
+        let fit = (h * 1.25).max(h + 1.0);
+        if fit <= climb_limit_m + 1e-6 {
+            if t.fit_height_m.is_none() {
+                out.texts.push(format!("talus: heap {} is larger than the view; climbing to fit it", t.heap));
+            }
+            t.fit_height_m = Some(fit);
             return;
         }
-        let fit = (h * 1.25).max(h + 1.0).min(max_alt);
-        if t.fit_height_m.is_none() {
-            out.texts.push(format!("talus: heap {} is larger than the view; climbing to fit it", t.heap));
+        let heap = t.heap;
+        // Where the surface stands clearly raised says where the pile is better than the mask, whose
+        // toe bleeds into the noisy ground at range.
+        match (p.raised_ned_m.or(t.extent_ned_m), p.view_m, i.position) {
+            (Some(extent), Some(view), Some(_)) if h > 0.5 => {
+                let view_per_m = [view[0] / h, view[1] / h];
+                let mut pattern = Pattern {
+                    extent_ned_m: extent,
+                    yaw_rad: i.yaw_rad,
+                    view_per_m,
+                    shots_ned_m: Vec::new(),
+                    next_ned_m: None,
+                    since: i.now,
+                };
+                let clear = self.clear_height();
+                let stops = pattern_stops(&pattern, clear, self.cfg.pattern_overlap).len();
+                // A stop takes its flight between stops and a few seconds to settle and capture.
+                let spacing = view_per_m[0].min(view_per_m[1]) * clear * (1.0 - self.cfg.pattern_overlap);
+                let expected_s = stops as f64 * (spacing / self.cfg.max_speed_ms + 4.0);
+                if expected_s > self.cfg.pattern_timeout_s {
+                    out.texts.push(format!(
+                        "talus: heap {heap} needs a pattern of {stops} frames (~{expected_s:.0} s, TAL_PATTERN_S {:.0} s); skipped",
+                        self.cfg.pattern_timeout_s
+                    ));
+                    self.give_up_target();
+                    return;
+                }
+                out.texts.push(format!(
+                    "talus: heap {heap} is larger than the view; flying a pattern over it ({stops} frames so far)"
+                ));
+                pattern.next_ned_m = self.next_stop(&pattern, i);
+                if let Some(mut target) = self.state.take_target() {
+                    target.fit_height_m = None;
+                    self.state = State::Pattern { target, pattern };
+                }
+            }
+            _ => {
+                out.texts.push(format!(
+                    "talus: heap {heap} does not fit in view below {climb_limit_m:.0} m, and no pattern can be flown without a position; skipped"
+                ));
+                self.give_up_target();
+            }
         }
-        t.fit_height_m = Some(fit);
+    }
+
+    /// Flying a pattern: grow the extent by what this frame shows of the pile; at a stop, steady,
+    /// keep the frame and pick the next stop.
+    fn follow_pattern(&mut self, i: &Inputs, p: &Perception, out: &mut Output) {
+        let max_reach = self.cfg.max_dist_m;
+        let start = self.start_ned;
+        let height_ok = self.height_error(i).is_some_and(|e| e.abs() < 2.0 * self.cfg.height_tol_m);
+        let still = i.position.is_some_and(|q| {
+            f64::from(q.vel_ms[0]).hypot(f64::from(q.vel_ms[1])) < self.cfg.still_ms
+                && f64::from(q.vel_ms[2]).abs() < self.cfg.still_ms
+        });
+        // A frame whose ground plane is not the yard under the vehicle (a view filled by the pile's
+        // flank, fitted as ground) says nothing about where the pile ends.
+        let level_ground = match (p.height_m, i.position) {
+            (Some(h), Some(q)) => {
+                let alt = -f64::from(q.ned_m[2]);
+                (h - alt).abs() < 0.5 + 0.05 * alt
+            }
+            _ => false,
+        };
+        let State::Pattern { pattern, target } = &mut self.state else { return };
+        let grown =
+            if level_ground { grow_extent(pattern.extent_ned_m, p, start, max_reach) } else { pattern.extent_ned_m };
+        let changed = grown != pattern.extent_ned_m;
+        pattern.extent_ned_m = grown;
+        let here = i.position.map(|q| ned2(q.ned_m));
+        let at_stop = match (pattern.next_ned_m, here) {
+            (Some(n), Some(h)) => norm(sub(n, h)) < 0.5,
+            _ => false,
+        };
+        if at_stop && still && height_ok && p.height_m.is_some() {
+            if let Some(h) = here {
+                pattern.shots_ned_m.push(h);
+            }
+            out.pattern_shot = true;
+            let (heap, shots) = (target.heap, pattern.shots_ned_m.len());
+            let snapshot = pattern.clone();
+            let next = self.next_stop(&snapshot, i);
+            if let State::Pattern { pattern, .. } = &mut self.state {
+                pattern.next_ned_m = next;
+            }
+            if next.is_none() {
+                out.texts.push(format!("talus: heap {heap}: pattern flown, {shots} frames; measuring the mosaic"));
+            }
+        } else if changed {
+            let snapshot = pattern.clone();
+            let next = self.next_stop(&snapshot, i);
+            if let State::Pattern { pattern, .. } = &mut self.state {
+                pattern.next_ned_m = next;
+            }
+        }
+    }
+
+    /// The pattern's next stop: of those its extent needs and no frame has covered yet, the nearest
+    /// to the vehicle (the stops along a line lie closer than the lines, so this flies the lines
+    /// back and forth).
+    fn next_stop(&self, pattern: &Pattern, i: &Inputs) -> Option<[f64; 2]> {
+        let here = ned2(i.position?.ned_m);
+        let h = self.clear_height();
+        let stops = pattern_stops(pattern, h, self.cfg.pattern_overlap);
+        let step = pattern.view_per_m[0].min(pattern.view_per_m[1]) * h * (1.0 - self.cfg.pattern_overlap);
+        stops
+            .into_iter()
+            .filter(|s| pattern.shots_ned_m.iter().all(|t| norm(sub(*s, *t)) > 0.4 * step))
+            .filter(|s| self.start_ned.is_none_or(|st| norm(sub(*s, st)) <= self.cfg.max_dist_m - 1.0))
+            .min_by(|a, b| norm(sub(*a, here)).total_cmp(&norm(sub(*b, here))))
+    }
+
+    /// Where the target lies in the local frame, as its measurement placed it (a mosaic's pile).
+    pub fn place_target(&mut self, ned_m: [f64; 2]) {
+        if let Some(t) = self.state.target_mut() {
+            t.ned_m = Some(ned_m);
+        }
+    }
+
+    /// The pattern is flown: its frames are ready for the mosaic.
+    pub fn pattern_complete(&self) -> bool {
+        matches!(&self.state, State::Pattern { pattern, .. } if pattern.next_ned_m.is_none() && pattern.shots_ned_m.len() >= 2)
+    }
+
+    /// The pattern's pile as far as it was seen: its box in local NED.
+    pub fn pattern_extent(&self) -> Option<[[f64; 2]; 2]> {
+        match &self.state {
+            State::Pattern { pattern, .. } => Some(pattern.extent_ned_m),
+            _ => None,
+        }
+    }
+
+    /// The mosaic of a pattern is refused (too few frames aligned, no pile in it): give the pile up,
+    /// saying why.
+    pub fn on_pattern_failed(&mut self, why: &str) -> Output {
+        let heap = self.state.target().map_or(0, |t| t.heap);
+        self.give_up_target();
+        Output {
+            texts: vec![format!("talus: heap {heap}: mosaic refused ({why}); giving up on it")],
+            discard: true,
+            ..Output::default()
+        }
     }
 
     /// The target is not in this frame: a hover breaks; unseen for long, hold; longer, give up.
@@ -652,7 +843,8 @@ impl Guidance {
             rate_m3_per_h: rate.map(|x| x.0),
             rate_sigma_m3_per_h: rate.map(|x| x.1),
         };
-        if self.cfg.monitor {
+        // A pattern's pile is measured once: monitoring holds over a heap the view takes in whole.
+        if self.cfg.monitor && !matches!(self.state, State::Pattern { .. }) {
             let window_us = (self.cfg.monitor_window_s * 1e6) as u64;
             let Some(t) = self.state.target_mut() else { return (out, None) };
             t.series.push(Sample { at: now, volume_m3, sigma_m3 });
@@ -827,6 +1019,12 @@ impl Guidance {
                 let v = climb_first(self.bounded(i, self.approach(off)), height_error);
                 return Some(Setpoint { vel_frd_ms: [v[0], v[1], vz] });
             }
+            State::Pattern { pattern, .. } => {
+                let (Some(p), Some(next)) = (i.position, pattern.next_ned_m) else { return Some(hold) };
+                let off = talus_data::geometry::ned_to_heading(sub(next, ned2(p.ned_m)), i.yaw_rad);
+                let v = climb_first(self.bounded(i, self.approach(off)), height_error);
+                return Some(Setpoint { vel_frd_ms: [v[0], v[1], vz] });
+            }
             State::Centre { target } | State::Measure { target, .. } => target,
             State::Off | State::Wait | State::Lost { .. } => return Some(hold),
         };
@@ -870,6 +1068,16 @@ impl Guidance {
     /// after its first measurement): the STATUSTEXT saying so.
     fn target_overdue(&self, now: Micros) -> Option<String> {
         let t = self.state.target()?;
+        if let State::Pattern { pattern, .. } = &self.state {
+            let bound = self.cfg.pattern_timeout_s;
+            return (now.secs_since(pattern.since) > bound).then(|| {
+                format!(
+                    "talus: heap {}: pattern not flown within {bound:.0} s ({} frames); giving up on it",
+                    t.heap,
+                    pattern.shots_ned_m.len()
+                )
+            });
+        }
         let monitoring = self.cfg.monitor && !t.series.is_empty();
         let late = now.secs_since(t.since) > self.cfg.centre_timeout_s;
         (late && !monitoring).then(|| {
@@ -1047,6 +1255,7 @@ impl Guidance {
             top_m: best.top_m,
             since: p.at,
             fit_height_m: None,
+            extent_ned_m: best.extent_ned_m,
             series: Vec::new(),
             announced: None,
         })
@@ -1071,6 +1280,60 @@ fn find_target<'a>(t: &Target, p: &'a Perception) -> Option<&'a SeenHeap> {
         .map(|(d, h, _)| (d, h))
         .min_by(|a, b| a.0.total_cmp(&b.0))
         .map(|(_, h)| h)
+}
+
+/// A pattern's stops at camera height `height_m`: a grid in the pattern's heading frame whose views
+/// cover its extent and a margin for the toe ring around it (a tenth of the pile's smaller side and
+/// 1.5 m), neighbouring views overlapping by `overlap`, centred on the extent.
+fn pattern_stops(p: &Pattern, height_m: f64, overlap: f64) -> Vec<[f64; 2]> {
+    let [lo, hi] = p.extent_ned_m;
+    let c = [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0];
+    let corners = [[lo[0], lo[1]], [lo[0], hi[1]], [hi[0], lo[1]], [hi[0], hi[1]]];
+    let hd: Vec<[f64; 2]> =
+        corners.iter().map(|k| talus_data::geometry::ned_to_heading(sub(*k, c), p.yaw_rad)).collect();
+    let span =
+        |a: usize| hd.iter().map(|q| q[a]).fold(f64::MIN, f64::max) - hd.iter().map(|q| q[a]).fold(f64::MAX, f64::min);
+    let size = [span(0), span(1)];
+    let margin = 0.1 * size[0].min(size[1]) + 1.5;
+    let centres = |a: usize| -> Vec<f64> {
+        let view = (p.view_per_m[a] * height_m).max(0.5);
+        let step = view * (1.0 - overlap);
+        let need = size[a] + 2.0 * margin;
+        let n = if need <= view { 1 } else { ((need - view) / step).ceil() as usize + 1 };
+        (0..n.min(64)).map(|k| (k as f64 - (n - 1) as f64 / 2.0) * step).collect()
+    };
+    let (fwd, right) = (centres(0), centres(1));
+    right
+        .iter()
+        .flat_map(|&r| fwd.iter().map(move |&f| [f, r]))
+        .map(|q| {
+            let d = talus_data::geometry::heading_to_ned(q, p.yaw_rad);
+            [c[0] + d[0], c[1] + d[1]]
+        })
+        .collect()
+}
+
+/// The pattern's extent grown by this frame's view of the pile: the surface raised above the ground
+/// that meets the extent (with a metre to spare) and reaches the image border is part of it, or
+/// touches it. The extent never reaches beyond the distance bound.
+fn grow_extent(extent: [[f64; 2]; 2], p: &Perception, start: Option<[f64; 2]>, max_dist_m: f64) -> [[f64; 2]; 2] {
+    let [mut lo, mut hi] = extent;
+    if let Some([a, b]) = p.raised_ned_m {
+        let meets = a[0] <= hi[0] + 1.0 && b[0] >= lo[0] - 1.0 && a[1] <= hi[1] + 1.0 && b[1] >= lo[1] - 1.0;
+        if meets {
+            for k in 0..2 {
+                lo[k] = lo[k].min(a[k]);
+                hi[k] = hi[k].max(b[k]);
+            }
+        }
+    }
+    if let Some(s) = start {
+        for k in 0..2 {
+            lo[k] = lo[k].max(s[k] - max_dist_m);
+            hi[k] = hi[k].min(s[k] + max_dist_m);
+        }
+    }
+    [lo, hi]
 }
 
 /// The monitor's news, if any: the trend turned, or the rate moved beyond 2 sigma and 20 % (at most
@@ -1141,4 +1404,73 @@ fn report_text(m: &Measured<'_>, heap: u32) -> String {
         s += &format!(" {:.1} t", t.mass_t);
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pattern(extent: [[f64; 2]; 2], yaw_rad: f64) -> Pattern {
+        Pattern {
+            extent_ned_m: extent,
+            yaw_rad,
+            view_per_m: [1.037, 1.833],
+            shots_ned_m: Vec::new(),
+            next_ned_m: None,
+            since: Micros(0),
+        }
+    }
+
+    /// The stops' views cover the extent and its margin, and neighbours overlap by at least 30 %,
+    /// at any heading.
+    #[test]
+    fn pattern_stops_cover_the_extent_with_overlap() {
+        for yaw_deg in [0.0f64, 30.0, 90.0] {
+            let p = pattern([[-5.0, 1.5], [11.0, 17.5]], yaw_deg.to_radians());
+            let h = 7.4;
+            let stops = pattern_stops(&p, h, 0.35);
+            assert!(stops.len() >= 4 && stops.len() <= 30, "{yaw_deg}: {} stops", stops.len());
+            let view = [p.view_per_m[0] * h, p.view_per_m[1] * h];
+            // Every point of the extent lies in some stop's view (checked on a 0.5 m lattice).
+            let inside = |q: [f64; 2]| {
+                stops.iter().any(|s| {
+                    let d = talus_data::geometry::ned_to_heading(sub(q, *s), p.yaw_rad);
+                    d[0].abs() <= view[0] / 2.0 + 1e-9 && d[1].abs() <= view[1] / 2.0 + 1e-9
+                })
+            };
+            for i in 0..=32 {
+                for j in 0..=32 {
+                    let q = [-5.0 + 16.0 * f64::from(i) / 32.0, 1.5 + 16.0 * f64::from(j) / 32.0];
+                    assert!(inside(q), "{yaw_deg}: {q:?} is in no view");
+                }
+            }
+            // The nearest neighbour along each axis overlaps by 35 % of the view.
+            let s0 = stops[0];
+            for (axis, other) in [(0usize, 1usize), (1, 0)] {
+                let nearest = stops
+                    .iter()
+                    .map(|s| talus_data::geometry::ned_to_heading(sub(*s, s0), p.yaw_rad))
+                    .filter(|d| d[axis].abs() > 1e-6 && d[other].abs() < 1e-6)
+                    .map(|d| d[axis].abs())
+                    .fold(f64::INFINITY, f64::min);
+                if nearest.is_finite() {
+                    let overlap = 1.0 - nearest / view[axis];
+                    assert!(overlap >= 0.30 - 1e-9, "{yaw_deg}: axis {axis} overlap {overlap:.2}");
+                }
+            }
+        }
+    }
+
+    /// The extent grows only by raised ground that meets it, and never past the distance bound.
+    #[test]
+    fn the_extent_grows_by_what_meets_it_within_the_bound() {
+        let extent = [[0.0, 0.0], [10.0, 10.0]];
+        let seen = |r: [[f64; 2]; 2]| Perception { raised_ned_m: Some(r), ..Perception::default() };
+        let grown = grow_extent(extent, &seen([[5.0, 5.0], [14.0, 12.0]]), Some([0.0, 0.0]), 30.0);
+        assert_eq!(grown, [[0.0, 0.0], [14.0, 12.0]]);
+        // A neighbour 5 m off is not part of the pile.
+        assert_eq!(grow_extent(extent, &seen([[15.0, 0.0], [20.0, 5.0]]), None, 30.0), extent);
+        let bounded = grow_extent(extent, &seen([[5.0, 5.0], [40.0, 12.0]]), Some([0.0, 0.0]), 30.0);
+        assert_eq!(bounded, [[0.0, 0.0], [30.0, 12.0]]);
+    }
 }

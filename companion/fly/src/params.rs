@@ -17,7 +17,7 @@ pub struct ParamDef {
 }
 
 /// Every parameter. `TAL_SURVEY_EN` is never persisted: a reboot must not start a survey.
-pub const DEFS: [ParamDef; 15] = [
+pub const DEFS: [ParamDef; 17] = [
     ParamDef {
         name: "TAL_SURVEY_EN",
         default: 0.0,
@@ -131,6 +131,22 @@ pub const DEFS: [ParamDef; 15] = [
         persist: true,
         doc: "give up on a heap not centred and measured within this long, s",
     },
+    ParamDef {
+        name: "TAL_FIT_CLIMB",
+        default: 10.0,
+        min: 1.0,
+        max: 10.0,
+        persist: true,
+        doc: "climb to fit a pile in view up to this times the clearance height; beyond, fly a pattern",
+    },
+    ParamDef {
+        name: "TAL_PATTERN_S",
+        default: 300.0,
+        min: 30.0,
+        max: 1800.0,
+        persist: true,
+        doc: "give up on a coverage pattern not flown within this long, s",
+    },
 ];
 
 /// Current values, in `DEFS` order.
@@ -190,6 +206,8 @@ impl Params {
             min_clear_m: f64::from(self.get("TAL_MIN_CLEAR")),
             max_alt_m: f64::from(self.get("TAL_MAX_ALT")),
             centre_timeout_s: f64::from(self.get("TAL_CENTRE_S")),
+            fit_climb: f64::from(self.get("TAL_FIT_CLIMB")),
+            pattern_timeout_s: f64::from(self.get("TAL_PATTERN_S")),
             ..GuidanceConfig::default()
         }
     }
