@@ -5,7 +5,7 @@
 //! flight replays to the same bytes.
 
 use super::codec::{self, DecodeStats, Decoder, Encoder, Frame, Signing, SigningState};
-use super::guidance::{Guidance, Inputs, Measured, Output, Report, Setpoint};
+use super::guidance::{Guidance, Inputs, Measured, Output, Phase, Report, Setpoint};
 use super::params::Params;
 use super::perception::{self, Perception};
 use super::vehicle::{Autopilot, Vehicle, VehicleEvent};
@@ -17,6 +17,7 @@ use talus_core::{Intrinsics, MeasureConfig, Repose};
 use talus_data::Micros;
 use talus_measure::detect::{self, Detector};
 use talus_measure::measure::Density;
+use talus_measure::mosaic;
 use talus_measure::pipeline::{self, Depth, FrameRef};
 
 /// MAV_COMP_ID_ONBOARD_COMPUTER.
@@ -69,6 +70,13 @@ struct Collected {
     mask: Vec<u16>,
 }
 
+/// A frame kept for a pattern's mosaic: its depth, and where the vehicle was when it was captured.
+struct PatternFrame {
+    depth_m: Vec<f32>,
+    pose: talus_data::VehiclePose,
+    captured: Micros,
+}
+
 struct RateRequest {
     msg_id: u32,
     interval_us: i32,
@@ -90,6 +98,7 @@ pub struct Companion {
     last_frame_at: Option<Micros>,
     perception: Option<Perception>,
     collected: Vec<Collected>,
+    pattern: Vec<PatternFrame>,
     events: Vec<Event>,
     text_id: u16,
     start_at: Option<Micros>,
@@ -133,6 +142,7 @@ impl Companion {
             last_frame_at: None,
             perception: None,
             collected: Vec::new(),
+            pattern: Vec::new(),
             events: Vec::new(),
             text_id: 0,
             start_at: None,
@@ -379,6 +389,7 @@ impl Companion {
         }
         if o.discard {
             self.collected.clear();
+            self.pattern.clear();
         }
     }
 
@@ -448,7 +459,18 @@ impl Companion {
         let i = self.inputs(now);
         let o = self.guidance.on_perception(&i, &p);
         let collect = o.collect;
+        let shot = o.pattern_shot;
         self.apply(now, o, &mut out);
+        if self.guidance.phase() != Phase::Pattern {
+            self.pattern.clear();
+        } else if shot && let Some(q) = pose.position {
+            let ned = q.ned_m.map(f64::from);
+            self.pattern.push(PatternFrame {
+                depth_m: depth_m.to_vec(),
+                pose: talus_data::VehiclePose { ned_m: ned, attitude_rad: pose.attitude_rad.map(f64::from) },
+                captured: at,
+            });
+        }
         if let (Some(id), Some(mask)) = (collect, mask) {
             // The target becomes id 1; other heaps keep their own ids (shifted past 1) so their pixels
             // stay out of the target's ground fit.
@@ -470,7 +492,68 @@ impl Companion {
         if self.guidance.ready_to_measure() {
             self.measure(now, &mut out);
         }
+        if self.guidance.pattern_complete() {
+            self.measure_pattern(now, &mut out);
+        }
         out
+    }
+
+    /// The pattern is flown: its frames as one registered mosaic (talus_measure::mosaic), the pile
+    /// nearest the pattern's extent reported, with how well the frames aligned.
+    fn measure_pattern(&mut self, now: Micros, out: &mut Vec<Vec<u8>>) {
+        let frames = std::mem::take(&mut self.pattern);
+        let cfg = self.measure_config();
+        let survey: Vec<mosaic::SurveyFrame<'_>> = frames
+            .iter()
+            .zip(1u32..)
+            .map(|(f, index)| mosaic::SurveyFrame {
+                index,
+                depth: Depth::F32(&f.depth_m),
+                pose: mosaic::FramePose { pose: Some(f.pose), captured: Some(f.captured) },
+            })
+            .collect();
+        let extent = self.guidance.pattern_extent().unwrap_or([[0.0; 2]; 2]);
+        let centre = [(extent[0][0] + extent[1][0]) / 2.0, (extent[0][1] + extent[1][1]) / 2.0];
+        let result = mosaic::measure_frames("pattern", self.cfg.camera, &survey, cfg, false, |_, _| {});
+        let m = match result {
+            Ok(m) => m,
+            Err(e) => {
+                let o = self.guidance.on_pattern_failed(&format!("{e:#}"));
+                self.apply(now, o, out);
+                return;
+            }
+        };
+        let reg = &m.mosaic;
+        let line = format!(
+            "talus: mosaic of {} frames ({} rejected), residual {:.3} m, largest correction {:.2} m",
+            reg.frames_used,
+            reg.frames_rejected.len(),
+            reg.residual_m,
+            reg.max_shift_m
+        );
+        self.log(now, line.clone());
+        self.text(now, MavSeverity::MAV_SEVERITY_INFO, &line, out);
+        // Registration that left a third of the frames out covers the pile with holes: refused.
+        if reg.frames_rejected.len() * 3 > frames.len() {
+            let why = format!("{} of {} frames did not align", reg.frames_rejected.len(), frames.len());
+            let o = self.guidance.on_pattern_failed(&why);
+            self.apply(now, o, out);
+            return;
+        }
+        let nearest =
+            m.heaps.iter().zip(&m.places_ned_m).filter(|((h, object), _)| !*object && h.volume_m3.is_finite()).min_by(
+                |a, b| {
+                    let d = |p: &[f64; 2]| (p[0] - centre[0]).hypot(p[1] - centre[1]);
+                    d(a.1).total_cmp(&d(b.1))
+                },
+            );
+        let Some(((h, _), place)) = nearest else {
+            let o = self.guidance.on_pattern_failed("no pile in the mosaic");
+            self.apply(now, o, out);
+            return;
+        };
+        self.guidance.place_target(*place);
+        self.report_measurement(now, h, frames.len(), out);
     }
 
     /// The detector's id mask for a frame (`None`: no detector, the segmenter finds the heaps).
@@ -489,15 +572,20 @@ impl Companion {
         Ok(Some(ids))
     }
 
-    fn measure(&mut self, now: Micros, out: &mut Vec<Vec<u8>>) {
+    /// The measurement's settings: the material's angle of repose, or the parameter's.
+    fn measure_config(&self) -> talus_core::MeasureConfig {
         let mut cfg = self.cfg.measure;
         let repose = self.params.get("TAL_REPOSE_DEG");
-        let material = self.cfg.material.clone().unwrap_or_default();
         if let Some(m) = self.cfg.material.as_deref().and_then(talus_core::Material::from_name) {
             cfg.repose = Repose::Material(m);
         } else if repose > 0.0 {
             cfg.repose = Repose::Deg(repose);
         }
+        cfg
+    }
+
+    fn measure(&mut self, now: Micros, out: &mut Vec<Vec<u8>>) {
+        let cfg = self.measure_config();
         let frames: Vec<FrameRef<'_>> =
             self.collected.iter().map(|c| FrameRef { depth: Depth::F32(&c.depth_m), mask: &c.mask }).collect();
         let n = frames.len();
@@ -506,7 +594,19 @@ impl Companion {
             .and_then(|ms| ms.into_iter().find(|m| m.id == 1));
         self.collected.clear();
         match result {
-            Some(m) if m.volume_m3.is_finite() => {
+            Some(m) if m.volume_m3.is_finite() => self.report_measurement(now, &m, n, out),
+            _ => {
+                let o = self.guidance.on_measure_failed("no ground around the heap");
+                self.apply(now, o, out);
+            }
+        }
+    }
+
+    /// A measurement of the target, reported: guidance's report, its STATUSTEXT and values.
+    fn report_measurement(&mut self, now: Micros, m: &talus_core::HeapMeasurement, n: usize, out: &mut Vec<Vec<u8>>) {
+        let material = self.cfg.material.clone().unwrap_or_default();
+        {
+            {
                 let density = self.cfg.material.as_deref().and_then(talus_core::Material::from_name).map(Density::of);
                 let tonnage = density
                     .filter(|_| m.kind == talus_core::ObjectKind::Heap)
@@ -528,10 +628,6 @@ impl Companion {
                 if let Some(r) = report {
                     self.send_report(now, r, out);
                 }
-            }
-            _ => {
-                let o = self.guidance.on_measure_failed("no ground around the heap");
-                self.apply(now, o, out);
             }
         }
     }
