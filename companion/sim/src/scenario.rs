@@ -54,6 +54,9 @@ pub struct Scenario {
     pub growth_m3_per_h: Option<f64>,
     /// Monitoring: keep the run going this long after the first report, s.
     pub monitor_s: f64,
+    /// The FC's GPS-free position drifts as a random walk this fast, m/sqrt(s) (None: the FC's
+    /// default).
+    pub drift_m_per_sqrt_s: Option<f64>,
 }
 
 impl Scenario {
@@ -106,7 +109,7 @@ fn yard_scene(heaps: Vec<Heap>) -> Scene {
 }
 
 /// Names `cargo xtask sitl --scenario` accepts.
-pub const SCENARIOS: [&str; 12] = [
+pub const SCENARIOS: [&str; 14] = [
     "single",
     "yard",
     "takeover",
@@ -119,6 +122,8 @@ pub const SCENARIOS: [&str; 12] = [
     "fence",
     "monitor",
     "tall-pile",
+    "big-pile",
+    "long-windrow",
 ];
 
 /// A scenario by name for an autopilot kind.
@@ -142,6 +147,7 @@ pub fn scenario(name: &str, kind: Autopilot) -> Option<Scenario> {
         seed: 7,
         growth_m3_per_h: None,
         monitor_s: 0.0,
+        drift_m_per_sqrt_s: None,
     };
     // The outage begins 1.5 s into the survey (centring) and lasts 3 s.
     let start_s = Script::for_autopilot(kind).start_survey_s;
@@ -235,6 +241,32 @@ pub fn scenario(name: &str, kind: Autopilot) -> Option<Scenario> {
                 "tall-pile",
                 "a 4.5 m pile (137 m3, 40 deg) beside the start, taller than the 4 m hold height and wider than the view",
                 vec![steep_cone(1, 6.0, 3.0, 5.4, 40.0)],
+            )
+        },
+        "big-pile" => Scenario {
+            max_time_s: 240.0,
+            drift_m_per_sqrt_s: Some(0.05),
+            params: vec![("TAL_FIT_CLIMB", 2.0)],
+            ..base(
+                "big-pile",
+                "a 362 m3 pile 16 m across beside the start, wider than the view at its clearance height: a pattern and one mosaic, 0.05 m/sqrt(s) drift",
+                vec![cone(1, 3.0, 9.5, 8.0)],
+            )
+        },
+        "long-windrow" => Scenario {
+            max_time_s: 400.0,
+            drift_m_per_sqrt_s: Some(0.05),
+            params: vec![("TAL_MAX_DIST", 50.0), ("TAL_FIT_CLIMB", 2.0)],
+            ..base(
+                "long-windrow",
+                "a windrow 40 m long and 6 m wide beside the start: a pattern along it and one mosaic, 0.05 m/sqrt(s) drift",
+                vec![Heap {
+                    id: 1,
+                    centre_m: [21.0, -4.5],
+                    shape: Shape::Windrow { radius_m: 3.0, height_m: 3.0 * 34f64.to_radians().tan(), length_m: 34.0 },
+                    material: "gravel".into(),
+                    kind: Kind::Heap,
+                }],
             )
         },
         _ => return None,
@@ -626,6 +658,9 @@ pub fn run_with(
     let mut fc_cfg = SimFcConfig::new(s.kind);
     fc_cfg.wind = s.wind;
     fc_cfg.seed = s.seed;
+    if let Some(d) = s.drift_m_per_sqrt_s {
+        fc_cfg.drift_m_per_sqrt_s = d;
+    }
     let mut fc = SimFc::new(fc_cfg, surface);
     fc.place(EPOCH_US, [s.start_ned_m[0], s.start_ned_m[1], 0.0]);
     let mut params = Params::default();

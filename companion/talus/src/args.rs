@@ -166,7 +166,7 @@ pub enum Command {
     /// Closed-loop SITL missions: simulated FC + camera + the companion, in simulated time.
     Sitl {
         /// One scenario (default: all): single, yard, takeover, stop, camera-stall, link-drop, lossy, half-view,
-        /// wind, fence, monitor, tall-pile.
+        /// wind, fence, monitor, tall-pile, big-pile, long-windrow.
         #[arg(long)]
         scenario: Option<String>,
         /// ardupilot or px4 (default: both).
