@@ -376,16 +376,24 @@ fn register(map: &Map, pts: &[[f64; 5]], predicted: [f64; 3], prior_sigma_m: f64
     let pts_all = pts;
     let pts = &inner[..];
     let centre = coarse_cost(map, pts, predicted[0], predicted[1]);
-    let mut best: Option<(f64, i32, i32, f64)> = centre.map(|c| (c.0, 0, 0, c.1));
+    let mut costs: Vec<(f64, i32, i32, f64, usize)> = Vec::new();
     for a in -steps..=steps {
         for b in -steps..=steps {
             let (dn, de) = at(a, b);
-            let Some((spread, dz, _)) = coarse_cost(map, pts, dn, de) else { continue };
-            if best.is_none_or(|b| spread < b.0) {
-                best = Some((spread, a, b, dz));
-            }
+            let Some((spread, dz, n)) = coarse_cost(map, pts, dn, de) else { continue };
+            costs.push((spread, a, b, dz, n));
         }
     }
+    // The best shift is the most probable one, the prior included: the cost in units of the best
+    // cost's noise, plus the prior's penalty for the distance from the prediction. Along a flank's
+    // contour (a valley of equal cost) the data says nothing, and the prior keeps the prediction.
+    let floor = costs.iter().map(|c| c.0).fold(f64::INFINITY, f64::min).max(1e-12);
+    let score = |c: &(f64, i32, i32, f64, usize)| {
+        let d2 = f64::from(c.1 * c.1 + c.2 * c.2) * map.cell_m * map.cell_m;
+        c.0 / floor * c.4 as f64 + d2 / (prior_sigma_m * prior_sigma_m)
+    };
+    let best = costs.iter().min_by(|x, y| score(x).total_cmp(&score(y))).map(|c| (c.0, c.1, c.2, c.3));
+    let best = best.or(centre.map(|c| (c.0, 0, 0, c.1)));
     let Some((spread, mut a, mut b, mut dz0)) = best else {
         return Err(format!("overlaps the mosaic in fewer than {MIN_OVERLAP} cells"));
     };
