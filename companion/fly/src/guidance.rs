@@ -262,6 +262,9 @@ struct Target {
     fit_height_m: Option<f64>,
     /// The box of its footprint in local NED, as last seen.
     extent_ned_m: Option<[[f64; 2]; 2]>,
+    /// Since when it has been centred on at the height now held, cut by the border (the fit is judged
+    /// after a while even if its moving centroid is never caught).
+    cut_since: Option<Micros>,
     /// Monitoring: each measurement in the window, and the trend last announced.
     series: Vec<Sample>,
     announced: Option<Trend>,
@@ -644,9 +647,18 @@ impl Guidance {
         let height_tol = self.cfg.height_tol_m;
         let climb_limit_m = (self.cfg.fit_climb * self.clear_height()).min(max_alt);
         let Some(t) = self.state.target_mut() else { return };
-        if t.in_view || norm(t.offset_m) >= 2.0 * tol || (h - required).abs() > height_tol {
+        let at_height = (h - required).abs() <= height_tol;
+        if t.in_view || !at_height {
+            t.cut_since = None;
             return;
         }
+        // A heap cut by the border has a centroid that moves as more of it comes into view: after
+        // 20 s at height chasing it, it is centred enough to judge the fit.
+        let since = *t.cut_since.get_or_insert(i.now);
+        if norm(t.offset_m) >= 2.0 * tol && i.now.secs_since(since) < 20.0 {
+            return;
+        }
+        t.cut_since = None;
         let fit = (h * 1.25).max(h + 1.0);
         if fit <= climb_limit_m + 1e-6 {
             if t.fit_height_m.is_none() {
@@ -1256,6 +1268,7 @@ impl Guidance {
             since: p.at,
             fit_height_m: None,
             extent_ned_m: best.extent_ned_m,
+            cut_since: None,
             series: Vec::new(),
             announced: None,
         })
