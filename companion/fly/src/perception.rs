@@ -94,7 +94,20 @@ pub fn perceive(
     let f = FrameRef { depth: Depth::F32(depth_m), mask: &empty };
     let obs = pipeline::observation(k, &f)?;
     let found = match heaps {
-        Heaps::Segment(seg) => segment::segment_with_ground(&obs, noise, seg),
+        Heaps::Segment(seg) => segment::segment_with_ground(&obs, noise, seg).map(|(mask, g)| {
+            // Over a pile larger than the view the frame's own plane fit can land on the pile's
+            // flank: tilted from the level the attitude gives, and nearer than the ground. Then the
+            // level ground at the FC's altitude is the ground (a yard is near level; the local
+            // frame's origin is the takeoff ground), and the far-range segmenter finds the heaps
+            // over it.
+            match position.and_then(|p| level_ground(attitude, p)) {
+                Some(level) if !agrees(&g.plane, &level, attitude) => {
+                    let given = talus_core::GroundFit::fixed(level, talus_core::GroundMode::Given, 0.05);
+                    (segment::yard::segment(&obs, &given, seg).ids, given)
+                }
+                _ => (mask, g),
+            }
+        }),
         Heaps::Detected(ids) if ids.len() == depth_m.len() => {
             segment::ground_outside(&obs, ids, noise).map(|g| (ids.to_vec(), g))
         }
@@ -154,7 +167,7 @@ pub fn perceive(
     let level = {
         let n = plane.normal().map(f64::from);
         let down = cam_to_heading(n, f64::from(attitude[0]), f64::from(attitude[1]));
-        down[2].abs() > 5f64.to_radians().cos()
+        down[2].abs() > MAX_TILT_DEG.to_radians().cos()
     };
     let (roll, pitch, yaw) = (f64::from(attitude[0]), f64::from(attitude[1]), f64::from(attitude[2]));
     // A camera-frame point on the ground, in the level heading frame, then local NED.
@@ -234,6 +247,34 @@ pub fn perceive(
     Ok((p, Some(mask)))
 }
 
+/// The level plane at the FC's altitude in the camera frame (normal along gravity, from the attitude;
+/// distance the height above the local frame's origin), when that height is sensible.
+fn level_ground(attitude: [f32; 3], p: LocalPosition) -> Option<talus_core::Plane> {
+    let alt = -f64::from(p.ned_m[2]);
+    if alt < 1.0 {
+        return None;
+    }
+    let r = talus_data::geometry::rot_nb(f64::from(attitude[0]), f64::from(attitude[1]), 0.0);
+    // Down in the camera frame: the transpose of body -> level, applied to (0, 0, 1), into the camera.
+    let down_body = [r[2][0], r[2][1], r[2][2]];
+    let n = talus_data::geometry::body_to_cam(down_body);
+    talus_core::Plane::new([n[0] as f32, n[1] as f32, n[2] as f32], alt as f32)
+}
+
+/// The frame's fitted plane can be the yard's: within 10 degrees of level (a yard's slope, and the
+/// attitude's error for a frame placed with a late or lost ATTITUDE while the copter tilts to
+/// accelerate), or, tilted, still about as far below as the FC's altitude (a level fit seen through a
+/// wrong attitude). A flank fitted as ground is both tilted and much nearer than the ground.
+fn agrees(fit: &talus_core::Plane, level: &talus_core::Plane, attitude: [f32; 3]) -> bool {
+    let n = fit.normal().map(f64::from);
+    let down = cam_to_heading(n, f64::from(attitude[0]), f64::from(attitude[1]));
+    let (d, l) = (f64::from(fit.distance_m()), f64::from(level.distance_m()));
+    down[2].abs() > MAX_TILT_DEG.to_radians().cos() || (d - l).abs() < 0.5 + 0.05 * l
+}
+
+/// A fitted ground plane tilted further than this from level is not the yard, degrees.
+const MAX_TILT_DEG: f64 = 10.0;
+
 /// Pixels a side of the blocks whose mean height is the surface's: single pixels are too noisy at
 /// survey range (a block of 8x8 cuts white noise eightfold).
 const BLOCK_PX: usize = 8;
@@ -301,10 +342,13 @@ fn surface_view(
             }
             let height = sum / count as f64;
             top = Some(top.map_or(height, |t: f64| t.max(height)));
-            if height > raised_m
-                && let Some(g) = plane.intersect(&k, (bu + BLOCK_PX / 2) as f32, (bv + BLOCK_PX / 2) as f32)
-            {
-                let (x, y) = (f64::from(g[0]), f64::from(g[1]));
+            let r = k.ray((bu + BLOCK_PX / 2) as f32, (bv + BLOCK_PX / 2) as f32).map(f64::from);
+            let nr = n[0] * r[0] + n[1] * r[1] + n[2] * r[2];
+            if height > raised_m && nr > 1e-3 {
+                // The foot of the block's surface point on the plane, not where its ray meets the
+                // plane: a high point seen off-nadir has its ray meet the ground far beyond it.
+                let t = (d0 - height) / nr;
+                let (x, y) = (r[0] * t + n[0] * height, r[1] * t + n[1] * height);
                 let border = bu < BLOCK_PX || bv < BLOCK_PX || bu + 2 * BLOCK_PX > w || bv + 2 * BLOCK_PX > h;
                 let r = raised.get_or_insert(Raised { box_xy_m: [x, y, x, y], at_border: false });
                 let b = &mut r.box_xy_m;
