@@ -59,6 +59,9 @@ pub struct GuidanceConfig {
     pub pattern_timeout_s: f64,
     /// Overlap of neighbouring frames in a pattern, along and across its lines.
     pub pattern_overlap: f64,
+    /// Piles too large to climb to fit are covered by a pattern (else: climbed over up to
+    /// `max_alt_m`, then skipped).
+    pub pattern: bool,
 }
 
 impl Default for GuidanceConfig {
@@ -83,9 +86,10 @@ impl Default for GuidanceConfig {
             min_clear_m: 2.0,
             max_alt_m: 30.0,
             centre_timeout_s: 60.0,
-            fit_climb: 10.0,
+            fit_climb: 2.0,
             pattern_timeout_s: 300.0,
-            pattern_overlap: 0.35,
+            pattern_overlap: 0.6,
+            pattern: false,
         }
     }
 }
@@ -322,6 +326,9 @@ struct Pattern {
     yaw_rad: f64,
     /// The view's footprint (forward, right) per metre of camera height.
     view_per_m: [f64; 2],
+    /// The camera height the grid is laid out for: the clearance height when the pattern began. The
+    /// height held follows the clearance as before; a grid that moved with it would never be done.
+    grid_height_m: f64,
     /// Where frames were taken, local NED.
     shots_ned_m: Vec<[f64; 2]>,
     /// The stop being flown to; None once the extent is covered.
@@ -645,7 +652,9 @@ impl Guidance {
         let (Some(h), required) = (self.height_m, self.required_height()) else { return };
         let (tol, max_alt) = (self.cfg.centre_tol_m, self.cfg.max_alt_m);
         let height_tol = self.cfg.height_tol_m;
-        let climb_limit_m = (self.cfg.fit_climb * self.clear_height()).min(max_alt);
+        // Without patterns every pile is climbed over to fit, up to the height limit.
+        let pattern = self.cfg.pattern;
+        let climb_limit_m = if pattern { (self.cfg.fit_climb * self.clear_height()).min(max_alt) } else { max_alt };
         let Some(t) = self.state.target_mut() else { return };
         let at_height = (h - required).abs() <= height_tol;
         if t.in_view || !at_height {
@@ -659,8 +668,10 @@ impl Guidance {
             return;
         }
         t.cut_since = None;
+        // Without patterns the last climb stops at the height limit, and only there is the pile skipped.
         let fit = (h * 1.25).max(h + 1.0);
-        if fit <= climb_limit_m + 1e-6 {
+        let fit = if pattern { fit } else { fit.min(max_alt) };
+        if fit <= climb_limit_m + 1e-6 && required < max_alt - 1e-6 {
             if t.fit_height_m.is_none() {
                 out.texts.push(format!("talus: heap {} is larger than the view; climbing to fit it", t.heap));
             }
@@ -671,17 +682,18 @@ impl Guidance {
         // Where the surface stands clearly raised says where the pile is better than the mask, whose
         // toe bleeds into the noisy ground at range.
         match (p.raised_ned_m.or(t.extent_ned_m), p.view_m, i.position) {
-            (Some(extent), Some(view), Some(_)) if h > 0.5 => {
+            (Some(extent), Some(view), Some(_)) if h > 0.5 && pattern => {
                 let view_per_m = [view[0] / h, view[1] / h];
+                let clear = self.clear_height();
                 let mut pattern = Pattern {
                     extent_ned_m: extent,
                     yaw_rad: i.yaw_rad,
                     view_per_m,
+                    grid_height_m: clear,
                     shots_ned_m: Vec::new(),
                     next_ned_m: None,
                     since: i.now,
                 };
-                let clear = self.clear_height();
                 let stops = pattern_stops(&pattern, clear, self.cfg.pattern_overlap).len();
                 // A stop takes its flight between stops and a few seconds to settle and capture.
                 let spacing = view_per_m[0].min(view_per_m[1]) * clear * (1.0 - self.cfg.pattern_overlap);
@@ -702,6 +714,12 @@ impl Guidance {
                     target.fit_height_m = None;
                     self.state = State::Pattern { target, pattern };
                 }
+            }
+            _ if !pattern => {
+                out.texts.push(format!(
+                    "talus: heap {heap} does not fit in view below {max_alt:.0} m (TAL_MAX_ALT); skipped"
+                ));
+                self.give_up_target();
             }
             _ => {
                 out.texts.push(format!(
@@ -769,7 +787,7 @@ impl Guidance {
     /// back and forth).
     fn next_stop(&self, pattern: &Pattern, i: &Inputs) -> Option<[f64; 2]> {
         let here = ned2(i.position?.ned_m);
-        let h = self.clear_height();
+        let h = pattern.grid_height_m;
         let stops = pattern_stops(pattern, h, self.cfg.pattern_overlap);
         let step = pattern.view_per_m[0].min(pattern.view_per_m[1]) * h * (1.0 - self.cfg.pattern_overlap);
         stops
@@ -1428,6 +1446,7 @@ mod tests {
             extent_ned_m: extent,
             yaw_rad,
             view_per_m: [1.037, 1.833],
+            grid_height_m: 7.4,
             shots_ned_m: Vec::new(),
             next_ned_m: None,
             since: Micros(0),

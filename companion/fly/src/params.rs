@@ -17,7 +17,7 @@ pub struct ParamDef {
 }
 
 /// Every parameter. `TAL_SURVEY_EN` is never persisted: a reboot must not start a survey.
-pub const DEFS: [ParamDef; 17] = [
+pub const DEFS: [ParamDef; 18] = [
     ParamDef {
         name: "TAL_SURVEY_EN",
         default: 0.0,
@@ -132,8 +132,16 @@ pub const DEFS: [ParamDef; 17] = [
         doc: "give up on a heap not centred and measured within this long, s",
     },
     ParamDef {
+        name: "TAL_PATTERN_EN",
+        default: 0.0,
+        min: 0.0,
+        max: 1.0,
+        persist: true,
+        doc: "1: cover a pile too large to climb to fit with a pattern and a mosaic (experimental)",
+    },
+    ParamDef {
         name: "TAL_FIT_CLIMB",
-        default: 10.0,
+        default: 2.0,
         min: 1.0,
         max: 10.0,
         persist: true,
@@ -207,6 +215,7 @@ impl Params {
             max_alt_m: f64::from(self.get("TAL_MAX_ALT")),
             centre_timeout_s: f64::from(self.get("TAL_CENTRE_S")),
             fit_climb: f64::from(self.get("TAL_FIT_CLIMB")),
+            pattern: self.get("TAL_PATTERN_EN") >= 0.5,
             pattern_timeout_s: f64::from(self.get("TAL_PATTERN_S")),
             ..GuidanceConfig::default()
         }
