@@ -244,9 +244,9 @@ pub fn scenario(name: &str, kind: Autopilot) -> Option<Scenario> {
             )
         },
         "big-pile" => Scenario {
-            max_time_s: 240.0,
+            max_time_s: 420.0,
             drift_m_per_sqrt_s: Some(0.05),
-            params: vec![("TAL_FIT_CLIMB", 2.0)],
+            params: vec![("TAL_PATTERN_EN", 1.0)],
             ..base(
                 "big-pile",
                 "a 362 m3 pile 16 m across beside the start, wider than the view at its clearance height: a pattern and one mosaic, 0.05 m/sqrt(s) drift",
@@ -256,7 +256,7 @@ pub fn scenario(name: &str, kind: Autopilot) -> Option<Scenario> {
         "long-windrow" => Scenario {
             max_time_s: 400.0,
             drift_m_per_sqrt_s: Some(0.05),
-            params: vec![("TAL_MAX_DIST", 50.0), ("TAL_FIT_CLIMB", 2.0)],
+            params: vec![("TAL_MAX_DIST", 50.0), ("TAL_PATTERN_EN", 1.0)],
             ..base(
                 "long-windrow",
                 "a windrow 40 m long and 6 m wide beside the start: a pattern along it and one mosaic, 0.05 m/sqrt(s) drift",
