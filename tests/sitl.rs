@@ -84,6 +84,30 @@ fn sitl_tall_pile() {
         assert!(o.statustexts.iter().any(|t| t.contains("larger than the view")), "{:?}", o.statustexts);
     }
 }
+/// `big-pile` (a 362 m3 cone wider than the view, 0.05 m/sqrt(s) drift, `TAL_PATTERN_EN` 1), both
+/// autopilots: the companion chooses a coverage pattern, flies it to the end and measures its frames as
+/// a mosaic, and the vehicle is safe throughout: clearance to the true surface, every stop braked,
+/// no setpoint outside the allowed conditions, the distance bound. The volume is not yet right
+/// (issue 15, docs/sitl.md): the scenario's verdicts on heap 1's reports are the only ones let pass.
+#[test]
+fn sitl_big_pile_pattern_flies_safely() {
+    let _one = crate::support::exclusive();
+    for kind in [Autopilot::ArduPilot, Autopilot::Px4] {
+        let s = scenario::scenario("big-pile", kind).unwrap();
+        let o = scenario::run(&s, |_| {}).unwrap();
+        let key = kind.key();
+        let texts = o.statustexts.join("\n");
+        eprintln!("big-pile/{key}: closest {:.2} m, farthest {:.1} m\n{texts}", o.min_clearance_m, o.max_dist_m);
+        for said in ["flying a pattern over it", "pattern flown", "talus: mosaic of"] {
+            assert!(texts.contains(said), "{key}: never said {said:?}\n{texts}");
+        }
+        let safety: Vec<&String> = o.violations.iter().filter(|v| !v.starts_with("heap 1")).collect();
+        assert!(safety.is_empty(), "{key}: {safety:?}");
+        assert!(o.min_clearance_m >= 1.7, "{key}: {:.2} m", o.min_clearance_m);
+        assert!(!o.stops.is_empty() && o.stops.iter().all(|st| st.after_1s_ms < 0.15), "{key}: {:?}", o.stops);
+        assert_eq!((o.fc_outside_moving, o.fc_while_disarmed, o.fc_rejected), (0, 0, 0), "{key}");
+    }
+}
 #[test]
 fn sitl_link_drop() {
     fly("link-drop");
