@@ -693,6 +693,27 @@ pub fn measure_frames(
         }
     }
     let used: Vec<usize> = (0..n).filter(|&i| placed[i].is_some()).collect();
+    // Drift is a random walk: frames taken a few seconds apart share nearly the same error. Two such
+    // frames whose corrections differ far beyond what the drift allows in that time were not both
+    // aligned right (a flank's contour slides along itself), and the mosaic built from them cannot
+    // be trusted, whatever its residual says.
+    let mut in_time: Vec<usize> = used.iter().copied().filter(|&i| times[i].is_some() && fits[i].is_some()).collect();
+    in_time.sort_by_key(|&i| times[i]);
+    for w in in_time.windows(2) {
+        let (Some(a), Some(b), Some(ta), Some(tb)) = (fits[w[0]], fits[w[1]], times[w[0]], times[w[1]]) else {
+            continue;
+        };
+        let dt_s = (ta.0.abs_diff(tb.0)) as f64 * 1e-6;
+        let jump_m = (a.shift[0] - b.shift[0]).hypot(a.shift[1] - b.shift[1]);
+        let allowed_m = 3.0 * DRIFT_M_PER_SQRT_S * dt_s.max(1.0).sqrt() + 2.0 * cell_m;
+        if jump_m > allowed_m {
+            return Err(InputError(format!(
+                "{name}: the registration is inconsistent: frames {} and {}, {dt_s:.1} s apart, were corrected {jump_m:.2} m apart (the drift allows {allowed_m:.2} m); no volume",
+                frames[w[0]].index, frames[w[1]].index
+            ))
+            .into());
+        }
+    }
     // Detection on the mosaic: heights over a robust plane of the whole survey.
     let (heights, survey_ground) = over_plane(&map);
     let px_side = (cell_m / gsd).round().max(1.0) as usize;
