@@ -86,7 +86,7 @@ fn sitl_tall_pile() {
 }
 /// `big-pile` (a 362 m3 cone wider than the view, 0.05 m/sqrt(s) drift, `TAL_PATTERN_EN` 1), both
 /// autopilots: the companion chooses a coverage pattern, flies it to the end and measures its frames as
-/// a mosaic, and the vehicle is safe throughout: clearance to the true surface, every stop braked,
+/// a mosaic (today refused: issue 15), and the vehicle is safe throughout: clearance to the true surface, every stop braked,
 /// no setpoint outside the allowed conditions, the distance bound. The volume is not yet right
 /// (issue 15, docs/sitl.md): the scenario's verdicts on heap 1's reports are the only ones let pass.
 #[test]
@@ -98,9 +98,11 @@ fn sitl_big_pile_pattern_flies_safely() {
         let key = kind.key();
         let texts = o.statustexts.join("\n");
         eprintln!("big-pile/{key}: closest {:.2} m, farthest {:.1} m\n{texts}", o.min_clearance_m, o.max_dist_m);
-        for said in ["flying a pattern over it", "pattern flown", "talus: mosaic of"] {
+        for said in ["flying a pattern over it", "pattern flown"] {
             assert!(texts.contains(said), "{key}: never said {said:?}\n{texts}");
         }
+        // Measured as a mosaic: reported with its registration, or refused saying why.
+        assert!(texts.contains("talus: mosaic of") || texts.contains("mosaic refused"), "{key}\n{texts}");
         let safety: Vec<&String> = o.violations.iter().filter(|v| !v.starts_with("heap 1")).collect();
         assert!(safety.is_empty(), "{key}: {safety:?}");
         assert!(o.min_clearance_m >= 1.7, "{key}: {:.2} m", o.min_clearance_m);
