@@ -163,12 +163,7 @@ pub fn perceive(
         }
     }
     let surface = surface_view(k, depth_m, &plane, &mask, n_ids, noise);
-    // The plane's tilt from the level the attitude gives: a yard is within a few degrees of it.
-    let level = {
-        let n = plane.normal().map(f64::from);
-        let down = cam_to_heading(n, f64::from(attitude[0]), f64::from(attitude[1]));
-        down[2].abs() > MAX_TILT_DEG.to_radians().cos()
-    };
+    let level = is_level(&plane, attitude);
     let (roll, pitch, yaw) = (f64::from(attitude[0]), f64::from(attitude[1]), f64::from(attitude[2]));
     // A camera-frame point on the ground, in the level heading frame, then local NED.
     let to_ned = |c: [f64; 3]| {
@@ -178,11 +173,15 @@ pub fn perceive(
             [f64::from(p.ned_m[0]) + d[0], f64::from(p.ned_m[1]) + d[1]]
         })
     };
-    // The box's corners lie on the plane: z from the plane's depth along their rays.
-    let ground_at = |x: f64, y: f64| -> [f64; 3] {
+    // A box of ground points (camera x and y, min then max) in local NED: its corners lie on the
+    // plane, z from the plane's depth along their rays.
+    let ned_box = |b: [f64; 4]| -> Option<[[f64; 2]; 2]> {
         let n = plane.normal().map(f64::from);
-        let z = (f64::from(plane.distance_m()) - n[0] * x - n[1] * y) / n[2].max(1e-3);
-        [x, y, z]
+        let ground_at = |x: f64, y: f64| [x, y, (f64::from(plane.distance_m()) - n[0] * x - n[1] * y) / n[2].max(1e-3)];
+        let corners = [(b[0], b[1]), (b[2], b[1]), (b[0], b[3]), (b[2], b[3])].map(|(x, y)| to_ned(ground_at(x, y)));
+        corners.iter().try_fold([[f64::MAX; 2], [f64::MIN; 2]], |[lo, hi], c| {
+            c.map(|c| [[lo[0].min(c[0]), lo[1].min(c[1])], [hi[0].max(c[0]), hi[1].max(c[1])]])
+        })
     };
     let heaps = acc
         .iter()
@@ -192,16 +191,7 @@ pub fn perceive(
         .map(|(id, a)| {
             let c = [a.0[0] / a.1 as f64, a.0[1] / a.1 as f64, a.0[2] / a.1 as f64];
             let hd = cam_to_heading(c, roll, pitch);
-            let ned_m = position.map(|p| {
-                let d = heading_to_ned([hd[0], hd[1]], yaw);
-                [f64::from(p.ned_m[0]) + d[0], f64::from(p.ned_m[1]) + d[1]]
-            });
-            let b = boxes[id];
-            let corners =
-                [(b[0], b[1]), (b[2], b[1]), (b[0], b[3]), (b[2], b[3])].map(|(x, y)| to_ned(ground_at(x, y)));
-            let extent_ned_m = corners.iter().try_fold([[f64::MAX; 2], [f64::MIN; 2]], |[lo, hi], c| {
-                c.map(|c| [[lo[0].min(c[0]), lo[1].min(c[1])], [hi[0].max(c[0]), hi[1].max(c[1])]])
-            });
+            let ned_m = to_ned(c);
             SeenHeap {
                 mask_id: id as u16,
                 offset_m: [hd[0], hd[1]],
@@ -209,7 +199,7 @@ pub fn perceive(
                 footprint_m2: a.2,
                 in_view: !a.3,
                 top_m: surface.heap_top_m.get(id).copied().unwrap_or(0.0),
-                extent_ned_m,
+                extent_ned_m: ned_box(boxes[id]),
             }
         })
         .collect();
@@ -235,14 +225,7 @@ pub fn perceive(
         below_sigma_m: surface.below_sigma_m,
         view_m,
         // Only over a level plane: a view filled by a flank fits the flank as its ground.
-        raised_ned_m: surface.raised.filter(|r| r.at_border && level).and_then(|r| {
-            let b = r.box_xy_m;
-            let corners =
-                [(b[0], b[1]), (b[2], b[1]), (b[0], b[3]), (b[2], b[3])].map(|(x, y)| to_ned(ground_at(x, y)));
-            corners.iter().try_fold([[f64::MAX; 2], [f64::MIN; 2]], |[lo, hi], c| {
-                c.map(|c| [[lo[0].min(c[0]), lo[1].min(c[1])], [hi[0].max(c[0]), hi[1].max(c[1])]])
-            })
-        }),
+        raised_ned_m: surface.raised.filter(|r| r.at_border && level).and_then(|r| ned_box(r.box_xy_m)),
     };
     Ok((p, Some(mask)))
 }
@@ -266,10 +249,15 @@ fn level_ground(attitude: [f32; 3], p: LocalPosition) -> Option<talus_core::Plan
 /// accelerate), or, tilted, still about as far below as the FC's altitude (a level fit seen through a
 /// wrong attitude). A flank fitted as ground is both tilted and much nearer than the ground.
 fn agrees(fit: &talus_core::Plane, level: &talus_core::Plane, attitude: [f32; 3]) -> bool {
-    let n = fit.normal().map(f64::from);
-    let down = cam_to_heading(n, f64::from(attitude[0]), f64::from(attitude[1]));
     let (d, l) = (f64::from(fit.distance_m()), f64::from(level.distance_m()));
-    down[2].abs() > MAX_TILT_DEG.to_radians().cos() || (d - l).abs() < 0.5 + 0.05 * l
+    is_level(fit, attitude) || (d - l).abs() < 0.5 + 0.05 * l
+}
+
+/// The plane lies within `MAX_TILT_DEG` of the level the attitude gives.
+fn is_level(plane: &talus_core::Plane, attitude: [f32; 3]) -> bool {
+    let n = plane.normal().map(f64::from);
+    let down = cam_to_heading(n, f64::from(attitude[0]), f64::from(attitude[1]));
+    down[2].abs() > MAX_TILT_DEG.to_radians().cos()
 }
 
 /// A fitted ground plane tilted further than this from level is not the yard, degrees.
