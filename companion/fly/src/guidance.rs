@@ -709,7 +709,13 @@ impl Guidance {
                 out.texts.push(format!(
                     "talus: heap {heap} is larger than the view; flying a pattern over it ({stops} frames so far)"
                 ));
-                pattern.next_ned_m = self.next_stop(&pattern, i);
+                pattern.next_ned_m = next_stop(
+                    &pattern,
+                    i.position.map(|q| ned2(q.ned_m)),
+                    self.cfg.pattern_overlap,
+                    self.start_ned,
+                    self.cfg.max_dist_m,
+                );
                 if let Some(mut target) = self.state.take_target() {
                     target.fit_height_m = None;
                     self.state = State::Pattern { target, pattern };
@@ -759,42 +765,23 @@ impl Guidance {
             (Some(n), Some(h)) => norm(sub(n, h)) < 0.5,
             _ => false,
         };
-        if at_stop && still && height_ok && p.height_m.is_some() {
+        let shot = at_stop && still && height_ok && p.height_m.is_some();
+        if shot {
             if let Some(h) = here {
                 pattern.shots_ned_m.push(h);
             }
             out.pattern_shot = true;
-            let (heap, shots) = (target.heap, pattern.shots_ned_m.len());
-            let snapshot = pattern.clone();
-            let next = self.next_stop(&snapshot, i);
-            if let State::Pattern { pattern, .. } = &mut self.state {
-                pattern.next_ned_m = next;
-            }
-            if next.is_none() {
-                out.texts.push(format!("talus: heap {heap}: pattern flown, {shots} frames; measuring the mosaic"));
-            }
-        } else if changed {
-            let snapshot = pattern.clone();
-            let next = self.next_stop(&snapshot, i);
-            if let State::Pattern { pattern, .. } = &mut self.state {
-                pattern.next_ned_m = next;
-            }
         }
-    }
-
-    /// The pattern's next stop: of those its extent needs and no frame has covered yet, the nearest
-    /// to the vehicle (the stops along a line lie closer than the lines, so this flies the lines
-    /// back and forth).
-    fn next_stop(&self, pattern: &Pattern, i: &Inputs) -> Option<[f64; 2]> {
-        let here = ned2(i.position?.ned_m);
-        let h = pattern.grid_height_m;
-        let stops = pattern_stops(pattern, h, self.cfg.pattern_overlap);
-        let step = pattern.view_per_m[0].min(pattern.view_per_m[1]) * h * (1.0 - self.cfg.pattern_overlap);
-        stops
-            .into_iter()
-            .filter(|s| pattern.shots_ned_m.iter().all(|t| norm(sub(*s, *t)) > 0.4 * step))
-            .filter(|s| self.start_ned.is_none_or(|st| norm(sub(*s, st)) <= self.cfg.max_dist_m - 1.0))
-            .min_by(|a, b| norm(sub(*a, here)).total_cmp(&norm(sub(*b, here))))
+        if shot || changed {
+            pattern.next_ned_m = next_stop(pattern, here, self.cfg.pattern_overlap, start, max_reach);
+        }
+        if shot && pattern.next_ned_m.is_none() {
+            out.texts.push(format!(
+                "talus: heap {}: pattern flown, {} frames; measuring the mosaic",
+                target.heap,
+                pattern.shots_ned_m.len()
+            ));
+        }
     }
 
     /// Where the target lies in the local frame, as its measurement placed it (a mosaic's pile).
@@ -1311,6 +1298,26 @@ fn find_target<'a>(t: &Target, p: &'a Perception) -> Option<&'a SeenHeap> {
         .map(|(d, h, _)| (d, h))
         .min_by(|a, b| a.0.total_cmp(&b.0))
         .map(|(_, h)| h)
+}
+
+/// The pattern's next stop: of those its extent needs and no frame has covered yet, within the
+/// distance bound from `start`, the nearest to the vehicle at `here` (the stops along a line lie
+/// closer than the lines, so this flies the lines back and forth).
+fn next_stop(
+    pattern: &Pattern,
+    here: Option<[f64; 2]>,
+    overlap: f64,
+    start: Option<[f64; 2]>,
+    max_dist_m: f64,
+) -> Option<[f64; 2]> {
+    let here = here?;
+    let h = pattern.grid_height_m;
+    let step = pattern.view_per_m[0].min(pattern.view_per_m[1]) * h * (1.0 - overlap);
+    pattern_stops(pattern, h, overlap)
+        .into_iter()
+        .filter(|s| pattern.shots_ned_m.iter().all(|t| norm(sub(*s, *t)) > 0.4 * step))
+        .filter(|s| start.is_none_or(|st| norm(sub(*s, st)) <= max_dist_m - 1.0))
+        .min_by(|a, b| norm(sub(*a, here)).total_cmp(&norm(sub(*b, here))))
 }
 
 /// A pattern's stops at camera height `height_m`: a grid in the pattern's heading frame whose views
