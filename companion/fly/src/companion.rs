@@ -605,30 +605,20 @@ impl Companion {
     /// A measurement of the target, reported: guidance's report, its STATUSTEXT and values.
     fn report_measurement(&mut self, now: Micros, m: &talus_core::HeapMeasurement, n: usize, out: &mut Vec<Vec<u8>>) {
         let material = self.cfg.material.clone().unwrap_or_default();
-        {
-            {
-                let density = self.cfg.material.as_deref().and_then(talus_core::Material::from_name).map(Density::of);
-                let tonnage = density
-                    .filter(|_| m.kind == talus_core::ObjectKind::Heap)
-                    .map(|d| d.tonnage(m.volume_m3, m.sigma_m3));
-                let measured = Measured {
-                    kind: m.kind,
-                    volume_m3: m.volume_m3,
-                    sigma_m3: m.sigma_m3,
-                    material: &material,
-                    tonnage,
-                };
-                let (o, mut report) = self.guidance.on_measured(now, &measured);
-                if let Some(r) = report.as_mut() {
-                    r.footprint_m2 = m.footprint_m2;
-                    r.max_height_m = f64::from(m.max_height_m);
-                }
-                self.log(now, format!("measured {n} frames: {:.4} m3 +- {:.4}", m.volume_m3, m.sigma_m3));
-                self.apply(now, o, out);
-                if let Some(r) = report {
-                    self.send_report(now, r, out);
-                }
-            }
+        let density = self.cfg.material.as_deref().and_then(talus_core::Material::from_name).map(Density::of);
+        let tonnage =
+            density.filter(|_| m.kind == talus_core::ObjectKind::Heap).map(|d| d.tonnage(m.volume_m3, m.sigma_m3));
+        let measured =
+            Measured { kind: m.kind, volume_m3: m.volume_m3, sigma_m3: m.sigma_m3, material: &material, tonnage };
+        let (o, mut report) = self.guidance.on_measured(now, &measured);
+        if let Some(r) = report.as_mut() {
+            r.footprint_m2 = m.footprint_m2;
+            r.max_height_m = f64::from(m.max_height_m);
+        }
+        self.log(now, format!("measured {n} frames: {:.4} m3 +- {:.4}", m.volume_m3, m.sigma_m3));
+        self.apply(now, o, out);
+        if let Some(r) = report {
+            self.send_report(now, r, out);
         }
     }
 
