@@ -909,6 +909,7 @@ pub fn run_table(
     names: &[&str],
     kinds: &[Autopilot],
     verbose: bool,
+    record: Option<&std::path::Path>,
     out: &mut dyn std::io::Write,
 ) -> anyhow::Result<()> {
     writeln!(
@@ -921,11 +922,12 @@ pub fn run_table(
         for &kind in kinds {
             let s = scenario(name, kind).ok_or_else(|| anyhow::anyhow!("no scenario {name}"))?;
             let t0 = std::time::Instant::now();
-            let o = run(&s, |l| {
+            let log = |l: &str| {
                 if verbose {
                     eprintln!("    {l}");
                 }
-            })?;
+            };
+            let o = run_with(&s, log, |opts| opts.record = record.map(|r| r.to_path_buf()))?;
             let wall = t0.elapsed().as_secs_f64();
             for h in &o.heaps {
                 let (m, sg, t) =

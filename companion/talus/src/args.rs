@@ -175,6 +175,10 @@ pub enum Command {
         /// Print the companion's and the FC's log as it goes.
         #[arg(long, short)]
         verbose: bool,
+        /// Record the flight into this folder, as `talus fly --record` does (one scenario and one
+        /// autopilot only): `talus measure` and `talus replay` read it.
+        #[arg(long)]
+        record: Option<PathBuf>,
     },
     /// Accuracy table over every preset, with the seed method as a baseline (`cargo xtask accuracy`).
     Accuracy {

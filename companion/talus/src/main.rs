@@ -122,7 +122,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::SimFc { autopilot, scenario, listen, gcs, speed, signing_key } => {
             sim_fc(&autopilot, &scenario, &listen, &gcs, speed, signing_key.as_deref())
         }
-        Command::Sitl { scenario: only, autopilot, verbose } => {
+        Command::Sitl { scenario: only, autopilot, verbose, record } => {
             let kinds = match autopilot {
                 None => vec![Autopilot::ArduPilot, Autopilot::Px4],
                 Some(a) => vec![autopilot_of(&a)?],
@@ -131,7 +131,10 @@ fn run(cli: Cli) -> Result<()> {
                 None => scenario::SCENARIOS.to_vec(),
                 Some(n) => vec![scenario_of(n, kinds[0])?.name],
             };
-            scenario::run_table(&names, &kinds, verbose, &mut stdout)?;
+            if record.is_some() && (names.len() > 1 || kinds.len() > 1) {
+                return Err(InputError("--record: name one --scenario and one --autopilot".into()).into());
+            }
+            scenario::run_table(&names, &kinds, verbose, record.as_deref(), &mut stdout)?;
             Ok(())
         }
         Command::Accuracy { seeds, out } => {
