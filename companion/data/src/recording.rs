@@ -1,7 +1,8 @@
 //! What a `talus fly --record` folder holds for readers other than the replay: when each depth frame
 //! was handed to the companion (`frames.jsonl`), when each heap was reported (`reports.json`) and how
-//! many frames a measurement fused (`flight.json`'s `TAL_FRAMES`). With these, `talus measure` of a
-//! recording measures each hover the flight measured, not the whole flight as one.
+//! many frames a measurement fused (`flight.json`'s `TAL_FRAMES`), and which frames each survey
+//! pattern was made of (`patterns.jsonl`). With these, `talus measure` of a recording measures each
+//! hover and each pattern's mosaic the flight measured, not the whole flight as one.
 
 use crate::error::InputError;
 use crate::time::Micros;
@@ -56,4 +57,35 @@ pub fn frames_per_measurement(dir: &Path) -> usize {
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
         .and_then(|v| v["params"]["TAL_FRAMES"].as_f64())
         .map_or(5, |n| n.round().max(1.0) as usize)
+}
+
+/// The recording's flown patterns, one [`PatternFlown`] per line.
+pub const PATTERNS_FILE: &str = "patterns.jsonl";
+
+/// A survey pattern flown to its end: when its mosaic was measured, its frames (their capture times
+/// and the poses the mosaic placed them with), and what became of it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PatternFlown {
+    pub at_us: Micros,
+    pub frames: Vec<PatternShot>,
+    /// "reported", or why the mosaic was refused.
+    pub outcome: String,
+}
+
+/// One frame of a flown pattern: when it was captured and the vehicle's pose interpolated to then.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PatternShot {
+    pub captured_us: Micros,
+    pub ned_m: [f64; 3],
+    pub attitude_rad: [f64; 3],
+}
+
+/// The flown patterns (none when the file is missing); a flight cut short may end in half a line.
+pub fn read_patterns(dir: &Path) -> Result<Vec<PatternFlown>, InputError> {
+    let p = dir.join(PATTERNS_FILE);
+    if !p.is_file() {
+        return Ok(Vec::new());
+    }
+    let text = std::fs::read_to_string(&p).map_err(|e| InputError::at(&p, format!("cannot read: {e}")))?;
+    Ok(text.lines().map_while(|l| serde_json::from_str(l).ok()).collect())
 }

@@ -62,7 +62,12 @@ pub enum Event {
         enabled: bool,
     },
     Report(Report),
+    /// A pattern flown to its end and measured (or refused): a recording keeps which frames it was
+    /// made of, so `talus measure` of the recording builds the same mosaic.
+    Pattern(PatternFlown),
 }
+
+pub use talus_data::recording::{PatternFlown, PatternShot};
 
 /// A frame kept for the measurement: its depth and the mask with the target as id 1.
 struct Collected {
@@ -502,6 +507,17 @@ impl Companion {
     /// nearest the pattern's extent reported, with how well the frames aligned.
     fn measure_pattern(&mut self, now: Micros, out: &mut Vec<Vec<u8>>) {
         let frames = std::mem::take(&mut self.pattern);
+        let outcome = self.mosaic_of(now, &frames, out);
+        let shots = frames
+            .iter()
+            .map(|f| PatternShot { captured_us: f.captured, ned_m: f.pose.ned_m, attitude_rad: f.pose.attitude_rad })
+            .collect();
+        self.events.push(Event::Pattern(PatternFlown { at_us: now, frames: shots, outcome }));
+    }
+
+    /// The mosaic of a flown pattern, reported or refused (with the STATUSTEXTs); returns
+    /// "reported" or why it was refused.
+    fn mosaic_of(&mut self, now: Micros, frames: &[PatternFrame], out: &mut Vec<Vec<u8>>) -> String {
         let cfg = self.measure_config();
         let survey: Vec<mosaic::SurveyFrame<'_>> = frames
             .iter()
@@ -518,9 +534,10 @@ impl Companion {
         let m = match result {
             Ok(m) => m,
             Err(e) => {
-                let o = self.guidance.on_pattern_failed(&format!("{e:#}"));
+                let why = format!("{e:#}");
+                let o = self.guidance.on_pattern_failed(&why);
                 self.apply(now, o, out);
-                return;
+                return why;
             }
         };
         let reg = &m.mosaic;
@@ -538,7 +555,7 @@ impl Companion {
             let why = format!("{} of {} frames did not align", reg.frames_rejected.len(), frames.len());
             let o = self.guidance.on_pattern_failed(&why);
             self.apply(now, o, out);
-            return;
+            return why;
         }
         let nearest =
             m.heaps.iter().zip(&m.places_ned_m).filter(|((h, object), _)| !*object && h.volume_m3.is_finite()).min_by(
@@ -548,12 +565,14 @@ impl Companion {
                 },
             );
         let Some(((h, _), place)) = nearest else {
-            let o = self.guidance.on_pattern_failed("no pile in the mosaic");
+            let why = "no pile in the mosaic".to_string();
+            let o = self.guidance.on_pattern_failed(&why);
             self.apply(now, o, out);
-            return;
+            return why;
         };
         self.guidance.place_target(*place);
         self.report_measurement(now, h, frames.len(), out);
+        "reported".into()
     }
 
     /// The detector's id mask for a frame (`None`: no detector, the segmenter finds the heaps).

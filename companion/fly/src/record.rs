@@ -9,6 +9,8 @@
 //! DIR/telemetry.tlog         every MAVLink frame in and out (QGC / MAVProxy tlog layout)
 //! DIR/flight.json            settings, parameters at the start, the tick and the start time
 //! DIR/reports.json           the heaps reported
+//! DIR/patterns.jsonl         one line per survey pattern flown: its frames (capture time, pose)
+//!                            and what became of its mosaic; `talus measure DIR` measures it again
 //! ```
 //!
 //! Everything is written as it happens (flushed every tick), so a flight cut short by a crash or a
@@ -112,6 +114,18 @@ impl Recorder {
         // The stamp goes after the image: a stamp never names a frame that is not on disk.
         writeln!(self.stamps, "{}", serde_json::to_string(&FrameStamp { index, t_us: t, captured_us: captured })?)?;
         self.frames += 1;
+        Ok(())
+    }
+
+    /// A flown pattern, appended to `patterns.jsonl` (created with the first).
+    pub fn pattern(&mut self, p: &crate::companion::PatternFlown) -> Result<()> {
+        let path = self.dir.join(talus_data::recording::PATTERNS_FILE);
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .with_context(|| format!("opening {}", path.display()))?;
+        writeln!(f, "{}", serde_json::to_string(p)?)?;
         Ok(())
     }
 

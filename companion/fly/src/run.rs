@@ -463,6 +463,7 @@ pub fn fly(mut opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
                     reports.push(r);
                 }
                 Event::Setpoint { .. } => setpoints += 1,
+                Event::Pattern(_) => {}
             }
         }
         for f in filer.failures() {

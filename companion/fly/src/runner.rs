@@ -255,8 +255,10 @@ impl Runner {
         let events = comp.take_events();
         self.record(|r| {
             for ev in &events {
-                if let Event::Report(rep) = ev {
-                    r.report(rep)?;
+                match ev {
+                    Event::Report(rep) => r.report(rep)?,
+                    Event::Pattern(p) => r.pattern(p)?,
+                    _ => {}
                 }
             }
             r.flush()

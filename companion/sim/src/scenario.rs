@@ -360,6 +360,8 @@ pub struct Outcome {
     /// still in its steering mode.
     pub stops: Vec<Stop>,
     pub log: Vec<String>,
+    /// Each survey pattern flown to its end: its frames, and what became of its mosaic.
+    pub patterns: Vec<talus_fly::companion::PatternFlown>,
 }
 
 impl Outcome {
@@ -386,6 +388,7 @@ impl Outcome {
             stops: Vec::new(),
             min_clearance_m: f64::INFINITY,
             log: Vec::new(),
+            patterns: Vec::new(),
         }
     }
 
@@ -543,6 +546,7 @@ impl Port for World<'_> {
                     self.out.violations.extend(why);
                 }
                 Event::Report(r) => self.attribute(r),
+                Event::Pattern(p) => self.out.patterns.push(p.clone()),
             }
         }
         self.check_stop(now);
