@@ -5,14 +5,18 @@
 //!    to its capture time (`frames.jsonl`). That pose places the frame's points in the local frame:
 //!    north, east and height above the takeoff ground.
 //! 2. **Registration.** Optical-flow positions drift a few centimetres per metre, and a height error
-//!    is a volume error over the whole pile. So the frames are aligned to each other: first the one
-//!    with most relief, then, one at a time, the one that overlaps the mosaic most. Both are height
-//!    maps of coarse cells (a plane per cell over many matcher blocks). A search over whole-cell
-//!    shifts around the predicted correction (the nearest registered frame's) comes first, then
-//!    Gauss-Newton on north, east and height with robust weights; a weak prior holds the
-//!    prediction where the ground is flat and says nothing. A frame whose residual is far beyond its
-//!    own noise, that overlaps too little, or whose best shift lies at the search's edge is rejected,
-//!    and the report says so.
+//!    is a volume error over the whole pile. So the frames are aligned to each other, as height
+//!    maps of coarse cells (a plane per cell over many matcher blocks). Every pair of frames that
+//!    overlap is registered, the second against the first alone: a search over whole-cell shifts
+//!    around the poses (the most probable shift, the drift's prior included), then Gauss-Newton on
+//!    north, east and height with robust weights, which also gives the pair's information (a
+//!    flank pins a frame across its contour, not along it). One least-squares adjustment then
+//!    finds every frame's correction from all the pairs, the drift's random walk between frames
+//!    neighbouring in time, and the frame with most relief held where its pose puts it, with the
+//!    pairs far from the solution weighted down until it settles. Last, each frame is refined a
+//!    few steps against the mosaic of all the others. A frame whose every pair disagrees with the
+//!    solution is rejected, and the report says so; so is a mosaic whose neighbours in time were
+//!    corrected apart beyond what the drift allows.
 //! 3. **Detection** runs the yard segmenter on the mosaic's height map, over a robust plane of the
 //!    whole survey. Each frame's mask is that map seen through its registered pose.
 //! 4. **Measurement.** Per heap, one talus-core grid spans its whole extent
@@ -34,12 +38,17 @@ use talus_data::{Dataset, InputError, Micros, VehiclePose};
 const PATTERN_SPREAD: f64 = 0.25;
 /// Cells of the registration map span about this many ground pixels: many matcher blocks, so the
 /// cell medians' noise is small and nearly independent.
-const CELL_GSD: f64 = 16.0;
-/// The search for a frame's shift reaches this far around its pose, metres.
+const CELL_GSD: f64 = 8.0;
+/// The search for a frame's shift reaches at least this far around its predicted place, metres,
+/// and three of the prior's sigmas (a frame predicted from one taken long before may have drifted
+/// further), at most `SEARCH_MAX_M`.
 const SEARCH_M: f64 = 1.2;
+const SEARCH_MAX_M: f64 = 3.0;
 /// The prior on how fast the pose's error grows between frames, m/sqrt(s): twice what optical flow
 /// drifts, so the prediction only speaks where the surface does not.
 const DRIFT_M_PER_SQRT_S: f64 = 0.1;
+/// The prior on how fast the pose's height error grows between frames, m/sqrt(s).
+const DRIFT_Z_M_PER_SQRT_S: f64 = 0.01;
 /// Fewest overlapping cells for a frame to be registered.
 const MIN_OVERLAP: usize = 40;
 
@@ -100,6 +109,18 @@ pub struct RejectedJson {
 pub struct FramePose {
     pub pose: Option<VehiclePose>,
     pub captured: Option<Micros>,
+}
+
+/// A frame's pose given by its index in the dataset (a recording's pattern names its frames so).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PosedFrame {
+    pub index: u32,
+    pub pose: FramePose,
+}
+
+impl FramePose {
+    /// No pose, no capture time: a frame the mosaic cannot place.
+    pub const NONE: Self = Self { pose: None, captured: None };
 }
 
 /// The frames' poses when the dataset is a survey pattern (capture times in `frames.jsonl`, a
@@ -172,6 +193,7 @@ impl Placed {
 }
 
 /// A coarse height map in the local frame: per cell the sum and count of heights.
+#[derive(Clone)]
 struct Map {
     n0: f64,
     e0: f64,
@@ -279,7 +301,7 @@ fn frame_points(obs: &talus_core::Observation<'_>, at: &Placed, grid: (f64, f64,
         let a = [[m[0], m[1], m[2]], [m[1], m[4], m[5]], [m[2], m[5], m[6]]];
         let mean = m[3] / m[0];
         // Too few or too bunched pixels for a slope: the mean height at the pixels' mean place.
-        let (hc, gn, ge) = match solve3(a, [m[3], m[7], m[8]]) {
+        let (hc, gn, ge) = match solve(a, [m[3], m[7], m[8]]) {
             Some(x) if x.iter().all(|v| v.is_finite()) && x[1].abs() < 5.0 && x[2].abs() < 5.0 => (x[0], x[1], x[2]),
             _ => (mean, 0.0, 0.0),
         };
@@ -312,6 +334,9 @@ fn frame_points(obs: &talus_core::Observation<'_>, at: &Placed, grid: (f64, f64,
 #[derive(Debug, Clone, Copy)]
 struct Fit {
     shift: [f64; 3],
+    /// The fit's information on (north, east, up) from the data alone (its inverse is the shift's
+    /// covariance, correlation between neighbouring cells counted), 1/m^2.
+    info: [[f64; 3]; 3],
     residual_m: f64,
     overlap: usize,
     sigma_z_m: f64,
@@ -346,8 +371,10 @@ fn coarse_cost(map: &Map, pts: &[[f64; 5]], dn: f64, de: f64) -> Option<(f64, f6
 }
 
 /// Registers one frame's points to the map (see the module docs); `None` when too little overlaps.
-fn register(map: &Map, pts: &[[f64; 5]], predicted: [f64; 3], prior_sigma_m: f64) -> Result<Fit, String> {
-    let steps = (SEARCH_M / map.cell_m).ceil() as i32;
+fn register(map: &Map, frame: &Points, predicted: [f64; 3], prior_sigma_m: f64) -> Result<Fit, String> {
+    let pts = &frame.pts[..];
+    let search_m = (3.0 * prior_sigma_m).clamp(SEARCH_M, SEARCH_MAX_M);
+    let steps = (search_m / map.cell_m).ceil() as i32;
     let at = |a: i32, b: i32| (predicted[0] + f64::from(a) * map.cell_m, predicted[1] + f64::from(b) * map.cell_m);
     // The search compares shifts over the same cells: those the map holds at every shift tried.
     // Otherwise a shift that slides the frame's noisier edge off the map would look better.
@@ -406,16 +433,26 @@ fn register(map: &Map, pts: &[[f64; 5]], predicted: [f64; 3], prior_sigma_m: f64
         (a, b, dz0) = (0, 0, dz);
     }
     if a.abs() == steps || b.abs() == steps {
-        return Err(format!("its best alignment lies {SEARCH_M} m or more from where the track puts it"));
+        return Err(format!("its best alignment lies {search_m:.1} m or more from where it was predicted"));
     }
     let (dn, de) = at(a, b);
-    // Gauss-Newton on (dn, de, dz), over every overlapping cell: residual M(n + dn, e + de) -
-    // (h + dz), Huber weights.
-    let pts = pts_all;
+    refine(map, pts_all, [dn, de, dz0], predicted, prior_sigma_m)
+}
+
+/// Gauss-Newton on (dn, de, dz) from `start`, over every overlapping cell: residual
+/// M(n + dn, e + de) - (h + dz), Huber weights.
+fn refine(
+    map: &Map,
+    pts: &[[f64; 5]],
+    start: [f64; 3],
+    predicted: [f64; 3],
+    prior_sigma_m: f64,
+) -> Result<Fit, String> {
     let smooth = map.smoothed();
-    let mut s = [dn, de, dz0];
+    let mut s = start;
     let mut scale = f64::NAN;
     let mut used = 0;
+    let mut info = [[0.0f64; 3]; 3];
     for _ in 0..10 {
         let mut res = Vec::with_capacity(pts.len());
         for p in pts {
@@ -442,15 +479,20 @@ fn register(map: &Map, pts: &[[f64; 5]], predicted: [f64; 3], prior_sigma_m: f64
                 }
             }
         }
-        // The prediction as a prior on the horizontal shift (residual s - predicted), as strong as
-        // that many cells' worth of the residual.
-        let lam = (scale / prior_sigma_m).powi(2);
+        // The data's information, before the prior: in units of the residual's spread, and a
+        // quarter of it for the correlation between neighbouring cells (as `sigma_z_m` doubles).
+        info = jtj.map(|row| row.map(|v| v / (4.0 * scale * scale)));
+        // Only a whisper of the prior on the horizontal shift (residual s - predicted), enough to
+        // hold the direction along a flank's contour that the data leaves free: the search above
+        // has already picked the basin by the prior, and the adjustment that uses this fit weighs
+        // the drift itself (a fit pulled towards its prediction would count the prior twice).
+        let lam = (scale / (10.0 * prior_sigma_m)).powi(2);
         for x in 0..2 {
             jtj[x][x] += lam;
             jtr[x] += lam * (s[x] - predicted[x]);
         }
         // J^T W J dx = -J^T W r: the step is the solution, negated.
-        let Some(step) = solve3(jtj, jtr) else { break };
+        let Some(step) = solve(jtj, jtr) else { break };
         for x in 0..3 {
             s[x] -= step[x];
         }
@@ -461,20 +503,331 @@ fn register(map: &Map, pts: &[[f64; 5]], predicted: [f64; 3], prior_sigma_m: f64
     // The height shift's uncertainty: the residual spread over the cells, doubled for what
     // correlation between neighbouring cells leaves.
     let sigma_z_m = 2.0 * scale / (used as f64).sqrt();
-    Ok(Fit { shift: s, residual_m: scale, overlap: used, sigma_z_m })
+    Ok(Fit { shift: s, info, residual_m: scale, overlap: used, sigma_z_m })
 }
 
-/// Solves the 3x3 system `a x = b` (Gaussian elimination with partial pivoting).
-fn solve3(mut a: [[f64; 3]; 3], mut b: [f64; 3]) -> Option<[f64; 3]> {
-    for c in 0..3 {
-        let p = (c..3).max_by(|&x, &y| a[x][c].abs().total_cmp(&a[y][c].abs()))?;
+/// Every frame's registration into one map, but those `skip` names.
+struct Registration {
+    map: Map,
+    fits: Vec<Option<Fit>>,
+    /// Frames that would not align, with why.
+    rejected: Vec<(usize, String)>,
+}
+
+/// Adds a frame's cells, shifted by `shift`, to the map. Shifted, they land off the lattice: each is
+/// carried to the centre of the cell it lands in along its own slope.
+fn add_to_map(map: &mut Map, frame: &Points, shift: [f64; 3]) {
+    add_to_map_signed(map, frame, shift, 1);
+}
+
+/// [`add_to_map`] (`sign` 1) or its undoing (`sign` -1).
+fn add_to_map_signed(map: &mut Map, frame: &Points, shift: [f64; 3], sign: i32) {
+    for p in &frame.pts {
+        let (n, e) = (p[0] + shift[0], p[1] + shift[1]);
+        if let Some(c) = map.index(n, e) {
+            let (cn, ce) =
+                (map.n0 + ((c / map.w) as f64 + 0.5) * map.cell_m, map.e0 + ((c % map.w) as f64 + 0.5) * map.cell_m);
+            map.sum[c] += f64::from(sign) * (p[2] + shift[2] + p[3] * (cn - n) + p[4] * (ce - e));
+            map.count[c] = map.count[c].saturating_add_signed(sign);
+        }
+    }
+}
+
+/// Registration (see the module docs), as one adjustment of every frame's shift at once. Each pair
+/// of frames that overlap is registered to the other alone, from their poses: a measurement of how
+/// the second lies against the first, with its information (a flank pins a frame across its
+/// contour, not along it; flat ground pins only the height). Between frames neighbouring in time,
+/// the drift's random walk is a prior; the frame with most relief is held where its pose puts it.
+/// The shifts that fit all of this best in least squares are every frame's correction. A pair whose
+/// measurement disagrees with that solution far beyond its own uncertainty was misregistered (a
+/// flank's contour slides along itself) and is left out, and the rest solved again. Registered one
+/// at a time against the mosaic so far, each frame's error would carry into every frame after it.
+fn register_frames(
+    empty: &Map,
+    points: &[Option<Points>],
+    times: &[Option<Micros>],
+    skip: &[usize],
+    progress: &mut impl FnMut(usize, usize),
+) -> Registration {
+    let n = points.len();
+    let usable: Vec<usize> = (0..n).filter(|&i| points[i].is_some() && !skip.contains(&i)).collect();
+    let relief = |p: &Points| {
+        let mut h: Vec<f64> = p.pts.iter().map(|q| q[2]).collect();
+        h.sort_by(f64::total_cmp);
+        if h.is_empty() { 0.0 } else { h[h.len() * 19 / 20] - h[h.len() / 20] }
+    };
+    let reference = usable.iter().copied().max_by(|&a, &b| {
+        let (ra, rb) = (points[a].as_ref().map_or(0.0, relief), points[b].as_ref().map_or(0.0, relief));
+        ra.total_cmp(&rb).then(b.cmp(&a))
+    });
+    let dt_s = |a: usize, b: usize| times[a].zip(times[b]).map_or(5.0, |(x, y)| (x.0.abs_diff(y.0)) as f64 * 1e-6);
+    // Every overlapping pair, registered: j against a map of i alone.
+    let mut edges: Vec<Edge> = Vec::new();
+    for (k, &i) in usable.iter().enumerate() {
+        progress(k, usable.len());
+        let Some(pi) = points[i].as_ref() else { continue };
+        let mut map = empty.clone();
+        add_to_map(&mut map, pi, [0.0; 3]);
+        for &j in &usable {
+            let Some(pj) = points[j].as_ref() else { continue };
+            if j <= i {
+                continue;
+            }
+            let seen = pj.pts.iter().filter(|q| map.index(q[0], q[1]).is_some_and(|c| map.count[c] > 0)).count();
+            if seen < MIN_OVERLAP {
+                continue;
+            }
+            let prior_sigma_m = DRIFT_M_PER_SQRT_S * dt_s(i, j).max(1.0).sqrt();
+            let Ok(fit) = register(&map, pj, [0.0; 3], prior_sigma_m) else { continue };
+            // Two maps of this noise differ by sqrt(2) of it; a pair far beyond that is not the same
+            // surface where the poses say (a wrong pose, a moved object, a bad frame).
+            let expected = std::f64::consts::SQRT_2 * pj.sigma_m.max(1e-3);
+            if fit.residual_m > 3.0 * expected + 0.02 {
+                continue;
+            }
+            edges.push(Edge { from: i, to: j, fit });
+        }
+    }
+    // A pair's information from the data alone counts only the noise; what limits it is the
+    // surface's own mismatch between two views (occlusion, a cell half flank, half ground): no pair
+    // pins a frame closer than a quarter of a cell.
+    let cap = 1.0 / (0.25 * empty.cell_m).powi(2);
+    for e in &mut edges {
+        let trace = e.fit.info[0][0] + e.fit.info[1][1] + e.fit.info[2][2];
+        if trace > cap {
+            let k = cap / trace;
+            e.fit.info = e.fit.info.map(|row| row.map(|v| v * k));
+        }
+    }
+    // Solved again and again with each pair weighted down by how far it sits from the last solution
+    // (a Cauchy weight at three of its sigmas): a misregistered pair loses its say without a hard
+    // cut that a distorted first solution would misplace.
+    let chi2 = |e: &Edge, shifts: &[[f64; 3]]| {
+        let (a, b) = (shifts[e.from], shifts[e.to]);
+        let r = [0, 1, 2].map(|x| b[x] - a[x] - e.fit.shift[x]);
+        (0..3).map(|x| (0..3).map(|y| r[x] * e.fit.info[x][y] * r[y]).sum::<f64>()).sum::<f64>()
+    };
+    let mut weights = vec![1.0f64; edges.len()];
+    let mut shifts = vec![[0.0f64; 3]; n];
+    for _ in 0..8 {
+        let Some(s) = adjust(&usable, reference, &edges, &weights, dt_s) else { break };
+        shifts = s;
+        weights = edges.iter().map(|e| 1.0 / (1.0 + chi2(e, &shifts) / 9.0)).collect();
+    }
+    // A pair within five of its sigmas of the solution agrees with it. A frame whose every pair
+    // disagrees was not registered right and is left out; one that overlaps no other enough to be
+    // registered at all is placed by its pose and the drift between its neighbours in time.
+    let agreeing: Vec<&Edge> = edges.iter().filter(|e| chi2(e, &shifts) <= 25.0).collect();
+    let mut fits: Vec<Option<Fit>> = vec![None; n];
+    let mut rejected = Vec::new();
+    for &i in &usable {
+        let mine: Vec<&&Edge> = agreeing.iter().filter(|e| e.from == i || e.to == i).collect();
+        let had = edges.iter().filter(|e| e.from == i || e.to == i).count();
+        if mine.is_empty() && had > 0 && Some(i) != reference {
+            rejected
+                .push((i, format!("none of its {had} overlaps with other frames agrees with where the rest put it")));
+            continue;
+        }
+        let mut res: Vec<f64> = mine.iter().map(|e| e.fit.residual_m).collect();
+        // From the noise alone, as a single frame's registration reports it (the cap on the pairs'
+        // information is for weighing them against each other).
+        let info_z: f64 = mine.iter().map(|e| e.fit.sigma_z_m.max(1e-4).powi(-2)).sum();
+        let sigma_z_m = if Some(i) == reference {
+            0.0
+        } else if info_z > 0.0 {
+            1.0 / info_z.sqrt()
+        } else {
+            // Placed by the drift alone: its height as uncertain as a minute's drift.
+            DRIFT_Z_M_PER_SQRT_S * 60f64.sqrt()
+        };
+        fits[i] = Some(Fit {
+            shift: shifts[i],
+            info: [[0.0; 3]; 3],
+            residual_m: if res.is_empty() { points[i].as_ref().map_or(0.0, |p| p.sigma_m) } else { median(&mut res) },
+            overlap: mine.iter().map(|e| e.fit.overlap).max().unwrap_or(0),
+            sigma_z_m,
+        });
+    }
+    let mut map = empty.clone();
+    for &i in &usable {
+        if let (Some(p), Some(f)) = (points[i].as_ref(), fits[i]) {
+            add_to_map(&mut map, p, f.shift);
+        }
+    }
+    // Each frame, last, against the mosaic of all the others (a map of many frames, whose errors
+    // average out, not of one): a few steps from where the adjustment put it, that small shift
+    // kept where it fits clearly and the map updated at once.
+    for _ in 0..2 {
+        for &i in &usable {
+            let (Some(p), Some(f)) = (points[i].as_ref(), fits[i]) else { continue };
+            if Some(i) == reference {
+                continue;
+            }
+            add_to_map_signed(&mut map, p, f.shift, -1);
+            if let Ok(r) = refine(&map, &p.pts, f.shift, f.shift, 0.1) {
+                let moved = (r.shift[0] - f.shift[0]).hypot(r.shift[1] - f.shift[1]);
+                if moved < 2.0 * empty.cell_m {
+                    fits[i] = Some(Fit { shift: r.shift, residual_m: r.residual_m, ..f });
+                }
+            }
+            let now = fits[i].map_or(f.shift, |g| g.shift);
+            add_to_map_signed(&mut map, p, now, 1);
+        }
+    }
+    Registration { map, fits, rejected }
+}
+
+/// One registered pair: `to` against a map of `from` alone.
+struct Edge {
+    from: usize,
+    to: usize,
+    fit: Fit,
+}
+
+/// The least-squares shifts (north, east, up; per frame index) of `frames`: each pair's measured
+/// shift, weighted by its information and `weights`; the drift's random walk between frames neighbouring in
+/// time; `reference` held at zero. `None` when the system is singular.
+fn adjust(
+    frames: &[usize],
+    reference: Option<usize>,
+    edges: &[Edge],
+    weights: &[f64],
+    dt_s: impl Fn(usize, usize) -> f64,
+) -> Option<Vec<[f64; 3]>> {
+    let m = frames.len();
+    let slot = |i: usize| frames.iter().position(|&f| f == i);
+    let dim = 3 * m;
+    let mut a = vec![0.0f64; dim * dim];
+    let mut b = vec![0.0f64; dim];
+    // Adds (s_j - s_i - d)^T H (s_j - s_i - d) to the normal equations.
+    let link = |i: usize, j: usize, h: &[[f64; 3]; 3], d: [f64; 3], a: &mut Vec<f64>, b: &mut Vec<f64>| {
+        let hd: [f64; 3] = [0, 1, 2].map(|x| (0..3).map(|y| h[x][y] * d[y]).sum());
+        for x in 0..3 {
+            for y in 0..3 {
+                a[(3 * j + x) * dim + 3 * j + y] += h[x][y];
+                a[(3 * i + x) * dim + 3 * i + y] += h[x][y];
+                a[(3 * i + x) * dim + 3 * j + y] -= h[x][y];
+                a[(3 * j + x) * dim + 3 * i + y] -= h[x][y];
+            }
+            b[3 * j + x] += hd[x];
+            b[3 * i + x] -= hd[x];
+        }
+    };
+    for (e, w) in edges.iter().zip(weights) {
+        let (Some(i), Some(j)) = (slot(e.from), slot(e.to)) else { continue };
+        link(i, j, &e.fit.info.map(|row| row.map(|v| v * w)), e.fit.shift, &mut a, &mut b);
+    }
+    // The drift between neighbours in time: a random walk across, and in height (a barometer or
+    // rangefinder drifts too, if less).
+    // Frames come in capture order.
+    let mut order: Vec<usize> = frames.to_vec();
+    order.sort_by_key(|&f| f);
+    for w in order.windows(2) {
+        let (Some(i), Some(j)) = (slot(w[0]), slot(w[1])) else { continue };
+        let var_xy = (DRIFT_M_PER_SQRT_S.powi(2) * dt_s(w[0], w[1])).max(1e-4);
+        let var_z = (DRIFT_Z_M_PER_SQRT_S.powi(2) * dt_s(w[0], w[1])).max(1e-4);
+        let h = [[1.0 / var_xy, 0.0, 0.0], [0.0, 1.0 / var_xy, 0.0], [0.0, 0.0, 1.0 / var_z]];
+        link(i, j, &h, [0.0; 3], &mut a, &mut b);
+    }
+    let r = slot(reference?)?;
+    for x in 0..3 {
+        a[(3 * r + x) * dim + 3 * r + x] += 1e6;
+    }
+    let sol = solve_dense(a, b, dim)?;
+    let mut out = vec![[0.0; 3]; frames.iter().copied().max().map_or(0, |v| v + 1)];
+    for (k, &f) in frames.iter().enumerate() {
+        out[f] = [sol[3 * k], sol[3 * k + 1], sol[3 * k + 2]];
+    }
+    Some(out)
+}
+
+/// Solves the dense `dim` x `dim` system `a x = b` (row-major; Gaussian elimination with partial
+/// pivoting).
+fn solve_dense(mut a: Vec<f64>, mut b: Vec<f64>, dim: usize) -> Option<Vec<f64>> {
+    for c in 0..dim {
+        let p = (c..dim).max_by(|&x, &y| a[x * dim + c].abs().total_cmp(&a[y * dim + c].abs()))?;
+        if a[p * dim + c].abs() < 1e-12 {
+            return None;
+        }
+        if p != c {
+            for k in 0..dim {
+                a.swap(c * dim + k, p * dim + k);
+            }
+            b.swap(c, p);
+        }
+        for r in c + 1..dim {
+            let f = a[r * dim + c] / a[c * dim + c];
+            if f == 0.0 {
+                continue;
+            }
+            for k in c..dim {
+                a[r * dim + k] -= f * a[c * dim + k];
+            }
+            b[r] -= f * b[c];
+        }
+    }
+    let mut x = vec![0.0; dim];
+    for r in (0..dim).rev() {
+        let s: f64 = (r + 1..dim).map(|k| a[r * dim + k] * x[k]).sum();
+        x[r] = (b[r] - s) / a[r * dim + r];
+    }
+    Some(x)
+}
+
+/// Two frames neighbouring in time whose corrections differ beyond what the drift allows, and which
+/// of them disagrees more with its other neighbour (the one to leave out).
+struct Inconsistency {
+    a: usize,
+    b: usize,
+    culprit: usize,
+    dt_s: f64,
+    jump_m: f64,
+    allowed_m: f64,
+}
+
+/// The worst pair of registered frames neighbouring in time corrected apart beyond what the drift
+/// allows (3 sigma of `DRIFT_M_PER_SQRT_S` over their time apart, and two cells), if any.
+fn inconsistency(fits: &[Option<Fit>], times: &[Option<Micros>], cell_m: f64) -> Option<Inconsistency> {
+    let mut in_time: Vec<usize> = (0..fits.len()).filter(|&i| times[i].is_some() && fits[i].is_some()).collect();
+    in_time.sort_by_key(|&i| times[i]);
+    let apart = |a: usize, b: usize| -> Option<(f64, f64, f64)> {
+        let (fa, fb, ta, tb) = (fits[a]?, fits[b]?, times[a]?, times[b]?);
+        let dt_s = (ta.0.abs_diff(tb.0)) as f64 * 1e-6;
+        let jump_m = (fa.shift[0] - fb.shift[0]).hypot(fa.shift[1] - fb.shift[1]);
+        let allowed_m = 3.0 * DRIFT_M_PER_SQRT_S * dt_s.max(1.0).sqrt() + 2.0 * cell_m;
+        Some((dt_s, jump_m, allowed_m))
+    };
+    let mut worst: Option<(f64, usize)> = None;
+    for k in 0..in_time.len().saturating_sub(1) {
+        let Some((_, jump, allowed)) = apart(in_time[k], in_time[k + 1]) else { continue };
+        let excess = jump / allowed;
+        if excess > 1.0 && worst.is_none_or(|w| excess > w.0) {
+            worst = Some((excess, k));
+        }
+    }
+    let (_, k) = worst?;
+    let (a, b) = (in_time[k], in_time[k + 1]);
+    let (dt_s, jump_m, allowed_m) = apart(a, b)?;
+    // How far each also sits from its other neighbour, in units of what the drift allows there; a
+    // frame at either end of the flight has none, and is taken as on the edge of agreeing.
+    let against = |x: usize, other: Option<usize>| other.and_then(|o| apart(x, o)).map_or(1.0, |(_, j, al)| j / al);
+    let before = k.checked_sub(1).map(|j| in_time[j]);
+    let after = in_time.get(k + 2).copied();
+    let culprit = if against(a, before) >= against(b, after) { a } else { b };
+    Some(Inconsistency { a, b, culprit, dt_s, jump_m, allowed_m })
+}
+
+/// Solves the NxN system `a x = b` (Gaussian elimination with partial pivoting).
+fn solve<const N: usize>(mut a: [[f64; N]; N], mut b: [f64; N]) -> Option<[f64; N]> {
+    for c in 0..N {
+        let p = (c..N).max_by(|&x, &y| a[x][c].abs().total_cmp(&a[y][c].abs()))?;
         if a[p][c].abs() < 1e-12 {
             return None;
         }
         a.swap(c, p);
         b.swap(c, p);
         let pivot = a[c];
-        for r in c + 1..3 {
+        for r in c + 1..N {
             let f = a[r][c] / pivot[c];
             for (x, p) in a[r].iter_mut().zip(pivot).skip(c) {
                 *x -= f * p;
@@ -482,9 +835,9 @@ fn solve3(mut a: [[f64; 3]; 3], mut b: [f64; 3]) -> Option<[f64; 3]> {
             b[r] -= f * b[c];
         }
     }
-    let mut x = [0.0; 3];
-    for r in (0..3).rev() {
-        let s: f64 = (r + 1..3).map(|k| a[r][k] * x[k]).sum();
+    let mut x = [0.0; N];
+    for r in (0..N).rev() {
+        let s: f64 = (r + 1..N).map(|k| a[r][k] * x[k]).sum();
         x[r] = (b[r] - s) / a[r][r];
     }
     Some(x)
@@ -588,7 +941,7 @@ pub fn measure_frames(
     }
     let gsd = median(&mut range_m) / f64::from(k.focal_px());
     let cell_m = (CELL_GSD * gsd).clamp(0.02, 1.0);
-    let margin = SEARCH_M + 2.0 * cell_m;
+    let margin = SEARCH_MAX_M + 2.0 * cell_m;
     let (n0, e0) = (lo[0] - margin, lo[1] - margin);
     let (h_cells, w_cells) =
         (((hi[0] - n0 + margin) / cell_m).ceil() as usize, ((hi[1] - e0 + margin) / cell_m).ceil() as usize);
@@ -600,7 +953,7 @@ pub fn measure_frames(
         ))
         .into());
     }
-    let mut map = Map {
+    let empty_map = Map {
         n0,
         e0,
         cell_m,
@@ -610,110 +963,51 @@ pub fn measure_frames(
         count: vec![0; w_cells * h_cells],
     };
     let grid = (n0, e0, cell_m, w_cells, h_cells);
-    // A frame's cells, shifted, land off the lattice: each is carried to the centre of the cell it
-    // lands in along its own slope.
-    let add = |map: &mut Map, pts: &[[f64; 5]], s: [f64; 3]| {
-        for p in pts {
-            let (n, e) = (p[0] + s[0], p[1] + s[1]);
-            if let Some(c) = map.index(n, e) {
-                let (cn, ce) = (
-                    map.n0 + ((c / map.w) as f64 + 0.5) * map.cell_m,
-                    map.e0 + ((c % map.w) as f64 + 0.5) * map.cell_m,
-                );
-                map.sum[c] += p[2] + s[2] + p[3] * (cn - n) + p[4] * (ce - e);
-                map.count[c] += 1;
-            }
-        }
-    };
-    // Registration. The reference is the frame with the most relief (the pile's flanks fix where
-    // a frame lies; flat ground does not); then, one at a time, the frame that overlaps the mosaic
-    // most, predicted by the registered frame nearest it in time (drift is a random walk).
-    let mut fits: Vec<Option<Fit>> = vec![None; n];
     let points: Vec<Option<Points>> = (0..n).map(|i| placed[i].map(|at| frame_points(&obs[i], &at, grid))).collect();
-    let relief = |p: &Points| {
-        let mut h: Vec<f64> = p.pts.iter().map(|q| q[2]).collect();
-        h.sort_by(f64::total_cmp);
-        if h.is_empty() { 0.0 } else { h[h.len() * 19 / 20] - h[h.len() / 20] }
-    };
-    let first = (0..n).filter(|&i| points[i].is_some()).max_by(|&a, &b| {
-        let (ra, rb) = (points[a].as_ref().map_or(0.0, relief), points[b].as_ref().map_or(0.0, relief));
-        ra.total_cmp(&rb).then(b.cmp(&a))
-    });
-    if let (Some(i), Some(p)) = (first, first.and_then(|i| points[i].as_ref())) {
-        add(&mut map, &p.pts, [0.0; 3]);
-        fits[i] = Some(Fit { shift: [0.0; 3], residual_m: p.sigma_m, overlap: p.pts.len(), sigma_z_m: 0.0 });
-    }
-    let mut pending: Vec<usize> = (0..n).filter(|&i| points[i].is_some() && Some(i) != first).collect();
-    let mut done = 1;
-    while !pending.is_empty() {
-        progress(done, n);
-        done += 1;
-        let overlap = |i: usize| {
-            points[i]
-                .as_ref()
-                .map_or(0, |p| p.pts.iter().filter(|q| map.index(q[0], q[1]).is_some_and(|c| map.count[c] > 0)).count())
-        };
-        let (k, _) = pending
-            .iter()
-            .enumerate()
-            .map(|(k, &i)| (k, overlap(i)))
-            .max_by_key(|&(k, o)| (o, usize::MAX - k))
-            .unwrap_or((0, 0));
-        let i = pending.remove(k);
-        let Some(pts) = points[i].as_ref() else { continue };
-        let nearest = (0..n)
-            .filter(|&j| fits[j].is_some())
-            .min_by_key(|&j| times[i].zip(times[j]).map_or(u64::MAX, |(a, b)| a.0.abs_diff(b.0)));
-        let (predicted, since_s) = nearest.and_then(|j| fits[j].map(|f| (j, f))).map_or(([0.0; 3], 5.0), |(j, f)| {
-            (f.shift, times[i].zip(times[j]).map_or(5.0, |(a, b)| (a.0.abs_diff(b.0)) as f64 * 1e-6))
-        });
-        let prior_sigma_m = DRIFT_M_PER_SQRT_S * since_s.max(1.0).sqrt();
-        let verdict = register(&map, &pts.pts, predicted, prior_sigma_m).and_then(|fit| {
-            // Two maps of this noise differ by sqrt(2) of it; a frame far beyond that is not the
-            // same surface where its pose says (a wrong pose, a moved object, a bad frame).
-            let expected = std::f64::consts::SQRT_2 * pts.sigma_m.max(1e-3);
-            if fit.residual_m > 3.0 * expected + 0.02 {
-                Err(format!("residual {:.3} m against the mosaic, {:.3} m expected", fit.residual_m, expected))
-            } else {
-                Ok(fit)
-            }
-        });
-        match verdict {
-            Ok(fit) => {
-                add(&mut map, &pts.pts, fit.shift);
-                fits[i] = Some(fit);
-                if let Some(p) = placed[i].as_mut() {
-                    p.ned_m = [p.ned_m[0] + fit.shift[0], p.ned_m[1] + fit.shift[1], p.ned_m[2] - fit.shift[2]];
-                }
-            }
-            Err(why) => {
-                rejected.push(RejectedJson { frame: frames[i].index, why: format!("does not align: {why}") });
-                placed[i] = None;
-            }
-        }
-    }
-    let used: Vec<usize> = (0..n).filter(|&i| placed[i].is_some()).collect();
-    // Drift is a random walk: frames taken a few seconds apart share nearly the same error. Two such
-    // frames whose corrections differ far beyond what the drift allows in that time were not both
-    // aligned right (a flank's contour slides along itself), and the mosaic built from them cannot
-    // be trusted, whatever its residual says.
-    let mut in_time: Vec<usize> = used.iter().copied().filter(|&i| times[i].is_some() && fits[i].is_some()).collect();
-    in_time.sort_by_key(|&i| times[i]);
-    for w in in_time.windows(2) {
-        let (Some(a), Some(b), Some(ta), Some(tb)) = (fits[w[0]], fits[w[1]], times[w[0]], times[w[1]]) else {
-            continue;
-        };
-        let dt_s = (ta.0.abs_diff(tb.0)) as f64 * 1e-6;
-        let jump_m = (a.shift[0] - b.shift[0]).hypot(a.shift[1] - b.shift[1]);
-        let allowed_m = 3.0 * DRIFT_M_PER_SQRT_S * dt_s.max(1.0).sqrt() + 2.0 * cell_m;
-        if jump_m > allowed_m {
+    // Drift is a random walk: frames taken a few seconds apart share nearly the same error. Of two
+    // such frames corrected apart far beyond what the drift allows in that time, one was not
+    // aligned right (a flank's contour slides along itself): the one that also disagrees with its
+    // other neighbour in time is left out, and the rest registered again without it. A mosaic that
+    // needs a third of its frames left out cannot be trusted, whatever its residuals say.
+    let mut excluded: Vec<(usize, String)> = Vec::new();
+    let placeable = points.iter().filter(|p| p.is_some()).count();
+    let reg = loop {
+        let skip: Vec<usize> = excluded.iter().map(|e| e.0).collect();
+        let reg = register_frames(&empty_map, &points, &times, &skip, &mut progress);
+        let Some(bad) = inconsistency(&reg.fits, &times, cell_m) else { break reg };
+        if (excluded.len() + 1) * 3 > placeable {
             return Err(InputError(format!(
-                "{name}: the registration is inconsistent: frames {} and {}, {dt_s:.1} s apart, were corrected {jump_m:.2} m apart (the drift allows {allowed_m:.2} m); no volume",
-                frames[w[0]].index, frames[w[1]].index
+                "{name}: the registration is inconsistent: frames {} and {}, {:.1} s apart, were corrected {:.2} m apart (the drift allows {:.2} m), with {} frames left out already; no volume",
+                frames[bad.a].index,
+                frames[bad.b].index,
+                bad.dt_s,
+                bad.jump_m,
+                bad.allowed_m,
+                excluded.len()
             ))
             .into());
         }
+        let (culprit, other) = (bad.culprit, if bad.culprit == bad.a { bad.b } else { bad.a });
+        excluded.push((
+            culprit,
+            format!(
+                "corrected {:.2} m apart from frame {} taken {:.1} s from it (the drift allows {:.2} m)",
+                bad.jump_m, frames[other].index, bad.dt_s, bad.allowed_m
+            ),
+        ));
+    };
+    let fits = reg.fits;
+    let map = reg.map;
+    for (i, why) in reg.rejected.into_iter().chain(excluded) {
+        rejected.push(RejectedJson { frame: frames[i].index, why: format!("does not align: {why}") });
+        placed[i] = None;
     }
+    for (i, fit) in fits.iter().enumerate() {
+        if let (Some(f), Some(p)) = (fit, placed[i].as_mut()) {
+            p.ned_m = [p.ned_m[0] + f.shift[0], p.ned_m[1] + f.shift[1], p.ned_m[2] - f.shift[2]];
+        }
+    }
+    let used: Vec<usize> = (0..n).filter(|&i| placed[i].is_some() && fits[i].is_some()).collect();
     // Detection on the mosaic: heights over a robust plane of the whole survey.
     let (heights, survey_ground) = over_plane(&map);
     let px_side = (cell_m / gsd).round().max(1.0) as usize;
@@ -951,7 +1245,7 @@ fn over_plane(map: &Map) -> (Vec<f32>, [f64; 3]) {
                 }
             }
         }
-        let Some(s) = solve3(a, b) else { break };
+        let Some(s) = solve(a, b) else { break };
         plane = s;
         let res: Vec<f64> = cells.iter().map(|c| c.2 - plane[0] - plane[1] * c.0 - plane[2] * c.1).collect();
         let mut abs: Vec<f64> = res.iter().zip(&keep).filter(|(_, k)| **k).map(|(r, _)| r.abs()).collect();
@@ -993,4 +1287,68 @@ fn frame_mask(obs: &talus_core::Observation<'_>, at: &Placed, map: &Map, labels:
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn edge(from: usize, to: usize, shift: [f64; 3], sigma_m: f64) -> Edge {
+        let w = 1.0 / (sigma_m * sigma_m);
+        let info = [[w, 0.0, 0.0], [0.0, w, 0.0], [0.0, 0.0, w]];
+        Edge { from, to, fit: Fit { shift, info, residual_m: 0.05, overlap: 100, sigma_z_m: sigma_m } }
+    }
+
+    /// Five frames whose true corrections drift away from the reference: the pairs measure their
+    /// differences, one pair is misregistered by 2 m. The adjustment recovers every correction, the
+    /// bad pair weighted down rather than bending the solution.
+    #[test]
+    fn the_adjustment_recovers_the_drift_past_a_misregistered_pair() {
+        let truth = [[0.0, 0.0, 0.0], [0.1, 0.05, 0.0], [0.25, 0.1, 0.02], [0.4, 0.2, 0.02], [0.5, 0.35, 0.03]];
+        let frames: Vec<usize> = (0..5).collect();
+        let mut edges = Vec::new();
+        for i in 0..5 {
+            for j in i + 1..5 {
+                let d = [0, 1, 2].map(|x| truth[j][x] - truth[i][x]);
+                edges.push(edge(i, j, d, 0.05));
+            }
+        }
+        edges.push(edge(1, 3, [2.3, 0.15, 0.0], 0.05));
+        let dt = |a: usize, b: usize| 4.0 * (a as f64 - b as f64).abs();
+        let mut weights = vec![1.0; edges.len()];
+        let mut shifts = Vec::new();
+        for _ in 0..8 {
+            shifts = adjust(&frames, Some(0), &edges, &weights, dt).unwrap();
+            weights = edges
+                .iter()
+                .map(|e| {
+                    let r = [0, 1, 2].map(|x| shifts[e.to][x] - shifts[e.from][x] - e.fit.shift[x]);
+                    let chi2: f64 = (0..3).map(|x| r[x] * r[x] * e.fit.info[x][x]).sum();
+                    1.0 / (1.0 + chi2 / 9.0)
+                })
+                .collect();
+        }
+        for (i, t) in truth.iter().enumerate() {
+            let err = (shifts[i][0] - t[0]).hypot(shifts[i][1] - t[1]);
+            assert!(err < 0.03, "frame {i}: {:?} against {t:?}", shifts[i]);
+        }
+        assert!(*weights.last().unwrap() < 0.01, "the bad pair kept weight {:?}", weights.last());
+    }
+
+    /// A pair that says nothing along one axis (a flank's contour) leaves that axis to the drift's
+    /// prior: the frame stays with its neighbour in time instead of sliding.
+    #[test]
+    fn a_flank_leaves_its_contour_to_the_drift() {
+        let frames = vec![0, 1];
+        // Pinned across (north), free along (east): information 1e4 and 1e-6.
+        let info = [[1e4, 0.0, 0.0], [0.0, 1e-6, 0.0], [0.0, 0.0, 1e4]];
+        let e = Edge {
+            from: 0,
+            to: 1,
+            fit: Fit { shift: [0.2, 3.0, 0.0], info, residual_m: 0.05, overlap: 80, sigma_z_m: 0.01 },
+        };
+        let s = adjust(&frames, Some(0), &[e], &[1.0], |_, _| 4.0).unwrap();
+        assert!((s[1][0] - 0.2).abs() < 0.01, "{:?}", s[1]);
+        assert!(s[1][1].abs() < 0.01, "slid along the contour: {:?}", s[1]);
+    }
 }
