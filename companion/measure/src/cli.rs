@@ -2,11 +2,12 @@
 //! stdout, the report picture, the site log and its summary, the history table and plot.
 
 use crate::measure::{self, Options};
+use crate::mosaic::{FramePose, PosedFrame};
 use crate::{report, site};
 use anyhow::Result;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use talus_data::{Dataset, InputError};
+use talus_data::{Dataset, InputError, Micros, VehiclePose};
 
 /// Where a measurement goes besides stdout.
 #[derive(Debug, Clone, Default)]
@@ -82,11 +83,13 @@ pub fn measure(
 /// last `TAL_FRAMES` handed over before the report), as a dataset of their own. Frames of a whole flight
 /// are not one hover: the vehicle moved between them.
 pub fn hovers(ds: &Dataset) -> Result<Vec<(talus_data::recording::ReportTime, Dataset)>> {
-    use talus_data::recording::{frames_per_measurement, read_stamps, report_times};
+    use talus_data::recording::{frames_per_measurement, read_patterns, read_stamps, report_times};
     let stamps = read_stamps(&ds.root)?;
     let n = frames_per_measurement(&ds.root);
+    // A pattern's report is its mosaic's (see [`patterns`]), not a hover's.
+    let mosaics: Vec<Micros> = read_patterns(&ds.root)?.iter().map(|p| p.at_us).collect();
     let mut out = Vec::new();
-    for r in report_times(&ds.root) {
+    for r in report_times(&ds.root).into_iter().filter(|r| !mosaics.contains(&r.at)) {
         let before: Vec<u32> = stamps.iter().filter(|s| s.t_us <= r.at).map(|s| s.index).collect();
         let wanted = &before[before.len().saturating_sub(n)..];
         let mut h = ds.clone();
@@ -99,11 +102,53 @@ pub fn hovers(ds: &Dataset) -> Result<Vec<(talus_data::recording::ReportTime, Da
     Ok(out)
 }
 
+/// A recording's flown pattern: what became of it in flight, its frames as a dataset of their own,
+/// and the poses the flight's mosaic placed them with.
+pub struct RecordedPattern {
+    pub flown: talus_data::recording::PatternFlown,
+    pub frames: Dataset,
+    pub poses: Vec<PosedFrame>,
+}
+
+/// A recording's flown patterns, their frames matched to the recording's by capture time.
+pub fn patterns(ds: &Dataset) -> Result<Vec<RecordedPattern>> {
+    use talus_data::recording::{read_patterns, read_stamps};
+    let stamps = read_stamps(&ds.root)?;
+    let mut out = Vec::new();
+    for p in read_patterns(&ds.root)? {
+        let mut poses = Vec::new();
+        for shot in &p.frames {
+            let Some(s) = stamps.iter().find(|s| s.captured_us == shot.captured_us) else { continue };
+            let pose = VehiclePose { ned_m: shot.ned_m, attitude_rad: shot.attitude_rad };
+            poses.push(PosedFrame {
+                index: s.index,
+                pose: FramePose { pose: Some(pose), captured: Some(shot.captured_us) },
+            });
+        }
+        let mut h = ds.clone();
+        h.frames.retain(|f| poses.iter().any(|q| q.index == f.index));
+        h.skipped.retain(|s| poses.iter().any(|q| q.index == s.index));
+        if h.frames.len() < p.frames.len() {
+            return Err(InputError(format!(
+                "{}: a pattern measured at {} us names {} frames, and only {} of them are in the recording",
+                ds.root.display(),
+                p.at_us.0,
+                p.frames.len(),
+                h.frames.len()
+            ))
+            .into());
+        }
+        out.push(RecordedPattern { flown: p, frames: h, poses });
+    }
+    Ok(out)
+}
+
 /// A recording, measured hover by hover (each with its own detection and table); one JSON object with
 /// a `hovers` array under `--json`.
 fn measure_recording(ds: &Dataset, opts: &Options, outputs: &Outputs, out: &mut dyn Write) -> Result<()> {
     let hovers = hovers(ds)?;
-    if hovers.is_empty() {
+    let patterns = patterns(ds)?;
+    if hovers.is_empty() && patterns.is_empty() {
         return Err(InputError(format!(
             "{}: a flight recording with no heap report: its frames are a flight, not one hover; copy one hover's frames (frames.jsonl gives their times) into a dataset folder and measure that",
             ds.root.display()
@@ -120,8 +165,25 @@ fn measure_recording(ds: &Dataset, opts: &Options, outputs: &Outputs, out: &mut 
             write!(out, "{}", measure::table(&report))?;
         }
     }
+    let mut mosaics = Vec::new();
+    for RecordedPattern { flown: p, frames: h, poses } in &patterns {
+        let (report, _, _) = measure::measure_posed(h, opts, Some(poses), |_, _| {})?;
+        if outputs.json {
+            mosaics.push(serde_json::json!({ "at_us": p.at_us, "in_flight": p.outcome, "report": report }));
+        } else {
+            writeln!(
+                out,
+                "survey pattern measured at {} us ({} in flight), {} frames:",
+                p.at_us.0,
+                p.outcome,
+                h.frames.len()
+            )?;
+            write!(out, "{}", measure::table(&report))?;
+        }
+    }
     if outputs.json {
-        writeln!(out, "{}", serde_json::json!({ "recording": ds.root.display().to_string(), "hovers": json }))?;
+        let recording = ds.root.display().to_string();
+        writeln!(out, "{}", serde_json::json!({ "recording": recording, "hovers": json, "patterns": mosaics }))?;
     }
     Ok(())
 }

@@ -301,6 +301,17 @@ fn auto_base(k: talus_core::Intrinsics, first: &talus_data::dataset::Frame, scal
 pub fn measure(
     ds: &Dataset,
     opts: &Options,
+    progress: impl FnMut(usize, usize),
+) -> Result<(Report, Vec<HeapMeasurement>, Vec<u16>)> {
+    measure_posed(ds, opts, None, progress)
+}
+
+/// [`measure`], with each frame's pose given (by frame index) rather than read from the dataset's
+/// telemetry: a flight recording's pattern, measured with the poses its mosaic used in flight.
+pub fn measure_posed(
+    ds: &Dataset,
+    opts: &Options,
+    given: Option<&[crate::mosaic::PosedFrame]>,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<(Report, Vec<HeapMeasurement>, Vec<u16>)> {
     let usable = usable_frames(ds)?;
@@ -323,7 +334,16 @@ pub fn measure(
     {
         cfg.ground = GroundSpec::FitElse { plane, sigma_m: (0.01 * plane.distance_m()).max(0.01) };
     }
-    if let Some(poses) = crate::mosaic::pattern_poses(ds)? {
+    let poses = match given {
+        Some(g) => Some(
+            ds.frames
+                .iter()
+                .map(|f| g.iter().find(|p| p.index == f.index).map_or(crate::mosaic::FramePose::NONE, |p| p.pose))
+                .collect(),
+        ),
+        None => crate::mosaic::pattern_poses(ds)?,
+    };
+    if let Some(poses) = poses {
         if let Some(b) = base_of(opts.base.as_deref())? {
             cfg.base = b;
         }
