@@ -308,7 +308,9 @@ fn surface_view(
     let mut top: Option<f64> = None;
     let mut heap_top = vec![0.0f64; n_ids + 1];
     let mut ids = vec![0usize; n_ids + 1];
-    let mut raised: Option<Raised> = None;
+    // Per block (row-major over the block lattice): its ground foot and height, when raised.
+    let (bw, bh) = (w / BLOCK_PX, h / BLOCK_PX);
+    let mut raised_blocks: Vec<Option<(f64, f64, f64)>> = vec![None; bw * bh];
     // A block's mean height over its pixels' noise at the ground's range.
     let block_sigma_m = f64::from(noise.sigma_z_m(plane.distance_m(), k.focal_px())) / BLOCK_PX as f64;
     let raised_m = (3.0 * block_sigma_m).max(0.5);
@@ -337,11 +339,9 @@ fn surface_view(
                 // plane: a high point seen off-nadir has its ray meet the ground far beyond it.
                 let t = (d0 - height) / nr;
                 let (x, y) = (r[0] * t + n[0] * height, r[1] * t + n[1] * height);
-                let border = bu < BLOCK_PX || bv < BLOCK_PX || bu + 2 * BLOCK_PX > w || bv + 2 * BLOCK_PX > h;
-                let r = raised.get_or_insert(Raised { box_xy_m: [x, y, x, y], at_border: false });
-                let b = &mut r.box_xy_m;
-                *b = [b[0].min(x), b[1].min(y), b[2].max(x), b[3].max(y)];
-                r.at_border |= border;
+                if let Some(b) = raised_blocks.get_mut((bv / BLOCK_PX) * bw + bu / BLOCK_PX) {
+                    *b = Some((x, y, height));
+                }
             }
             if let Some((id, _)) =
                 ids.iter().enumerate().skip(1).max_by_key(|(_, c)| **c).filter(|(_, c)| **c * 2 >= count)
@@ -350,6 +350,7 @@ fn surface_view(
             }
         }
     }
+    let raised = raised_region(&raised_blocks, bw, bh);
     // Straight below: the middle tenth of the image, median distance.
     let mut centre: Vec<f64> = (h * 9 / 20..h * 11 / 20)
         .flat_map(|v| (w * 9 / 20..w * 11 / 20).map(move |u| (u, v)))
@@ -364,4 +365,64 @@ fn surface_view(
         1.25 * 1.48 * dev[dev.len() / 2] / (centre.len() as f64).sqrt()
     });
     SurfaceView { top_m: top.map(|t| t.max(0.0)), raised, heap_top_m: heap_top, below_m, below_sigma_m }
+}
+
+/// The raised region: the blocks connected (side by side) to the highest raised block, their feet's
+/// box and whether any lies at the image border. Only connected: a ground plane fitted a little
+/// tilted lifts a wedge of the yard at the far side of the view above the threshold, and a box of
+/// every raised block would stretch the pile over it.
+fn raised_region(blocks: &[Option<(f64, f64, f64)>], bw: usize, bh: usize) -> Option<Raised> {
+    let start = (0..blocks.len()).filter(|&i| blocks[i].is_some()).max_by(|&a, &b| {
+        let (ha, hb) = (blocks[a].map_or(0.0, |q| q.2), blocks[b].map_or(0.0, |q| q.2));
+        ha.total_cmp(&hb)
+    })?;
+    let mut seen = vec![false; blocks.len()];
+    let mut stack = vec![start];
+    seen[start] = true;
+    let mut out: Option<Raised> = None;
+    while let Some(i) = stack.pop() {
+        let Some((x, y, _)) = blocks[i] else { continue };
+        let (bv, bu) = (i / bw, i % bw);
+        let border = bu == 0 || bv == 0 || bu + 1 >= bw || bv + 1 >= bh;
+        let r = out.get_or_insert(Raised { box_xy_m: [x, y, x, y], at_border: false });
+        let b = &mut r.box_xy_m;
+        *b = [b[0].min(x), b[1].min(y), b[2].max(x), b[3].max(y)];
+        r.at_border |= border;
+        let near = [
+            (bv > 0).then(|| i - bw),
+            (bv + 1 < bh).then(|| i + bw),
+            (bu > 0).then(|| i - 1),
+            (bu + 1 < bw).then(|| i + 1),
+        ];
+        for j in near.into_iter().flatten() {
+            if !seen[j] && blocks[j].is_some() {
+                seen[j] = true;
+                stack.push(j);
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two raised patches on a 6 x 4 block lattice: the pile (highest, at the border) and a wedge
+    /// of yard lifted by a tilted ground fit, not touching it. Only the pile's blocks make the box.
+    #[test]
+    fn the_raised_region_is_the_pile_not_every_raised_block() {
+        let (bw, bh) = (6, 4);
+        let mut blocks = vec![None; bw * bh];
+        for (i, j, h) in [(0, 0, 2.0), (0, 1, 3.0), (1, 0, 2.5), (1, 1, 4.0)] {
+            blocks[i * bw + j] = Some((j as f64, i as f64, h));
+        }
+        for (i, j) in [(3, 4), (3, 5), (2, 5)] {
+            blocks[i * bw + j] = Some((10.0 + j as f64, 10.0 + i as f64, 0.6));
+        }
+        let r = raised_region(&blocks, bw, bh).unwrap();
+        assert_eq!(r.box_xy_m, [0.0, 0.0, 1.0, 1.0]);
+        assert!(r.at_border);
+        assert!(raised_region(&vec![None; bw * bh], bw, bh).is_none());
+    }
 }
