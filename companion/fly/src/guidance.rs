@@ -326,8 +326,16 @@ struct Pattern {
     yaw_rad: f64,
     /// The view's footprint (forward, right) per metre of camera height.
     view_per_m: [f64; 2],
-    /// The camera height the grid is laid out for: the clearance height when the pattern began. The
-    /// height held follows the clearance as before; a grid that moved with it would never be done.
+    /// The camera's height above the yard held over the whole pattern: `TAL_HEIGHT_M` above the
+    /// pile's top as seen when the pattern began (a mapping flight's constant height over its highest
+    /// point), within `TAL_MAX_ALT`. Held at the clearance height above the yard, the views over
+    /// the pile's top would span a few metres and barely overlap, and the mosaic could not be
+    /// registered. The clearance to what is seen still raises it.
+    alt_m: f64,
+    /// The range the grid is laid out for: from that height down to half the pile's top, about
+    /// where a cone's flanks hold most of its volume (laid out for the ground, the views over the
+    /// pile would barely overlap; for the top, the pattern would take twice as many stops). Fixed:
+    /// a grid that moved would never be done.
     grid_height_m: f64,
     /// Where frames were taken, local NED.
     shots_ned_m: Vec<[f64; 2]>,
@@ -684,11 +692,14 @@ impl Guidance {
         match (p.raised_ned_m.or(t.extent_ned_m), p.view_m, i.position) {
             (Some(extent), Some(view), Some(_)) if h > 0.5 && pattern => {
                 let view_per_m = [view[0] / h, view[1] / h];
-                let clear = self.clear_height();
+                let top_m = t.top_m.max(self.top_m.unwrap_or(0.0)).max(0.0);
+                let alt_m = (top_m + self.cfg.target_height_m).max(self.clear_height()).min(max_alt);
+                let clear = (alt_m - top_m / 2.0).max(self.cfg.min_clear_m);
                 let mut pattern = Pattern {
                     extent_ned_m: extent,
                     yaw_rad: i.yaw_rad,
                     view_per_m,
+                    alt_m,
                     grid_height_m: clear,
                     shots_ned_m: Vec::new(),
                     next_ned_m: None,
@@ -1116,6 +1127,9 @@ impl Guidance {
     /// surface in view by `min_clear_m` and to fit the target in view, at most `max_alt_m`.
     fn required_height(&self) -> f64 {
         let h = self.clear_height();
+        if let State::Pattern { pattern, .. } = &self.state {
+            return h.max(pattern.alt_m).min(self.cfg.max_alt_m);
+        }
         self.state.target().and_then(|t| t.fit_height_m).map_or(h, |f| h.max(f)).min(self.cfg.max_alt_m)
     }
 
@@ -1453,6 +1467,7 @@ mod tests {
             extent_ned_m: extent,
             yaw_rad,
             view_per_m: [1.037, 1.833],
+            alt_m: 7.4,
             grid_height_m: 7.4,
             shots_ned_m: Vec::new(),
             next_ned_m: None,
