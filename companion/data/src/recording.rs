@@ -59,6 +59,17 @@ pub fn frames_per_measurement(dir: &Path) -> usize {
         .map_or(5, |n| n.round().max(1.0) as usize)
 }
 
+/// The material the flight measured with (`flight.json`), and its `TAL_REPOSE_DEG` at the start:
+/// what a measurement of its frames needs to take the same angle of repose.
+pub fn flight_repose(dir: &Path) -> (Option<String>, Option<f32>) {
+    let v = std::fs::read_to_string(dir.join("flight.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
+    let material = v.as_ref().and_then(|v| v["material"].as_str()).map(str::to_string).filter(|m| !m.is_empty());
+    let repose = v.as_ref().and_then(|v| v["params"]["TAL_REPOSE_DEG"].as_f64()).map(|d| d as f32).filter(|&d| d > 0.0);
+    (material, repose)
+}
+
 /// The recording's flown patterns, one [`PatternFlown`] per line.
 pub const PATTERNS_FILE: &str = "patterns.jsonl";
 
@@ -88,4 +99,13 @@ pub fn read_patterns(dir: &Path) -> Result<Vec<PatternFlown>, InputError> {
     }
     let text = std::fs::read_to_string(&p).map_err(|e| InputError::at(&p, format!("cannot read: {e}")))?;
     Ok(text.lines().map_while(|l| serde_json::from_str(l).ok()).collect())
+}
+
+/// Depth units per metre in recordings.
+pub const DEPTH_SCALE: f64 = 1000.0;
+
+/// A recorded frame's depth as the companion saw it in flight, metres: a replay, and `talus measure`
+/// of a recording's pattern, must do the same arithmetic to reach the same numbers.
+pub fn dequantize(d: &[u16]) -> Vec<f32> {
+    d.iter().map(|&v| (f64::from(v) / DEPTH_SCALE) as f32).collect()
 }

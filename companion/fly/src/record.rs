@@ -30,8 +30,7 @@ use talus_data::Micros;
 use talus_data::dataset::{self, CameraJson};
 use talus_data::wire::{TlogReader, frame_component};
 
-/// Depth units per metre in recordings.
-pub const DEPTH_SCALE: f64 = 1000.0;
+pub use talus_data::recording::{DEPTH_SCALE, dequantize};
 
 /// Settings a replay needs.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -61,10 +60,6 @@ pub use talus_data::recording::FrameStamp;
 /// Depth as a recording stores it (and as the companion must see it, for the replay to match).
 pub fn quantize(depth_m: &[f32]) -> Vec<u16> {
     depth_m.iter().map(|&z| (f64::from(z) * DEPTH_SCALE).round().clamp(0.0, 65535.0) as u16).collect()
-}
-
-pub fn dequantize(d: &[u16]) -> Vec<f32> {
-    d.iter().map(|&v| (f64::from(v) / DEPTH_SCALE) as f32).collect()
 }
 
 /// Writes a recording as the flight goes.

@@ -165,9 +165,17 @@ fn measure_recording(ds: &Dataset, opts: &Options, outputs: &Outputs, out: &mut 
             write!(out, "{}", measure::table(&report))?;
         }
     }
+    // A pattern is measured with the flight's angle of repose (its material, else its
+    // TAL_REPOSE_DEG), unless one is given here: the same mosaic, the same volume.
+    let mut flown_opts = opts.clone();
+    if opts.material.is_none() && opts.repose_deg.is_none() {
+        let (material, repose_deg) = talus_data::recording::flight_repose(&ds.root);
+        flown_opts.material = material.clone();
+        flown_opts.repose_deg = repose_deg.filter(|_| material.is_none());
+    }
     let mut mosaics = Vec::new();
     for RecordedPattern { flown: p, frames: h, poses } in &patterns {
-        let (report, _, _) = measure::measure_posed(h, opts, Some(poses), |_, _| {})?;
+        let (report, _, _) = measure::measure_posed(h, &flown_opts, Some(poses), |_, _| {})?;
         if outputs.json {
             mosaics.push(serde_json::json!({ "at_us": p.at_us, "in_flight": p.outcome, "report": report }));
         } else {

@@ -329,7 +329,9 @@ pub fn measure_posed(
     }
     // A rangefinder in the telemetry is the fallback when no height was given (declared, never silent:
     // the heap's ground mode then reads "camera-height").
+    // Not for a flight's pattern: the flight measured its mosaic without it.
     if opts.camera_height_m.is_none()
+        && given.is_none()
         && let Some(plane) = ds.telemetry.as_ref().and_then(|t| t.ground_plane())
     {
         cfg.ground = GroundSpec::FitElse { plane, sigma_m: (0.01 * plane.distance_m()).max(0.01) };
@@ -347,7 +349,7 @@ pub fn measure_posed(
         if let Some(b) = base_of(opts.base.as_deref())? {
             cfg.base = b;
         }
-        let m = crate::mosaic::measure(ds, cfg, opts.base.is_some(), &poses, progress)?;
+        let m = crate::mosaic::measure(ds, cfg, opts.base.is_some(), &poses, given.is_some(), progress)?;
         let report = mosaic_report(ds, opts, &m.heaps, m.mosaic);
         return Ok((report, m.heaps.into_iter().map(|h| h.0).collect(), m.mask));
     }

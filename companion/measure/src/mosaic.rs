@@ -863,21 +863,34 @@ pub struct SurveyFrame<'a> {
 
 /// Measures a survey pattern dataset (see the module docs). `base_given`: the caller chose
 /// `cfg.base`; else the ring around the whole pile is used.
+/// `as_flown`: the dataset is a flight recording's pattern, whose depth is taken in metres as the
+/// companion took it in flight (the same arithmetic, so the same mosaic to the last digit).
 pub fn measure(
     ds: &Dataset,
     cfg: MeasureConfig,
     base_given: bool,
     poses: &[FramePose],
+    as_flown: bool,
     progress: impl FnMut(usize, usize),
 ) -> Result<Mosaic> {
     let scale = ds.camera.depth_scale as f32;
+    let flown = as_flown && ds.camera.depth_scale == talus_data::recording::DEPTH_SCALE;
+    let metres: Vec<Vec<f32>> = if flown {
+        ds.frames.iter().map(|f| talus_data::recording::dequantize(&f.depth)).collect()
+    } else {
+        Vec::new()
+    };
     let frames: Vec<SurveyFrame<'_>> = ds
         .frames
         .iter()
         .zip(poses)
-        .map(|(f, p)| SurveyFrame {
+        .enumerate()
+        .map(|(k, (f, p))| SurveyFrame {
             index: f.index,
-            depth: Depth::U16 { data: &f.depth, units_per_m: scale },
+            depth: match metres.get(k) {
+                Some(m) => Depth::F32(m),
+                None => Depth::U16 { data: &f.depth, units_per_m: scale },
+            },
             pose: *p,
         })
         .collect();
