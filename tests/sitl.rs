@@ -94,8 +94,9 @@ fn sitl_big_pile_pattern_flies_safely() {
     let _one = crate::support::exclusive();
     for kind in [Autopilot::ArduPilot, Autopilot::Px4] {
         let s = scenario::scenario("big-pile", kind).unwrap();
-        let o = scenario::run(&s, |_| {}).unwrap();
         let key = kind.key();
+        let dir = crate::support::tmp(&format!("big-pile-{key}"));
+        let o = scenario::run_with(&s, |_| {}, |opts| opts.record = Some(dir.clone())).unwrap();
         let texts = o.statustexts.join("\n");
         eprintln!("big-pile/{key}: closest {:.2} m, farthest {:.1} m\n{texts}", o.min_clearance_m, o.max_dist_m);
         for said in ["flying a pattern over it", "pattern flown"] {
@@ -108,6 +109,39 @@ fn sitl_big_pile_pattern_flies_safely() {
         assert!(o.min_clearance_m >= 1.7, "{key}: {:.2} m", o.min_clearance_m);
         assert!(!o.stops.is_empty() && o.stops.iter().all(|st| st.after_1s_ms < 0.15), "{key}: {:?}", o.stops);
         assert_eq!((o.fc_outside_moving, o.fc_while_disarmed, o.fc_rejected), (0, 0, 0), "{key}");
+        // The recording keeps the pattern; `talus measure` of it registers the same frames alike (the
+        // flight's STATUSTEXT: frames used and rejected, residual, largest correction) and gives the
+        // volume the flight reported, or refuses it alike. The volume to 0.5 %: the SITL's companion
+        // takes its simulated camera's noise as uncorrelated, which camera.json cannot say, so the
+        // measurement of the recording counts the default correlation.
+        assert_eq!(o.patterns.len(), 1, "{key}: {:?}", o.patterns.iter().map(|p| &p.outcome).collect::<Vec<_>>());
+        let out = crate::support::talus().args(["measure", "--json"]).arg(&dir).output().unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        let reported = o.heaps[0].reports.first().map(|r| r.volume_m3);
+        match reported {
+            Some(v) => {
+                assert!(out.status.success(), "{key}: {}", String::from_utf8_lossy(&out.stderr));
+                let j: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+                let p = &j["patterns"][0];
+                let offline = p["report"]["heaps"][0]["volume_m3"].as_f64().unwrap();
+                assert!((offline - v).abs() <= 0.005 * v, "{key}: offline {offline} m3, in flight {v} m3");
+                assert_eq!(p["in_flight"], "reported", "{key}");
+                let m = &p["report"]["mosaic"];
+                let line = format!(
+                    "talus: mosaic of {} frames ({} rejected), residual {:.3} m, largest correction {:.2} m",
+                    m["frames_used"],
+                    m["frames_rejected"].as_array().map_or(0, |a| a.len()),
+                    m["residual_m"].as_f64().unwrap(),
+                    m["max_shift_m"].as_f64().unwrap()
+                );
+                assert!(texts.contains(&line), "{key}: offline {line:?}\n{texts}");
+            }
+            None => assert!(
+                !out.status.success() || !stdout.contains("\"volume_m3\""),
+                "{key}: refused in flight, measured offline: {stdout}"
+            ),
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
 #[test]
