@@ -540,8 +540,9 @@ fn add_to_map_signed(map: &mut Map, frame: &Points, shift: [f64; 3], sign: i32) 
 /// the drift's random walk is a prior; the frame with most relief is held where its pose puts it.
 /// The shifts that fit all of this best in least squares are every frame's correction. A pair whose
 /// measurement disagrees with that solution far beyond its own uncertainty was misregistered (a
-/// flank's contour slides along itself) and is left out, and the rest solved again. Registered one
-/// at a time against the mosaic so far, each frame's error would carry into every frame after it.
+/// flank's contour slides along itself) and is weighted down until it has no say ([`robust_adjust`]).
+/// Registered one at a time against the mosaic so far, each frame's error would carry into every
+/// frame after it.
 fn register_frames(
     empty: &Map,
     points: &[Option<Points>],
@@ -599,25 +600,11 @@ fn register_frames(
             e.fit.info = e.fit.info.map(|row| row.map(|v| v * k));
         }
     }
-    // Solved again and again with each pair weighted down by how far it sits from the last solution
-    // (a Cauchy weight at three of its sigmas): a misregistered pair loses its say without a hard
-    // cut that a distorted first solution would misplace.
-    let chi2 = |e: &Edge, shifts: &[[f64; 3]]| {
-        let (a, b) = (shifts[e.from], shifts[e.to]);
-        let r = [0, 1, 2].map(|x| b[x] - a[x] - e.fit.shift[x]);
-        (0..3).map(|x| (0..3).map(|y| r[x] * e.fit.info[x][y] * r[y]).sum::<f64>()).sum::<f64>()
-    };
-    let mut weights = vec![1.0f64; edges.len()];
-    let mut shifts = vec![[0.0f64; 3]; n];
-    for _ in 0..8 {
-        let Some(s) = adjust(&usable, reference, &edges, &weights, dt_s) else { break };
-        shifts = s;
-        weights = edges.iter().map(|e| 1.0 / (1.0 + chi2(e, &shifts) / 9.0)).collect();
-    }
+    let (shifts, _) = robust_adjust(&usable, reference, &edges, dt_s, n);
     // A pair within five of its sigmas of the solution agrees with it. A frame whose every pair
     // disagrees was not registered right and is left out; one that overlaps no other enough to be
     // registered at all is placed by its pose and the drift between its neighbours in time.
-    let agreeing: Vec<&Edge> = edges.iter().filter(|e| chi2(e, &shifts) <= 25.0).collect();
+    let agreeing: Vec<&Edge> = edges.iter().filter(|e| e.chi2(&shifts) <= 25.0).collect();
     let mut fits: Vec<Option<Fit>> = vec![None; n];
     let mut rejected = Vec::new();
     for &i in &usable {
@@ -655,8 +642,8 @@ fn register_frames(
         }
     }
     // Each frame, last, against the mosaic of all the others (a map of many frames, whose errors
-    // average out, not of one): a few steps from where the adjustment put it, that small shift
-    // kept where it fits clearly and the map updated at once.
+    // average out, not of one): Gauss-Newton from where the adjustment put it, kept unless it
+    // wandered two cells or more, and the map updated at once.
     for _ in 0..2 {
         for &i in &usable {
             let (Some(p), Some(f)) = (points[i].as_ref(), fits[i]) else { continue };
@@ -684,9 +671,41 @@ struct Edge {
     fit: Fit,
 }
 
+impl Edge {
+    /// The pair's misfit to `shifts` (per frame index) in units of its own uncertainty: chi-square
+    /// on three degrees of freedom.
+    fn chi2(&self, shifts: &[[f64; 3]]) -> f64 {
+        let (a, b) = (shifts[self.from], shifts[self.to]);
+        let r = [0, 1, 2].map(|x| b[x] - a[x] - self.fit.shift[x]);
+        (0..3).map(|x| (0..3).map(|y| r[x] * self.fit.info[x][y] * r[y]).sum::<f64>()).sum()
+    }
+}
+
+/// [`adjust`] solved again and again with each pair weighted down by how far it sits from the last
+/// solution (a Cauchy weight at three of its sigmas): a misregistered pair loses its say without a
+/// hard cut that a distorted first solution would misplace. Returns the shifts (per frame index,
+/// `n` of them; zero where unsolved) and each pair's last weight.
+fn robust_adjust(
+    frames: &[usize],
+    reference: Option<usize>,
+    edges: &[Edge],
+    dt_s: impl Fn(usize, usize) -> f64 + Copy,
+    n: usize,
+) -> (Vec<[f64; 3]>, Vec<f64>) {
+    let mut weights = vec![1.0f64; edges.len()];
+    let mut shifts = vec![[0.0f64; 3]; n];
+    for _ in 0..8 {
+        let Some(s) = adjust(frames, reference, edges, &weights, dt_s) else { break };
+        shifts = s;
+        shifts.resize(n, [0.0; 3]);
+        weights = edges.iter().map(|e| 1.0 / (1.0 + e.chi2(&shifts) / 9.0)).collect();
+    }
+    (shifts, weights)
+}
+
 /// The least-squares shifts (north, east, up; per frame index) of `frames`: each pair's measured
-/// shift, weighted by its information and `weights`; the drift's random walk between frames neighbouring in
-/// time; `reference` held at zero. `None` when the system is singular.
+/// shift, weighted by its information and `weights`; the drift's random walk between frames
+/// neighbouring in time; `reference` held at zero. `None` when the system is singular.
 fn adjust(
     frames: &[usize],
     reference: Option<usize>,
@@ -1328,19 +1347,7 @@ mod tests {
         }
         edges.push(edge(1, 3, [2.3, 0.15, 0.0], 0.05));
         let dt = |a: usize, b: usize| 4.0 * (a as f64 - b as f64).abs();
-        let mut weights = vec![1.0; edges.len()];
-        let mut shifts = Vec::new();
-        for _ in 0..8 {
-            shifts = adjust(&frames, Some(0), &edges, &weights, dt).unwrap();
-            weights = edges
-                .iter()
-                .map(|e| {
-                    let r = [0, 1, 2].map(|x| shifts[e.to][x] - shifts[e.from][x] - e.fit.shift[x]);
-                    let chi2: f64 = (0..3).map(|x| r[x] * r[x] * e.fit.info[x][x]).sum();
-                    1.0 / (1.0 + chi2 / 9.0)
-                })
-                .collect();
-        }
+        let (shifts, weights) = robust_adjust(&frames, Some(0), &edges, dt, 5);
         for (i, t) in truth.iter().enumerate() {
             let err = (shifts[i][0] - t[0]).hypot(shifts[i][1] - t[1]);
             assert!(err < 0.03, "frame {i}: {:?} against {t:?}", shifts[i]);
