@@ -81,6 +81,9 @@ impl Recorder {
         let tlog = std::fs::File::create(dir.join("telemetry.tlog")).context("creating telemetry.tlog")?;
         let stamps = std::fs::File::create(dir.join("frames.jsonl")).context("creating frames.jsonl")?;
         write_reports(&dir.join("reports.json"), &[])?;
+        // A folder recorded into before keeps no patterns of that flight.
+        let patterns = dir.join(talus_data::recording::PATTERNS_FILE);
+        std::fs::write(&patterns, "").with_context(|| format!("creating {}", patterns.display()))?;
         Ok(Self {
             dir: dir.to_path_buf(),
             tlog: std::io::BufWriter::new(tlog),
@@ -112,7 +115,7 @@ impl Recorder {
         Ok(())
     }
 
-    /// A flown pattern, appended to `patterns.jsonl` (created with the first).
+    /// A flown pattern, appended to `patterns.jsonl`.
     pub fn pattern(&mut self, p: &crate::companion::PatternFlown) -> Result<()> {
         let path = self.dir.join(talus_data::recording::PATTERNS_FILE);
         let mut f = std::fs::OpenOptions::new()
