@@ -571,8 +571,11 @@ impl Companion {
             return why;
         };
         self.guidance.place_target(*place);
-        self.report_measurement(now, h, frames.len(), out);
-        "reported".into()
+        if self.report_measurement(now, h, frames.len(), out) {
+            "reported".into()
+        } else {
+            "measured, not reported".into()
+        }
     }
 
     /// The detector's id mask for a frame (`None`: no detector, the segmenter finds the heaps).
@@ -613,7 +616,9 @@ impl Companion {
             .and_then(|ms| ms.into_iter().find(|m| m.id == 1));
         self.collected.clear();
         match result {
-            Some(m) if m.volume_m3.is_finite() => self.report_measurement(now, &m, n, out),
+            Some(m) if m.volume_m3.is_finite() => {
+                self.report_measurement(now, &m, n, out);
+            }
             _ => {
                 let o = self.guidance.on_measure_failed("no ground around the heap");
                 self.apply(now, o, out);
@@ -622,7 +627,14 @@ impl Companion {
     }
 
     /// A measurement of the target, reported: guidance's report, its STATUSTEXT and values.
-    fn report_measurement(&mut self, now: Micros, m: &talus_core::HeapMeasurement, n: usize, out: &mut Vec<Vec<u8>>) {
+    /// Returns whether a report went out.
+    fn report_measurement(
+        &mut self,
+        now: Micros,
+        m: &talus_core::HeapMeasurement,
+        n: usize,
+        out: &mut Vec<Vec<u8>>,
+    ) -> bool {
         let material = self.cfg.material.clone().unwrap_or_default();
         let density = self.cfg.material.as_deref().and_then(talus_core::Material::from_name).map(Density::of);
         let tonnage =
@@ -636,9 +648,11 @@ impl Companion {
         }
         self.log(now, format!("measured {n} frames: {:.4} m3 +- {:.4}", m.volume_m3, m.sigma_m3));
         self.apply(now, o, out);
+        let sent = report.is_some();
         if let Some(r) = report {
             self.send_report(now, r, out);
         }
+        sent
     }
 
     /// A report's NAMED_VALUE_FLOATs (what QGroundControl's MAVLink Inspector plots), and its event.
