@@ -136,10 +136,17 @@ fn sitl_big_pile_pattern_flies_safely() {
                 );
                 assert!(texts.contains(&line), "{key}: offline {line:?}\n{texts}");
             }
-            None => assert!(
-                !out.status.success() || !stdout.contains("\"volume_m3\""),
-                "{key}: refused in flight, measured offline: {stdout}"
-            ),
+            None => {
+                // Refused alike: the recording's measurement names the same reason.
+                assert!(out.status.success(), "{key}: {}", String::from_utf8_lossy(&out.stderr));
+                let j: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+                let why = j["patterns"][0]["refused"].as_str().unwrap_or_default().to_string();
+                let flown = &o.patterns[0].outcome;
+                assert!(
+                    !why.is_empty() && flown.contains(why.split(':').nth(1).unwrap_or(&why).trim()),
+                    "{key}: offline {why:?}, in flight {flown:?}"
+                );
+            }
         }
         let _ = std::fs::remove_dir_all(&dir);
     }

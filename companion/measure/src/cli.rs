@@ -175,18 +175,27 @@ fn measure_recording(ds: &Dataset, opts: &Options, outputs: &Outputs, out: &mut 
     }
     let mut mosaics = Vec::new();
     for RecordedPattern { flown: p, frames: h, poses } in &patterns {
-        let (report, _, _) = measure::measure_posed(h, &flown_opts, Some(poses), |_, _| {})?;
-        if outputs.json {
-            mosaics.push(serde_json::json!({ "at_us": p.at_us, "in_flight": p.outcome, "report": report }));
-        } else {
-            writeln!(
-                out,
-                "survey pattern measured at {} us ({} in flight), {} frames:",
-                p.at_us.0,
-                p.outcome,
-                h.frames.len()
-            )?;
-            write!(out, "{}", measure::table(&report))?;
+        let head =
+            format!("survey pattern measured at {} us ({} in flight), {} frames", p.at_us.0, p.outcome, h.frames.len());
+        // A mosaic refused (its registration inconsistent, too few frames placed) is that pattern's
+        // answer, as it was in flight; the recording's other hovers and patterns are still measured.
+        match measure::measure_posed(h, &flown_opts, Some(poses), |_, _| {}) {
+            Ok((report, _, _)) if outputs.json => {
+                mosaics.push(serde_json::json!({ "at_us": p.at_us, "in_flight": p.outcome, "report": report }));
+            }
+            Ok((report, _, _)) => {
+                writeln!(out, "{head}:")?;
+                write!(out, "{}", measure::table(&report))?;
+            }
+            Err(e) if e.downcast_ref::<InputError>().is_some() => {
+                let why = format!("{e:#}");
+                if outputs.json {
+                    mosaics.push(serde_json::json!({ "at_us": p.at_us, "in_flight": p.outcome, "refused": why }));
+                } else {
+                    writeln!(out, "{head}: mosaic refused: {why}")?;
+                }
+            }
+            Err(e) => return Err(e),
         }
     }
     if outputs.json {
