@@ -1124,7 +1124,8 @@ impl Guidance {
     }
 
     /// The camera height to hold above the ground: the target height, raised to clear the highest
-    /// surface in view by `min_clear_m` and to fit the target in view, at most `max_alt_m`.
+    /// surface in view by `min_clear_m` and to fit the target in view (flying a pattern: its
+    /// height over the pile's top), at most `max_alt_m`.
     fn required_height(&self) -> f64 {
         let h = self.clear_height();
         if let State::Pattern { pattern, .. } = &self.state {
