@@ -907,15 +907,26 @@ fn check_setpoint(s: &Scenario, fc: &SimFc, at_us: u64, zero: bool, op: &Operato
     Some(format!("setpoint at {t:.2} s while {}", why.join(", ")))
 }
 
+/// How [`run_table`] flies its scenarios.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct TableOptions<'a> {
+    /// Print the companion's and the FC's log as it goes.
+    pub verbose: bool,
+    /// Record the flight into this folder (one scenario and one autopilot).
+    pub record: Option<&'a std::path::Path>,
+    /// Every random thing seeded with this instead of the scenario's own seed.
+    pub seed: Option<u64>,
+}
+
 /// Flies `names` for each of `kinds` and writes the table `talus sitl` prints; fails naming the
 /// scenarios that failed.
 pub fn run_table(
     names: &[&str],
     kinds: &[Autopilot],
-    verbose: bool,
-    record: Option<&std::path::Path>,
+    opts: &TableOptions<'_>,
     out: &mut dyn std::io::Write,
 ) -> anyhow::Result<()> {
+    let TableOptions { verbose, record, seed } = *opts;
     writeln!(
         out,
         "{:<10} {:<9} {:>4} {:>10} {:>10} {:>8} {:>8} {:>9} {:>6}  result",
@@ -924,7 +935,10 @@ pub fn run_table(
     let mut failed = Vec::new();
     for &name in names {
         for &kind in kinds {
-            let s = scenario(name, kind).ok_or_else(|| anyhow::anyhow!("no scenario {name}"))?;
+            let mut s = scenario(name, kind).ok_or_else(|| anyhow::anyhow!("no scenario {name}"))?;
+            if let Some(seed) = seed {
+                s.seed = seed;
+            }
             let t0 = std::time::Instant::now();
             let log = |l: &str| {
                 if verbose {

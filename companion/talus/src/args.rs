@@ -179,6 +179,10 @@ pub enum Command {
         /// autopilot only): `talus measure` and `talus replay` read it.
         #[arg(long)]
         record: Option<PathBuf>,
+        /// Fly with this seed for every random thing (camera noise, drift, gusts, the links) instead
+        /// of the scenario's own: another flight of the same mission.
+        #[arg(long)]
+        seed: Option<u64>,
     },
     /// Accuracy table over every preset, with the seed method as a baseline (`cargo xtask accuracy`).
     Accuracy {

@@ -122,7 +122,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::SimFc { autopilot, scenario, listen, gcs, speed, signing_key } => {
             sim_fc(&autopilot, &scenario, &listen, &gcs, speed, signing_key.as_deref())
         }
-        Command::Sitl { scenario: only, autopilot, verbose, record } => {
+        Command::Sitl { scenario: only, autopilot, verbose, record, seed } => {
             let kinds = match autopilot {
                 None => vec![Autopilot::ArduPilot, Autopilot::Px4],
                 Some(a) => vec![autopilot_of(&a)?],
@@ -134,7 +134,12 @@ fn run(cli: Cli) -> Result<()> {
             if record.is_some() && (names.len() > 1 || kinds.len() > 1) {
                 return Err(InputError("--record: name one --scenario and one --autopilot".into()).into());
             }
-            scenario::run_table(&names, &kinds, verbose, record.as_deref(), &mut stdout)?;
+            scenario::run_table(
+                &names,
+                &kinds,
+                &scenario::TableOptions { verbose, record: record.as_deref(), seed },
+                &mut stdout,
+            )?;
             Ok(())
         }
         Command::Accuracy { seeds, out } => {
