@@ -1205,6 +1205,14 @@ pub fn measure_frames(
         }
         dropped.extend(unclear);
     };
+    // The places in the local frame as it is at the last frame (where the flight controller would
+    // fly to them now): the map's frame is the reference frame's pose, and the drift since moved
+    // the local frame by the last frame's correction.
+    let last = used.iter().copied().max_by_key(|&i| (times[i], i)).and_then(|i| fits[i]);
+    let places: Vec<[f64; 2]> = match last {
+        Some(f) => places.iter().map(|p| [p[0] - f.shift[0], p[1] - f.shift[1]]).collect(),
+        None => places,
+    };
     let not_clear = dropped.len();
     progress(n, n);
     // The reference's own residual is its pairs' too, now: every registered frame counts.

@@ -467,6 +467,12 @@ impl SimFc {
         self.drift_m[1] += ds * self.rng.gauss();
     }
 
+    /// How far the position it reports lies from the truth now (north, east; metres): where a
+    /// place in its local frame is in truth.
+    pub fn drift_m(&self) -> [f64; 2] {
+        self.drift_m
+    }
+
     /// Range along the body's down axis to the surface below, metres.
     pub fn range_m(&self) -> f64 {
         let t = &self.truth;

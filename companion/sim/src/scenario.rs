@@ -614,12 +614,15 @@ impl World<'_> {
         }
     }
 
-    /// A report belongs to the true heap nearest where it says the heap is.
+    /// A report belongs to the true heap nearest where it says the heap is. It says so in the FC's
+    /// local frame as it is when reported (where the FC would fly to it), which has drifted from
+    /// the truth by then.
     fn attribute(&mut self, r: &talus_fly::guidance::Report) {
         let start = self.operator.survey_started_us.unwrap_or(EPOCH_US);
         let t = r.at.0.saturating_sub(start) as f64 * 1e-6;
         self.out.last_report_s = Some(t);
-        let at = r.ned_m.unwrap_or([f64::NAN; 2]);
+        let drift = self.fc.drift_m();
+        let at = r.ned_m.map_or([f64::NAN; 2], |p| [p[0] - drift[0], p[1] - drift[1]]);
         let nearest = self
             .heaps
             .iter()
