@@ -215,31 +215,48 @@ impl Map {
     fn height(&self, c: usize) -> f64 {
         if self.count[c] == 0 { f64::NAN } else { self.sum[c] / f64::from(self.count[c]) }
     }
-    /// The heights, each the mean of its 3 x 3 neighbourhood (NaN where the cell is empty). Sampled
-    /// between cell centres, raw cells would be averaged into less noise halfway between them than
-    /// at the centres, and a least-squares fit would slide every frame by half a cell towards
-    /// that; smoothed, neighbouring cells share most of their noise and the pull all but goes.
+    /// The heights, each the mean of its whole 3 x 3 neighbourhood (NaN where any of it is empty).
+    /// Sampled between cell centres, raw cells would be averaged into less noise halfway between
+    /// them than at the centres, and a least-squares fit would slide every frame by half a cell
+    /// towards that; smoothed, neighbouring cells share most of their noise and the pull all but
+    /// goes. The frame fitted to it is smoothed alike ([`Map::smoothed_points`]): a smoothed crest
+    /// reads lower and a smoothed toe higher, and raw points against them pull a frame that sees
+    /// a flank towards the pile's middle.
     fn smoothed(&self) -> Vec<f64> {
         let mut out = vec![f64::NAN; self.w * self.h];
-        for i in 0..self.h {
-            for j in 0..self.w {
-                if self.count[i * self.w + j] == 0 {
-                    continue;
-                }
-                let (mut s, mut k) = (0.0, 0);
-                for a in i.saturating_sub(1)..(i + 2).min(self.h) {
-                    for b in j.saturating_sub(1)..(j + 2).min(self.w) {
-                        let c = a * self.w + b;
-                        if self.count[c] > 0 {
-                            s += self.height(c);
-                            k += 1;
-                        }
+        for i in 1..self.h.saturating_sub(1) {
+            for j in 1..self.w.saturating_sub(1) {
+                let mut s = 0.0;
+                for a in i - 1..i + 2 {
+                    for b in j - 1..j + 2 {
+                        s += self.height(a * self.w + b);
                     }
                 }
-                out[i * self.w + j] = s / f64::from(k);
+                out[i * self.w + j] = s / 9.0;
             }
         }
         out
+    }
+
+    /// A frame's cells (on this map's lattice) smoothed as [`Map::smoothed`] smooths the map's: each
+    /// height the mean of its whole 3 x 3 neighbourhood, cells without one left out.
+    fn smoothed_points(&self, pts: &[[f64; 5]]) -> Vec<[f64; 5]> {
+        let key = |p: &[f64; 5]| {
+            (((p[0] - self.n0) / self.cell_m).floor() as i64, ((p[1] - self.e0) / self.cell_m).floor() as i64)
+        };
+        let by_cell: std::collections::HashMap<(i64, i64), f64> = pts.iter().map(|p| (key(p), p[2])).collect();
+        pts.iter()
+            .filter_map(|p| {
+                let (i, j) = key(p);
+                let mut s = 0.0;
+                for a in -1..=1 {
+                    for b in -1..=1 {
+                        s += by_cell.get(&(i + a, j + b))?;
+                    }
+                }
+                Some([p[0], p[1], s / 9.0, p[3], p[4]])
+            })
+            .collect()
     }
 
     /// Bilinear height and gradient at (n, e) of `heights` (this map's lattice) from the four cell
@@ -451,6 +468,7 @@ fn refine(
     prior_sigma_m: f64,
 ) -> Result<Fit, String> {
     let smooth = map.smoothed();
+    let pts = &map.smoothed_points(pts)[..];
     let mut s = start;
     let mut scale = f64::NAN;
     let mut used = 0;
