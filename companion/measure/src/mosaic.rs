@@ -584,45 +584,18 @@ fn register_frames(
         ra.total_cmp(&rb).then(b.cmp(&a))
     });
     let dt_s = |a: usize, b: usize| times[a].zip(times[b]).map_or(5.0, |(x, y)| (x.0.abs_diff(y.0)) as f64 * 1e-6);
-    // Every overlapping pair, registered: j against a map of i alone.
-    let mut edges: Vec<Edge> = Vec::new();
-    for (k, &i) in usable.iter().enumerate() {
-        progress(k, usable.len());
-        let Some(pi) = points[i].as_ref() else { continue };
-        let mut map = empty.clone();
-        add_to_map(&mut map, pi, [0.0; 3]);
-        for &j in &usable[k + 1..] {
-            let Some(pj) = points[j].as_ref() else { continue };
-            let seen = pj.pts.iter().filter(|q| map.index(q[0], q[1]).is_some_and(|c| map.count[c] > 0)).count();
-            if seen < MIN_OVERLAP {
-                continue;
-            }
-            let prior_sigma_m = DRIFT_M_PER_SQRT_S * dt_s(i, j).max(1.0).sqrt();
-            let Ok(fit) = register(&map, pj, [0.0; 3], prior_sigma_m) else { continue };
-            // Two maps of this noise differ by sqrt(2) of it; a pair far beyond that is not the same
-            // surface where the poses say (a wrong pose, a moved object, a bad frame).
-            let expected = std::f64::consts::SQRT_2 * pj.sigma_m.max(1e-3);
-            if fit.residual_m > 3.0 * expected + 0.02 {
-                continue;
-            }
-            edges.push(Edge { from: i, to: j, fit });
-        }
+    // Every overlapping pair registered from the poses, and adjusted; then every pair registered
+    // again from that solution, and adjusted again. From the poses alone, a pair taken a minute
+    // apart may lie a metre from its prediction, and its search keeps the prediction unless a
+    // shift fits clearly better: such pairs came out at half their shift or less (a fifth of the
+    // pairs on the SITL's `big-pile`), and pulled the solution towards none.
+    let mut shifts = vec![[0.0f64; 3]; n];
+    let mut edges = Vec::new();
+    for pass in 0..2 {
+        progress(pass * usable.len() / 2, usable.len());
+        edges = register_pairs(empty, points, &usable, dt_s, &shifts);
+        shifts = robust_adjust(&usable, reference, &edges, dt_s, n).0;
     }
-    // A pair's information from the data alone counts only the noise; what limits it is the
-    // surface's own mismatch between two views (occlusion, a cell half flank, half ground): no pair
-    // pins a frame closer than a quarter of a cell. The whole matrix is scaled by its trace, so
-    // where a pair's height information dominates, the drift's prior in height outweighs the pairs:
-    // capping the horizontal block alone, or it and the height apart, read 1 % lower on the SITL's
-    // `big-pile` (347.2 and 347.4 m3 against 350.6) and no better offline.
-    let cap = 1.0 / (0.25 * empty.cell_m).powi(2);
-    for e in &mut edges {
-        let trace = e.fit.info[0][0] + e.fit.info[1][1] + e.fit.info[2][2];
-        if trace > cap {
-            let k = cap / trace;
-            e.fit.info = e.fit.info.map(|row| row.map(|v| v * k));
-        }
-    }
-    let (shifts, _) = robust_adjust(&usable, reference, &edges, dt_s, n);
     // A pair within five of its sigmas of the solution agrees with it. A frame whose every pair
     // disagrees was not registered right and is left out; one that overlaps no other enough to be
     // registered at all is placed by its pose and the drift between its neighbours in time.
@@ -684,6 +657,59 @@ fn register_frames(
         }
     }
     Registration { map, fits, rejected }
+}
+
+/// Every pair of `frames` that overlap, each registered to the other alone: the later against a map of
+/// the earlier, from where `shifts` (per frame index) predict it, with its information capped.
+fn register_pairs(
+    empty: &Map,
+    points: &[Option<Points>],
+    frames: &[usize],
+    dt_s: impl Fn(usize, usize) -> f64,
+    shifts: &[[f64; 3]],
+) -> Vec<Edge> {
+    let mut edges: Vec<Edge> = Vec::new();
+    for (k, &i) in frames.iter().enumerate() {
+        let Some(pi) = points[i].as_ref() else { continue };
+        let mut map = empty.clone();
+        add_to_map(&mut map, pi, [0.0; 3]);
+        for &j in &frames[k + 1..] {
+            let Some(pj) = points[j].as_ref() else { continue };
+            let predicted = [0, 1, 2].map(|x| shifts[j][x] - shifts[i][x]);
+            let seen = pj
+                .pts
+                .iter()
+                .filter(|q| map.index(q[0] + predicted[0], q[1] + predicted[1]).is_some_and(|c| map.count[c] > 0))
+                .count();
+            if seen < MIN_OVERLAP {
+                continue;
+            }
+            let prior_sigma_m = DRIFT_M_PER_SQRT_S * dt_s(i, j).max(1.0).sqrt();
+            let Ok(fit) = register(&map, pj, predicted, prior_sigma_m) else { continue };
+            // Two maps of this noise differ by sqrt(2) of it; a pair far beyond that is not the same
+            // surface where the poses say (a wrong pose, a moved object, a bad frame).
+            let expected = std::f64::consts::SQRT_2 * pj.sigma_m.max(1e-3);
+            if fit.residual_m > 3.0 * expected + 0.02 {
+                continue;
+            }
+            edges.push(Edge { from: i, to: j, fit });
+        }
+    }
+    // A pair's information from the data alone counts only the noise; what limits it is the
+    // surface's own mismatch between two views (occlusion, a cell half flank, half ground): no pair
+    // pins a frame closer than a quarter of a cell. The whole matrix is scaled by its trace, so
+    // where a pair's height information dominates, the drift's prior in height outweighs the pairs:
+    // capping the horizontal block alone, or it and the height apart, read 1 % lower on the SITL's
+    // `big-pile` (347.2 and 347.4 m3 against 350.6) and no better offline.
+    let cap = 1.0 / (0.25 * empty.cell_m).powi(2);
+    for e in &mut edges {
+        let trace = e.fit.info[0][0] + e.fit.info[1][1] + e.fit.info[2][2];
+        if trace > cap {
+            let k = cap / trace;
+            e.fit.info = e.fit.info.map(|row| row.map(|v| v * k));
+        }
+    }
+    edges
 }
 
 /// One registered pair: `to` against a map of `from` alone.
