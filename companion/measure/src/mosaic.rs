@@ -38,9 +38,18 @@ use talus_data::{Dataset, InputError, Micros, VehiclePose};
 /// Frames whose poses spread further than this share of one frame's ground footprint (its shorter
 /// side) are a survey pattern, measured as a mosaic; closer, they are one hover.
 const PATTERN_SPREAD: f64 = 0.25;
-/// Cells of the registration map span about this many ground pixels: many matcher blocks, so the
-/// cell medians' noise is small and nearly independent.
-const CELL_GSD: f64 = 8.0;
+/// Cells of the registration map span at least this many ground pixels (many matcher blocks)...
+const CELL_MIN_PX: f64 = 8.0;
+/// ...and as many more as it takes for a cell's height, from the pixels it samples (every second
+/// one, or one per matcher block), to be this noisy or less at the survey's range, metres. Finer
+/// cells let noise pull the pairs; coarser ones blur the flanks that pin them. Measured against
+/// the cell side in pixels: on 12 SITL `big-pile` flights (424 x 240 at 11 m, 0.44 m of depth
+/// noise per pixel), mean |error| 1.30 % at 8 px (11 cm of cell noise), 0.84 % at 12, 0.65 % at
+/// 14 (6.3 cm), 0.90 % at 16, 1.54 % at 20; on `field-big-pile` seeds 1-6 (720p at 14 m), 0.29 %
+/// at 8 px (6.5 cm) and 0.44 % at 14.
+const CELL_NOISE_M: f64 = 0.065;
+/// Cells of more pixels than this would blur a pile's flank into its toe.
+const CELL_MAX_PX: f64 = 24.0;
 /// The search for a frame's shift reaches at least this far around its predicted place, metres,
 /// and three of the prior's sigmas (a frame predicted from one taken long before may have drifted
 /// further), at most `SEARCH_MAX_M`.
@@ -1017,8 +1026,12 @@ pub fn measure_frames(
     if range_m.len() < 2 {
         return Err(InputError(format!("{name}: fewer than two frames have a pose to place them")).into());
     }
-    let gsd = median(&mut range_m) / f64::from(k.focal_px());
-    let cell_m = (CELL_GSD * gsd).clamp(0.02, 1.0);
+    let range = median(&mut range_m);
+    let gsd = range / f64::from(k.focal_px());
+    let sigma_px_m = f64::from(cfg.noise.sigma_z_m(range as f32, k.focal_px()));
+    let sampled = f64::from(cfg.noise.correlated_px).max(2.0);
+    let cell_px = (sampled * sigma_px_m / CELL_NOISE_M).clamp(CELL_MIN_PX, CELL_MAX_PX);
+    let cell_m = (cell_px * gsd).clamp(0.02, 1.0);
     let margin = SEARCH_MAX_M + 2.0 * cell_m;
     let (n0, e0) = (lo[0] - margin, lo[1] - margin);
     let (h_cells, w_cells) =
