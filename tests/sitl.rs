@@ -115,6 +115,14 @@ fn sitl_big_pile_pattern_flies_safely() {
         // takes its simulated camera's noise as uncorrelated, which camera.json cannot say, so the
         // measurement of the recording counts the default correlation.
         assert_eq!(o.patterns.len(), 1, "{key}: {:?}", o.patterns.iter().map(|p| &p.outcome).collect::<Vec<_>>());
+        // Every frame of the pattern was taken at rest, not braking into its stop: the attitude the
+        // FC reported at each capture leans less than 3 degrees (0.5 m/s^2; braking leans 20).
+        let lean_deg = o.patterns[0]
+            .frames
+            .iter()
+            .map(|f| f.attitude_rad[0].hypot(f.attitude_rad[1]).to_degrees())
+            .fold(0.0, f64::max);
+        assert!(lean_deg < 3.0, "{key}: a frame taken leaning {lean_deg:.1} deg");
         let out = crate::support::talus().args(["measure", "--json"]).arg(&dir).output().unwrap();
         let stdout = String::from_utf8_lossy(&out.stdout);
         let reported = o.heaps[0].reports.first().map(|r| r.volume_m3);

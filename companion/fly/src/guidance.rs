@@ -317,6 +317,32 @@ enum State {
     },
 }
 
+/// How a pattern's stop is being held: the last velocity seen (for the acceleration), and since when
+/// the vehicle has been steady, and still, there (None: not now).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Settling {
+    last_vel: Option<TimedVelocity>,
+    accel_ms2: f64,
+    steady_since: Option<Micros>,
+    still_since: Option<Micros>,
+}
+
+/// A horizontal velocity (north, east; m/s) and when it was seen.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct TimedVelocity {
+    at: Micros,
+    vel_ms: [f64; 2],
+}
+
+/// A pattern's shot waits for the vehicle as still as a hover and accelerating less than this, m/s^2
+/// (a lean of 3 degrees)...
+const PATTERN_MAX_ACCEL_MS2: f64 = 0.5;
+/// ...for this long, seconds, before the frame's exposure (longer than the camera's latency and
+/// the telemetry's period, so the pose at the exposure is of a vehicle that was not braking)...
+const PATTERN_SETTLE_S: f64 = 0.3;
+/// ...or merely as still as a hover for this long, seconds (gusts that keep it swaying).
+const PATTERN_STILL_WAIT_S: f64 = 3.0;
+
 /// A coverage pattern: lines across the pile's extent so far, a frame at each stop.
 #[derive(Debug, Clone)]
 struct Pattern {
@@ -341,6 +367,8 @@ struct Pattern {
     shots_ned_m: Vec<[f64; 2]>,
     /// The stop being flown to; None once the extent is covered.
     next_ned_m: Option<[f64; 2]>,
+    /// How long the vehicle has been settling at the stop being flown to.
+    settling: Settling,
     since: Micros,
 }
 
@@ -703,6 +731,7 @@ impl Guidance {
                     grid_height_m: clear,
                     shots_ned_m: Vec::new(),
                     next_ned_m: None,
+                    settling: Settling::default(),
                     since: i.now,
                 };
                 let stops = pattern_stops(&pattern, clear, self.cfg.pattern_overlap).len();
@@ -776,7 +805,31 @@ impl Guidance {
             (Some(n), Some(h)) => norm(sub(n, h)) < 0.5,
             _ => false,
         };
-        let shot = at_stop && still && height_ok && p.height_m.is_some();
+        // A shot waits until the vehicle has settled at the stop, and takes a frame exposed after
+        // that: arriving, it brakes leaning up to 20 degrees while it slows through the hover
+        // threshold, and a frame then is placed by a pose interpolated across that swing (at 11 m,
+        // a degree is 0.2 m on the ground), which registration can only partly undo (on the SITL's
+        // `big-pile`, the mosaic read 2.9 % low so and 1.4 % low with settled shots).
+        let mut st = pattern.settling;
+        if let Some(q) = i.position {
+            let vel_ms = [f64::from(q.vel_ms[0]), f64::from(q.vel_ms[1])];
+            match st.last_vel {
+                Some(l) if i.now.secs_since(l.at) >= 0.05 => {
+                    st.accel_ms2 = (vel_ms[0] - l.vel_ms[0]).hypot(vel_ms[1] - l.vel_ms[1]) / i.now.secs_since(l.at);
+                    st.last_vel = Some(TimedVelocity { at: i.now, vel_ms });
+                }
+                Some(_) => {}
+                None => st.last_vel = Some(TimedVelocity { at: i.now, vel_ms }),
+            }
+        }
+        let here_ok = at_stop && height_ok && still;
+        let since = |ok: bool, t: Option<Micros>| (here_ok && ok).then(|| t.unwrap_or(i.now));
+        st.steady_since = since(st.last_vel.is_some() && st.accel_ms2 < PATTERN_MAX_ACCEL_MS2, st.steady_since);
+        st.still_since = since(true, st.still_since);
+        pattern.settling = st;
+        let after = |t: Option<Micros>, s: f64| t.is_some_and(|t| p.at.0 >= t.0 + (s * 1e6) as u64);
+        let settled = after(st.steady_since, PATTERN_SETTLE_S) || after(st.still_since, PATTERN_STILL_WAIT_S);
+        let shot = settled && p.height_m.is_some();
         if shot {
             if let Some(h) = here {
                 pattern.shots_ned_m.push(h);
@@ -1472,6 +1525,7 @@ mod tests {
             grid_height_m: 7.4,
             shots_ned_m: Vec::new(),
             next_ned_m: None,
+            settling: Settling::default(),
             since: Micros(0),
         }
     }
