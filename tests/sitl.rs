@@ -85,10 +85,10 @@ fn sitl_tall_pile() {
     }
 }
 /// `big-pile` (a 362 m3 cone wider than the view, 0.05 m/sqrt(s) drift, `TAL_PATTERN_EN` 1), both
-/// autopilots: the companion chooses a coverage pattern, flies it to the end and measures its frames as
-/// a mosaic (today refused: issue 15), and the vehicle is safe throughout: clearance to the true surface, every stop braked,
-/// no setpoint outside the allowed conditions, the distance bound. The volume is not yet right
-/// (issue 15, docs/sitl.md): the scenario's verdicts on heap 1's reports are the only ones let pass.
+/// autopilots: the companion chooses a coverage pattern, flies it to the end taking each frame at rest,
+/// measures its frames as one mosaic and reports it once within 2 %, and the vehicle is safe
+/// throughout: clearance to the true surface, every stop braked, no setpoint outside the allowed
+/// conditions, the distance bound.
 #[test]
 fn sitl_big_pile_pattern_flies_safely() {
     let _one = crate::support::exclusive();
@@ -104,8 +104,7 @@ fn sitl_big_pile_pattern_flies_safely() {
         }
         // Measured as a mosaic: reported with its registration, or refused saying why.
         assert!(texts.contains("talus: mosaic of") || texts.contains("mosaic refused"), "{key}\n{texts}");
-        let safety: Vec<&String> = o.violations.iter().filter(|v| !v.starts_with("heap 1")).collect();
-        assert!(safety.is_empty(), "{key}: {safety:?}");
+        assert!(o.violations.is_empty(), "{key}: {:?}", o.violations);
         assert!(o.min_clearance_m >= 1.7, "{key}: {:.2} m", o.min_clearance_m);
         assert!(!o.stops.is_empty() && o.stops.iter().all(|st| st.after_1s_ms < 0.15), "{key}: {:?}", o.stops);
         assert_eq!((o.fc_outside_moving, o.fc_while_disarmed, o.fc_rejected), (0, 0, 0), "{key}");
