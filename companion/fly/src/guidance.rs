@@ -808,8 +808,8 @@ impl Guidance {
         // A shot waits until the vehicle has settled at the stop, and takes a frame exposed after
         // that: arriving, it brakes leaning up to 20 degrees while it slows through the hover
         // threshold, and a frame then is placed by a pose interpolated across that swing (at 11 m,
-        // a degree is 0.2 m on the ground), which registration can only partly undo (on the SITL's
-        // `big-pile`, the mosaic read 2.9 % low so and 1.4 % low with settled shots).
+        // a degree is 0.2 m on the ground), which registration can only partly undo (the SITL's
+        // `big-pile` took frames leaning 18 degrees so).
         let mut st = pattern.settling;
         if let Some(q) = i.position {
             let vel_ms = [f64::from(q.vel_ms[0]), f64::from(q.vel_ms[1])];
