@@ -287,6 +287,11 @@ fn demo_survey_and_a_byte_identical_replay() {
         .unwrap();
     eprintln!("offline hover: {best:.3} m3 against {truth:.3}; {} object(s)", heaps.len());
     assert!(((best - truth) / truth).abs() < 0.03, "{best} vs {truth}");
+    // The frames the flight fused (`hovers.jsonl`), not the last ones handed over: the same volume
+    // as in flight but for the recording's millimetre depth (0.06 % here).
+    let reports: serde_json::Value = serde_json::from_slice(&std::fs::read(rec.join("reports.json")).unwrap()).unwrap();
+    let flown = reports[0]["volume_m3"].as_f64().unwrap();
+    assert!(((best - flown) / flown).abs() < 0.002, "offline {best} vs in flight {flown}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -1,7 +1,8 @@
 //! What a `talus fly --record` folder holds for readers other than the replay: when each depth frame
 //! was handed to the companion (`frames.jsonl`), when each heap was reported (`reports.json`) and how
-//! many frames a measurement fused (`flight.json`'s `TAL_FRAMES`), and which frames each survey
-//! pattern was made of (`patterns.jsonl`). With these, `talus measure` of a recording measures each
+//! many frames a measurement fused (`flight.json`'s `TAL_FRAMES`), which frames each hover's
+//! measurement fused (`hovers.jsonl`) and which frames each survey pattern was made of
+//! (`patterns.jsonl`). With these, `talus measure` of a recording measures each
 //! hover and each pattern's mosaic the flight measured, not the whole flight as one.
 
 use crate::error::InputError;
@@ -94,6 +95,30 @@ pub struct PatternShot {
 /// The flown patterns (none when the file is missing); a flight cut short may end in half a line.
 pub fn read_patterns(dir: &Path) -> Result<Vec<PatternFlown>, InputError> {
     let p = dir.join(PATTERNS_FILE);
+    if !p.is_file() {
+        return Ok(Vec::new());
+    }
+    let text = std::fs::read_to_string(&p).map_err(|e| InputError::at(&p, format!("cannot read: {e}")))?;
+    Ok(text.lines().map_while(|l| serde_json::from_str(l).ok()).collect())
+}
+
+/// The recording's hover measurements, one [`HoverFused`] per line.
+pub const HOVERS_FILE: &str = "hovers.jsonl";
+
+/// A hover's measurement: when it was made and the capture times of the frames it fused. Which
+/// frames a hover fused is the flight's to say: frames handed over were dropped as stale, refused,
+/// or not collected (the vehicle not yet steady), more so on a loaded computer, so the last
+/// `TAL_FRAMES` handed over are not always the fused ones.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct HoverFused {
+    pub at_us: Micros,
+    pub captured_us: Vec<Micros>,
+}
+
+/// The hover measurements (none when the file is missing: recordings made before it was kept);
+/// a flight cut short may end in half a line.
+pub fn read_hovers(dir: &Path) -> Result<Vec<HoverFused>, InputError> {
+    let p = dir.join(HOVERS_FILE);
     if !p.is_file() {
         return Ok(Vec::new());
     }

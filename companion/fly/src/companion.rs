@@ -65,12 +65,16 @@ pub enum Event {
     /// A pattern flown to its end and measured (or refused): a recording keeps which frames it was
     /// made of, so `talus measure` of the recording builds the same mosaic.
     Pattern(PatternFlown),
+    /// A hover measured: a recording keeps which frames it fused, so `talus measure` of the
+    /// recording fuses the same.
+    Hover(HoverFused),
 }
 
-pub use talus_data::recording::{PatternFlown, PatternShot};
+pub use talus_data::recording::{HoverFused, PatternFlown, PatternShot};
 
 /// A frame kept for the measurement: its depth and the mask with the target as id 1.
 struct Collected {
+    captured: Micros,
     depth_m: Vec<f32>,
     mask: Vec<u16>,
 }
@@ -491,7 +495,7 @@ impl Companion {
                     }
                 })
                 .collect();
-            self.collected.push(Collected { depth_m: depth_m.to_vec(), mask: m });
+            self.collected.push(Collected { captured: at, depth_m: depth_m.to_vec(), mask: m });
         }
         self.perception = Some(p);
         if self.guidance.ready_to_measure() {
@@ -614,7 +618,8 @@ impl Companion {
         let result = pipeline::measure_frames(self.cfg.camera, &frames, &cfg)
             .ok()
             .and_then(|ms| ms.into_iter().find(|m| m.id == 1));
-        self.collected.clear();
+        let captured_us = self.collected.drain(..).map(|c| c.captured).collect();
+        self.events.push(Event::Hover(HoverFused { at_us: now, captured_us }));
         match result {
             Some(m) if m.volume_m3.is_finite() => {
                 self.report_measurement(now, &m, n, out);

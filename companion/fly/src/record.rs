@@ -9,6 +9,7 @@
 //! DIR/telemetry.tlog         every MAVLink frame in and out (QGC / MAVProxy tlog layout)
 //! DIR/flight.json            settings, parameters at the start, the tick and the start time
 //! DIR/reports.json           the heaps reported
+//! DIR/hovers.jsonl           one line per hover measured: the capture times of the frames it fused
 //! DIR/patterns.jsonl         one line per survey pattern flown: its frames (capture time, pose)
 //!                            and what became of its mosaic; `talus measure DIR` measures it again
 //! ```
@@ -81,9 +82,11 @@ impl Recorder {
         let tlog = std::fs::File::create(dir.join("telemetry.tlog")).context("creating telemetry.tlog")?;
         let stamps = std::fs::File::create(dir.join("frames.jsonl")).context("creating frames.jsonl")?;
         write_reports(&dir.join("reports.json"), &[])?;
-        // A folder recorded into before keeps no patterns of that flight.
-        let patterns = dir.join(talus_data::recording::PATTERNS_FILE);
-        std::fs::write(&patterns, "").with_context(|| format!("creating {}", patterns.display()))?;
+        // A folder recorded into before keeps no hovers or patterns of that flight.
+        for name in [talus_data::recording::HOVERS_FILE, talus_data::recording::PATTERNS_FILE] {
+            let p = dir.join(name);
+            std::fs::write(&p, "").with_context(|| format!("creating {}", p.display()))?;
+        }
         Ok(Self {
             dir: dir.to_path_buf(),
             tlog: std::io::BufWriter::new(tlog),
@@ -117,13 +120,22 @@ impl Recorder {
 
     /// A flown pattern, appended to `patterns.jsonl`.
     pub fn pattern(&mut self, p: &crate::companion::PatternFlown) -> Result<()> {
-        let path = self.dir.join(talus_data::recording::PATTERNS_FILE);
+        self.append_line(talus_data::recording::PATTERNS_FILE, &serde_json::to_string(p)?)
+    }
+
+    /// A hover's measurement, appended to `hovers.jsonl`.
+    pub fn hover(&mut self, h: &crate::companion::HoverFused) -> Result<()> {
+        self.append_line(talus_data::recording::HOVERS_FILE, &serde_json::to_string(h)?)
+    }
+
+    fn append_line(&self, name: &str, line: &str) -> Result<()> {
+        let path = self.dir.join(name);
         let mut f = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
             .open(&path)
             .with_context(|| format!("opening {}", path.display()))?;
-        writeln!(f, "{}", serde_json::to_string(p)?)?;
+        writeln!(f, "{line}")?;
         Ok(())
     }
 

@@ -463,7 +463,7 @@ pub fn fly(mut opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
                     reports.push(r);
                 }
                 Event::Setpoint { .. } => setpoints += 1,
-                Event::Pattern(_) => {}
+                Event::Pattern(_) | Event::Hover(_) => {}
             }
         }
         for f in filer.failures() {

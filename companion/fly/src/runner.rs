@@ -258,6 +258,7 @@ impl Runner {
                 match ev {
                     Event::Report(rep) => r.report(rep)?,
                     Event::Pattern(p) => r.pattern(p)?,
+                    Event::Hover(h) => r.hover(h)?,
                     _ => {}
                 }
             }

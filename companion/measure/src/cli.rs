@@ -79,19 +79,26 @@ pub fn measure(
     Ok(())
 }
 
-/// The hovers of a flight recording: for each heap report, the frames the flight fused for it (the
-/// last `TAL_FRAMES` handed over before the report), as a dataset of their own. Frames of a whole flight
-/// are not one hover: the vehicle moved between them.
+/// The hovers of a flight recording: for each heap report, the frames the flight fused for it, as a
+/// dataset of their own. Frames of a whole flight are not one hover: the vehicle moved between them.
+/// Which frames were fused is in `hovers.jsonl`; a recording made before it was kept takes the last
+/// `TAL_FRAMES` handed over before the report (the fused ones unless some were dropped or refused).
 pub fn hovers(ds: &Dataset) -> Result<Vec<(talus_data::recording::ReportTime, Dataset)>> {
-    use talus_data::recording::{frames_per_measurement, read_patterns, read_stamps, report_times};
+    use talus_data::recording::{frames_per_measurement, read_hovers, read_patterns, read_stamps, report_times};
     let stamps = read_stamps(&ds.root)?;
     let n = frames_per_measurement(&ds.root);
+    let fused = read_hovers(&ds.root)?;
     // A pattern's report is its mosaic's (see [`patterns`]), not a hover's.
     let mosaics: Vec<Micros> = read_patterns(&ds.root)?.iter().map(|p| p.at_us).collect();
     let mut out = Vec::new();
     for r in report_times(&ds.root).into_iter().filter(|r| !mosaics.contains(&r.at)) {
-        let before: Vec<u32> = stamps.iter().filter(|s| s.t_us <= r.at).map(|s| s.index).collect();
-        let wanted = &before[before.len().saturating_sub(n)..];
+        let wanted: Vec<u32> = match fused.iter().find(|h| h.at_us == r.at) {
+            Some(h) => stamps.iter().filter(|s| h.captured_us.contains(&s.captured_us)).map(|s| s.index).collect(),
+            None => {
+                let before: Vec<u32> = stamps.iter().filter(|s| s.t_us <= r.at).map(|s| s.index).collect();
+                before[before.len().saturating_sub(n)..].to_vec()
+            }
+        };
         let mut h = ds.clone();
         h.frames.retain(|f| wanted.contains(&f.index));
         h.skipped.retain(|s| wanted.contains(&s.index));

@@ -547,6 +547,7 @@ impl Port for World<'_> {
                 }
                 Event::Report(r) => self.attribute(r),
                 Event::Pattern(p) => self.out.patterns.push(p.clone()),
+                Event::Hover(_) => {}
             }
         }
         self.check_stop(now);
