@@ -97,6 +97,10 @@ pub struct CellLabels {
 }
 
 /// The yard segmenter's decisions on a grid of cell heights (see the module docs).
+/// The gentlest flank a pile's toe is taken to have (tan 30 degrees): how far below the height
+/// threshold a heap's mask is grown onto the ground.
+const TOE_SLOPE: f32 = 0.577;
+
 pub fn segment_cells(grid: &Cells<'_>, cfg: &SegmentConfig) -> CellLabels {
     let Cells { heights: cell, w, h, cell_m, px_side } = *grid;
     let sigma_cell = cell_noise(cell, w, h, 2);
@@ -166,9 +170,11 @@ pub fn segment_cells(grid: &Cells<'_>, cfg: &SegmentConfig) -> CellLabels {
             objects.push(id);
         }
     }
-    // Grown onto the ground by the toe below the threshold (as high as the threshold on a 45 degree
-    // flank).
-    let grow = ((scaled.min_height_m.max(cfg.dilate_m)) / cell_m).ceil() as usize;
+    // Grown onto the ground by the toe below the threshold: as wide as the threshold's height on
+    // the gentlest flank a pile stands at (30 degrees). Grown for a 45 degree flank, a noisy map
+    // (a survey pattern's, 1 m of threshold) left a metre of a 34 degree cone's toe outside the
+    // mask, its base was fitted on the flank, and the SITL's `big-pile` measured 19 % short.
+    let grow = ((scaled.min_height_m.max(cfg.dilate_m)) / TOE_SLOPE / cell_m).ceil() as usize;
     CellLabels { labels: super::grow_labels(small, w, h, grow), objects, sigma_m: sigma }
 }
 
