@@ -12,6 +12,7 @@
 //! link outage (an FC failsafe) pauses the survey instead.
 
 use crate::perception::{Perception, SeenHeap};
+use crate::pile_map::PileMap;
 use crate::vehicle::{Autopilot, LocalPosition};
 use talus_core::ObjectKind;
 use talus_data::Micros;
@@ -346,8 +347,11 @@ const PATTERN_STILL_WAIT_S: f64 = 3.0;
 /// A coverage pattern: lines across the pile's extent so far, a frame at each stop.
 #[derive(Debug, Clone)]
 struct Pattern {
-    /// The box of the pile in local NED, grown as more of it comes into view.
+    /// The box of the pile in local NED, grown as more of it comes into view (its map's box).
     extent_ned_m: [[f64; 2]; 2],
+    /// The pile's footprint, cell by cell, as the views saw it: the stops go where it is (boxed:
+    /// the other states are a few words).
+    map: Box<PileMap>,
     /// The lines follow the heading held when the pattern began, radians.
     yaw_rad: f64,
     /// The view's footprint (forward, right) per metre of camera height.
@@ -723,8 +727,21 @@ impl Guidance {
                 let top_m = t.top_m.max(self.top_m.unwrap_or(0.0)).max(0.0);
                 let alt_m = (top_m + self.cfg.target_height_m).max(self.clear_height()).min(max_alt);
                 let clear = (alt_m - top_m / 2.0).max(self.cfg.min_clear_m);
+                // Cells of a tenth of the pile's smaller side, 0.5 to 2 m: a windrow's width is a dozen.
+                let side = (extent[1][0] - extent[0][0]).min(extent[1][1] - extent[0][1]);
+                let bound = self.start_ned.map(|s| {
+                    let r = self.cfg.max_dist_m;
+                    [[s[0] - r, s[1] - r], [s[0] + r, s[1] + r]]
+                });
+                let centre = [(extent[0][0] + extent[1][0]) / 2.0, (extent[0][1] + extent[1][1]) / 2.0];
+                let mut map = PileMap::new((side / 10.0).clamp(0.5, 2.0), centre, bound);
+                if p.raised_ned_m.is_none() || !map.vote(&p.footprint) {
+                    map.assume_box(extent);
+                }
+                let extent = map.extent_ned_m().unwrap_or(extent);
                 let mut pattern = Pattern {
                     extent_ned_m: extent,
+                    map: Box::new(map),
                     yaw_rad: i.yaw_rad,
                     view_per_m,
                     alt_m,
@@ -796,10 +813,10 @@ impl Guidance {
             _ => false,
         };
         let State::Pattern { pattern, target } = &mut self.state else { return };
-        let grown =
-            if level_ground { grow_extent(pattern.extent_ned_m, p, start, max_reach) } else { pattern.extent_ned_m };
-        let changed = grown != pattern.extent_ned_m;
-        pattern.extent_ned_m = grown;
+        let changed = level_ground && pattern.map.vote(&p.footprint);
+        if changed && let Some(e) = pattern.map.extent_ned_m() {
+            pattern.extent_ned_m = e;
+        }
         let here = i.position.map(|q| ned2(q.ned_m));
         let at_stop = match (pattern.next_ned_m, here) {
             (Some(n), Some(h)) => norm(sub(n, h)) < 0.5,
@@ -1388,58 +1405,52 @@ fn next_stop(
         .min_by(|a, b| norm(sub(*a, here)).total_cmp(&norm(sub(*b, here))))
 }
 
-/// A pattern's stops at camera height `height_m`: a grid in the pattern's heading frame whose views
-/// cover its extent and a margin for the toe ring around it (a tenth of the pile's smaller side and
-/// 1.5 m), neighbouring views overlapping by `overlap`, centred on the extent.
+/// A pattern's stops at camera height `height_m`: a grid in the pattern's heading frame over its
+/// pile's cells and a margin for the toe ring around them (a tenth of the pile's width and 1.5 m),
+/// neighbouring views overlapping by `overlap`, centred on the pile. Only the stops whose own share
+/// of the grid (a step square about them) comes within the margin of a pile cell: the views over a
+/// windrow lying across the heading follow the windrow, not the box around it.
 fn pattern_stops(p: &Pattern, height_m: f64, overlap: f64) -> Vec<[f64; 2]> {
+    let mut cells = p.map.pile_ned_m();
+    let cell_m = p.map.cell_m();
+    if cells.is_empty() {
+        // Nothing mapped yet: the extent's box, filled.
+        let [lo, hi] = p.extent_ned_m;
+        let n = |a: usize| ((hi[a] - lo[a]) / cell_m).ceil().max(1.0) as usize;
+        for i in 0..n(0) {
+            for j in 0..n(1) {
+                cells.push([lo[0] + (i as f64 + 0.5) * cell_m, lo[1] + (j as f64 + 0.5) * cell_m]);
+            }
+        }
+    }
     let [lo, hi] = p.extent_ned_m;
     let c = [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0];
-    let corners = [[lo[0], lo[1]], [lo[0], hi[1]], [hi[0], lo[1]], [hi[0], hi[1]]];
-    let hd: Vec<[f64; 2]> =
-        corners.iter().map(|k| talus_data::geometry::ned_to_heading(sub(*k, c), p.yaw_rad)).collect();
-    let span =
-        |a: usize| hd.iter().map(|q| q[a]).fold(f64::MIN, f64::max) - hd.iter().map(|q| q[a]).fold(f64::MAX, f64::min);
-    let size = [span(0), span(1)];
-    let margin = 0.1 * size[0].min(size[1]) + 1.5;
+    let hd: Vec<[f64; 2]> = cells.iter().map(|k| talus_data::geometry::ned_to_heading(sub(*k, c), p.yaw_rad)).collect();
+    let lo_hd = |a: usize| hd.iter().map(|q| q[a]).fold(f64::MAX, f64::min) - cell_m / 2.0;
+    let hi_hd = |a: usize| hd.iter().map(|q| q[a]).fold(f64::MIN, f64::max) + cell_m / 2.0;
+    let size = [hi_hd(0) - lo_hd(0), hi_hd(1) - lo_hd(1)];
+    let mid = [(lo_hd(0) + hi_hd(0)) / 2.0, (lo_hd(1) + hi_hd(1)) / 2.0];
+    // The pile's width: its area over its length (a windrow's, not its box's across the heading).
+    let width = (cells.len() as f64 * cell_m * cell_m / size[0].max(size[1]).max(cell_m)).min(size[0].min(size[1]));
+    let margin = 0.1 * width + 1.5;
+    let view = |a: usize| (p.view_per_m[a] * height_m).max(0.5);
+    let step = |a: usize| view(a) * (1.0 - overlap);
     let centres = |a: usize| -> Vec<f64> {
-        let view = (p.view_per_m[a] * height_m).max(0.5);
-        let step = view * (1.0 - overlap);
         let need = size[a] + 2.0 * margin;
-        let n = if need <= view { 1 } else { ((need - view) / step).ceil() as usize + 1 };
-        (0..n.min(64)).map(|k| (k as f64 - (n - 1) as f64 / 2.0) * step).collect()
+        let n = if need <= view(a) { 1 } else { ((need - view(a)) / step(a)).ceil() as usize + 1 };
+        (0..n.min(64)).map(|k| mid[a] + (k as f64 - (n - 1) as f64 / 2.0) * step(a)).collect()
     };
     let (fwd, right) = (centres(0), centres(1));
+    let reach = [step(0) / 2.0 + margin, step(1) / 2.0 + margin];
     right
         .iter()
         .flat_map(|&r| fwd.iter().map(move |&f| [f, r]))
+        .filter(|s| hd.iter().any(|q| (q[0] - s[0]).abs() <= reach[0] && (q[1] - s[1]).abs() <= reach[1]))
         .map(|q| {
             let d = talus_data::geometry::heading_to_ned(q, p.yaw_rad);
             [c[0] + d[0], c[1] + d[1]]
         })
         .collect()
-}
-
-/// The pattern's extent grown by this frame's view of the pile: the surface raised above the ground
-/// that meets the extent (with a metre to spare) and reaches the image border is part of it, or
-/// touches it. The extent never reaches beyond the distance bound.
-fn grow_extent(extent: [[f64; 2]; 2], p: &Perception, start: Option<[f64; 2]>, max_dist_m: f64) -> [[f64; 2]; 2] {
-    let [mut lo, mut hi] = extent;
-    if let Some([a, b]) = p.raised_ned_m {
-        let meets = a[0] <= hi[0] + 1.0 && b[0] >= lo[0] - 1.0 && a[1] <= hi[1] + 1.0 && b[1] >= lo[1] - 1.0;
-        if meets {
-            for k in 0..2 {
-                lo[k] = lo[k].min(a[k]);
-                hi[k] = hi[k].max(b[k]);
-            }
-        }
-    }
-    if let Some(s) = start {
-        for k in 0..2 {
-            lo[k] = lo[k].max(s[k] - max_dist_m);
-            hi[k] = hi[k].min(s[k] + max_dist_m);
-        }
-    }
-    [lo, hi]
 }
 
 /// The monitor's news, if any: the trend turned, or the rate moved beyond 2 sigma and 20 % (at most
@@ -1519,6 +1530,7 @@ mod tests {
     fn pattern(extent: [[f64; 2]; 2], yaw_rad: f64) -> Pattern {
         Pattern {
             extent_ned_m: extent,
+            map: Box::new(PileMap::new(0.5, [0.0, 0.0], None)),
             yaw_rad,
             view_per_m: [1.037, 1.833],
             alt_m: 7.4,
@@ -1528,6 +1540,61 @@ mod tests {
             settling: Settling::default(),
             since: Micros(0),
         }
+    }
+
+    /// A windrow 6 m wide and 40 m long lying 20 degrees off the heading: the stops follow it. Every
+    /// point of it and of a 1.5 m toe ring lies in some view, with half the stops a grid over its box
+    /// (turned into the heading frame) would take.
+    #[test]
+    fn pattern_stops_follow_a_windrow_across_the_heading() {
+        let yaw = 20f64.to_radians();
+        let on = |q: [f64; 2], grow: f64| q[0] >= -20.0 - grow && q[0] <= 20.0 + grow && q[1].abs() <= 3.0 + grow;
+        let mut p = pattern([[-20.0, -3.0], [20.0, 3.0]], yaw);
+        let mut feet = Vec::new();
+        for i in -100..=100 {
+            for j in -40..=40 {
+                let q = [f64::from(i) * 0.25, f64::from(j) * 0.25];
+                feet.push(crate::perception::SurfaceFoot { ned_m: q, raised: on(q, 0.0) });
+            }
+        }
+        assert!(p.map.vote(&feet));
+        p.extent_ned_m = p.map.extent_ned_m().unwrap();
+        let h = 7.0;
+        let stops = pattern_stops(&p, h, 0.6);
+        let view = [p.view_per_m[0] * h, p.view_per_m[1] * h];
+        let inside = |q: [f64; 2]| {
+            stops.iter().any(|s| {
+                let d = talus_data::geometry::ned_to_heading(sub(q, *s), yaw);
+                d[0].abs() <= view[0] / 2.0 + 1e-9 && d[1].abs() <= view[1] / 2.0 + 1e-9
+            })
+        };
+        for f in feet.iter().filter(|f| on(f.ned_m, 1.5)) {
+            assert!(inside(f.ned_m), "{:?} is in no view", f.ned_m);
+        }
+        // The same windrow's box in the heading frame, mapped whole: every stop of its grid.
+        let mut boxed = pattern(p.extent_ned_m, yaw);
+        let hd: Vec<[f64; 2]> =
+            feet.iter().filter(|f| f.raised).map(|f| talus_data::geometry::ned_to_heading(f.ned_m, yaw)).collect();
+        let span = |a: usize| {
+            (hd.iter().map(|q| q[a]).fold(f64::MAX, f64::min), hd.iter().map(|q| q[a]).fold(f64::MIN, f64::max))
+        };
+        let (f, r) = (span(0), span(1));
+        let mut box_feet = Vec::new();
+        let (mut x, mut y);
+        x = f.0;
+        while x <= f.1 {
+            y = r.0;
+            while y <= r.1 {
+                let ned_m = talus_data::geometry::heading_to_ned([x, y], yaw);
+                box_feet.push(crate::perception::SurfaceFoot { ned_m, raised: true });
+                y += 0.25;
+            }
+            x += 0.25;
+        }
+        assert!(boxed.map.vote(&box_feet));
+        boxed.extent_ned_m = boxed.map.extent_ned_m().unwrap();
+        let all = pattern_stops(&boxed, h, 0.6).len();
+        assert!(stops.len() * 4 <= all * 3, "{} stops against {all} over the box", stops.len());
     }
 
     /// The stops' views cover the extent and its margin, and neighbours overlap by at least 30 %,
@@ -1568,18 +1635,5 @@ mod tests {
                 }
             }
         }
-    }
-
-    /// The extent grows only by raised ground that meets it, and never past the distance bound.
-    #[test]
-    fn the_extent_grows_by_what_meets_it_within_the_bound() {
-        let extent = [[0.0, 0.0], [10.0, 10.0]];
-        let seen = |r: [[f64; 2]; 2]| Perception { raised_ned_m: Some(r), ..Perception::default() };
-        let grown = grow_extent(extent, &seen([[5.0, 5.0], [14.0, 12.0]]), Some([0.0, 0.0]), 30.0);
-        assert_eq!(grown, [[0.0, 0.0], [14.0, 12.0]]);
-        // A neighbour 5 m off is not part of the pile.
-        assert_eq!(grow_extent(extent, &seen([[15.0, 0.0], [20.0, 5.0]]), None, 30.0), extent);
-        let bounded = grow_extent(extent, &seen([[5.0, 5.0], [40.0, 12.0]]), Some([0.0, 0.0]), 30.0);
-        assert_eq!(bounded, [[0.0, 0.0], [30.0, 12.0]]);
     }
 }

@@ -17,6 +17,7 @@ pub mod guidance;
 pub mod link;
 pub mod params;
 pub mod perception;
+pub mod pile_map;
 pub mod record;
 pub mod replay;
 pub mod run;

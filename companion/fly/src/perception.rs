@@ -53,6 +53,18 @@ pub struct Perception {
     /// three block sigmas), when it reaches the image border: a pile larger than the view goes on
     /// there. Heights, not the segmenter's masks, whose toes bleed into noisy ground at range.
     pub raised_ned_m: Option<[[f64; 2]; 2]>,
+    /// What the view shows of the yard, block by block (over a level plane only): each block's foot
+    /// in local NED and whether it stands raised with the pile (the raised region's blocks) or is
+    /// ground (clearly below the raised threshold). Blocks raised apart from the pile, or between
+    /// the two, are not in it. A pattern maps the pile's footprint from these.
+    pub footprint: Vec<SurfaceFoot>,
+}
+
+/// One block of a view on the ground: where it stands in local NED, and whether it is the pile's.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SurfaceFoot {
+    pub ned_m: [f64; 2],
+    pub raised: bool,
 }
 
 /// Segmenter thresholds for survey heights (metres of noise per pixel): what the test bed's
@@ -124,6 +136,7 @@ pub fn perceive(
                 below_sigma_m: 0.0,
                 view_m: None,
                 raised_ned_m: None,
+                footprint: Vec::new(),
             },
             None,
         ));
@@ -183,6 +196,17 @@ pub fn perceive(
             c.map(|c| [[lo[0].min(c[0]), lo[1].min(c[1])], [hi[0].max(c[0]), hi[1].max(c[1])]])
         })
     };
+    let footprint: Vec<SurfaceFoot> = {
+        let n = plane.normal().map(f64::from);
+        let ground_at = |x: f64, y: f64| [x, y, (f64::from(plane.distance_m()) - n[0] * x - n[1] * y) / n[2].max(1e-3)];
+        surface
+            .feet
+            .iter()
+            .filter_map(|f| {
+                to_ned(ground_at(f.xy_m[0], f.xy_m[1])).map(|ned_m| SurfaceFoot { ned_m, raised: f.raised })
+            })
+            .collect()
+    };
     let heaps = acc
         .iter()
         .enumerate()
@@ -225,7 +249,8 @@ pub fn perceive(
         below_sigma_m: surface.below_sigma_m,
         view_m,
         // Only over a level plane: a view filled by a flank fits the flank as its ground.
-        raised_ned_m: surface.raised.filter(|r| r.at_border && level).and_then(|r| ned_box(r.box_xy_m)),
+        raised_ned_m: surface.raised.as_ref().filter(|r| r.at_border && level).and_then(|r| ned_box(r.box_xy_m)),
+        footprint: if level { footprint } else { Vec::new() },
     };
     Ok((p, Some(mask)))
 }
@@ -272,6 +297,8 @@ const BLOCK_PX: usize = 8;
 struct SurfaceView {
     top_m: Option<f64>,
     raised: Option<Raised>,
+    /// The raised region's blocks and the ground's, their feet in the camera's x and y.
+    feet: Vec<BlockFoot>,
     heap_top_m: Vec<f64>,
     below_m: Option<f64>,
     below_sigma_m: f64,
@@ -279,10 +306,19 @@ struct SurfaceView {
 
 /// The blocks standing clearly above the ground plane: the box of their ground points (camera x and y,
 /// min then max) and whether any lies at the image border.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 struct Raised {
     box_xy_m: [f64; 4],
     at_border: bool,
+    /// Its blocks, as indices into the block lattice.
+    blocks: Vec<usize>,
+}
+
+/// A block's foot on the ground plane (camera x and y) and whether it is the raised region's.
+#[derive(Debug, Clone, Copy)]
+struct BlockFoot {
+    xy_m: [f64; 2],
+    raised: bool,
 }
 
 fn surface_view(
@@ -308,9 +344,11 @@ fn surface_view(
     let mut top: Option<f64> = None;
     let mut heap_top = vec![0.0f64; n_ids + 1];
     let mut ids = vec![0usize; n_ids + 1];
-    // Per block (row-major over the block lattice): its ground foot and height, when raised.
+    // Per block (row-major over the block lattice): its ground foot and height, when raised; and
+    // the feet of the blocks clearly not raised.
     let (bw, bh) = (w / BLOCK_PX, h / BLOCK_PX);
     let mut raised_blocks: Vec<Option<(f64, f64, f64)>> = vec![None; bw * bh];
+    let mut ground_feet: Vec<BlockFoot> = Vec::new();
     // A block's mean height over its pixels' noise at the ground's range.
     let block_sigma_m = f64::from(noise.sigma_z_m(plane.distance_m(), k.focal_px())) / BLOCK_PX as f64;
     let raised_m = (3.0 * block_sigma_m).max(0.5);
@@ -334,12 +372,14 @@ fn surface_view(
             top = Some(top.map_or(height, |t: f64| t.max(height)));
             let r = k.ray((bu + BLOCK_PX / 2) as f32, (bv + BLOCK_PX / 2) as f32).map(f64::from);
             let nr = n[0] * r[0] + n[1] * r[1] + n[2] * r[2];
-            if height > raised_m && nr > 1e-3 {
+            if nr > 1e-3 && (height > raised_m || height < raised_m / 2.0) {
                 // The foot of the block's surface point on the plane, not where its ray meets the
                 // plane: a high point seen off-nadir has its ray meet the ground far beyond it.
                 let t = (d0 - height) / nr;
                 let (x, y) = (r[0] * t + n[0] * height, r[1] * t + n[1] * height);
-                if let Some(b) = raised_blocks.get_mut((bv / BLOCK_PX) * bw + bu / BLOCK_PX) {
+                if height < raised_m / 2.0 {
+                    ground_feet.push(BlockFoot { xy_m: [x, y], raised: false });
+                } else if let Some(b) = raised_blocks.get_mut((bv / BLOCK_PX) * bw + bu / BLOCK_PX) {
                     *b = Some((x, y, height));
                 }
             }
@@ -351,6 +391,12 @@ fn surface_view(
         }
     }
     let raised = raised_region(&raised_blocks, bw, bh);
+    let mut feet = ground_feet;
+    if let Some(r) = &raised {
+        feet.extend(
+            r.blocks.iter().filter_map(|&i| raised_blocks[i]).map(|(x, y, _)| BlockFoot { xy_m: [x, y], raised: true }),
+        );
+    }
     // Straight below: the middle tenth of the image, median distance.
     let mut centre: Vec<f64> = (h * 9 / 20..h * 11 / 20)
         .flat_map(|v| (w * 9 / 20..w * 11 / 20).map(move |u| (u, v)))
@@ -364,7 +410,7 @@ fn surface_view(
         dev.sort_by(f64::total_cmp);
         1.25 * 1.48 * dev[dev.len() / 2] / (centre.len() as f64).sqrt()
     });
-    SurfaceView { top_m: top.map(|t| t.max(0.0)), raised, heap_top_m: heap_top, below_m, below_sigma_m }
+    SurfaceView { top_m: top.map(|t| t.max(0.0)), raised, feet, heap_top_m: heap_top, below_m, below_sigma_m }
 }
 
 /// The raised region: the blocks connected (side by side) to the highest raised block, their feet's
@@ -384,10 +430,11 @@ fn raised_region(blocks: &[Option<(f64, f64, f64)>], bw: usize, bh: usize) -> Op
         let Some((x, y, _)) = blocks[i] else { continue };
         let (bv, bu) = (i / bw, i % bw);
         let border = bu == 0 || bv == 0 || bu + 1 >= bw || bv + 1 >= bh;
-        let r = out.get_or_insert(Raised { box_xy_m: [x, y, x, y], at_border: false });
+        let r = out.get_or_insert(Raised { box_xy_m: [x, y, x, y], at_border: false, blocks: Vec::new() });
         let b = &mut r.box_xy_m;
         *b = [b[0].min(x), b[1].min(y), b[2].max(x), b[3].max(y)];
         r.at_border |= border;
+        r.blocks.push(i);
         let near = [
             (bv > 0).then(|| i - bw),
             (bv + 1 < bh).then(|| i + bw),
@@ -423,6 +470,7 @@ mod tests {
         let r = raised_region(&blocks, bw, bh).unwrap();
         assert_eq!(r.box_xy_m, [0.0, 0.0, 1.0, 1.0]);
         assert!(r.at_border);
+        assert_eq!(r.blocks.len(), 4, "the wedge's blocks are not the pile's");
         assert!(raised_region(&vec![None; bw * bh], bw, bh).is_none());
     }
 }
