@@ -77,6 +77,8 @@ pub fn flight_segment_config() -> SegmentConfig {
         min_pixels: 150,
         min_peak_m: 0.30,
         dilate_m: 0.12,
+        toe_slope: 1.0,
+        noise_from_lower_quartile: false,
     }
 }
 

@@ -48,6 +48,8 @@ const CELL_MIN_PX: f64 = 8.0;
 /// 14 (6.3 cm), 0.90 % at 16, 1.54 % at 20; on `field-big-pile` seeds 1-6 (720p at 14 m), 0.29 %
 /// at 8 px (6.5 cm) and 0.44 % at 14.
 const CELL_NOISE_M: f64 = 0.065;
+/// tan 30 degrees: how gentle a flank a mosaic's heap masks are grown to the toe of.
+const MOSAIC_TOE_SLOPE: f32 = 0.577;
 /// Cells of more pixels than this would blur a pile's flank into its toe.
 const CELL_MAX_PX: f64 = 24.0;
 /// The search for a frame's shift reaches at least this far around its predicted place, metres,
@@ -1104,7 +1106,18 @@ pub fn measure_frames(
     let px_side = (cell_m / gsd).round().max(1.0) as usize;
     let cells =
         crate::segment::yard::Cells { heights: &heights, w: w_cells, h: h_cells, cell_m: cell_m as f32, px_side };
-    let found = crate::segment::yard::segment_cells(&cells, &SegmentConfig::default());
+    // The toe grown as far as the threshold reaches on a 30 degree flank, the gentlest a pile
+    // stands at: a pattern's map is mostly pile, whose curvature its noise measure counts (a 1 m
+    // threshold over about 10 frames), and grown for a 45 degree flank a metre of a 34 degree cone's
+    // toe stayed outside the mask, its base was fitted on the flank, and the SITL's `big-pile` read
+    // -18.7 % (-3.3 % from the same recording grown so). A hover's frame keeps 45 degrees: on a
+    // swelling yard a wider toe takes swells into the ring (`field-swell-720p` 1.97 % off).
+    // Its noise from the lower quartile of the cells' residuals, for the same reason: from their
+    // median it read 0.40 m on that map (0.09 m on one flown over a box twice the pile's size), and
+    // the SITL's `long-windrow` read -5.0 % (+0.5 % from the same recording so).
+    let seg =
+        SegmentConfig { toe_slope: MOSAIC_TOE_SLOPE, noise_from_lower_quartile: true, ..SegmentConfig::default() };
+    let found = crate::segment::yard::segment_cells(&cells, &seg);
     // Each frame's mask: the mosaic's labels where its registered pose puts each pixel.
     let masks: Vec<Vec<u16>> = (0..n)
         .map(|i| match placed[i] {

@@ -42,6 +42,14 @@ pub struct SegmentConfig {
     /// Grow each heap this far onto the ground, metres: the toe below `min_height_m` then stays out of
     /// the ground fit, and the extra ring only adds zero-mean ground to the integral.
     pub dilate_m: f32,
+    /// The survey-height segmenter grows a heap's cells onto the ground by its height threshold over
+    /// this (the tangent of the gentlest flank taken to reach the toe): 1 is a 45 degree flank.
+    pub toe_slope: f32,
+    /// The survey-height segmenter measures its cells' noise from the lower quartile of their
+    /// residuals rather than the median: a map that is mostly pile (a survey pattern's) has the
+    /// pile's curvature in half its residuals. Not on a hover's frame: a swelling yard's heavier
+    /// tails would then read as less noise, and swells as heaps.
+    pub noise_from_lower_quartile: bool,
 }
 
 impl Default for SegmentConfig {
@@ -53,6 +61,8 @@ impl Default for SegmentConfig {
             min_pixels: 400,
             min_peak_m: 0.03,
             dilate_m: 0.025,
+            toe_slope: 1.0,
+            noise_from_lower_quartile: false,
         }
     }
 }

@@ -97,17 +97,15 @@ pub struct CellLabels {
 }
 
 /// The yard segmenter's decisions on a grid of cell heights (see the module docs).
-/// The gentlest flank a pile's toe is taken to have (tan 30 degrees): how far below the height
-/// threshold a heap's mask is grown onto the ground.
-const TOE_SLOPE: f32 = 0.577;
-
 pub fn segment_cells(grid: &Cells<'_>, cfg: &SegmentConfig) -> CellLabels {
     let Cells { heights: cell, w, h, cell_m, px_side } = *grid;
-    let sigma_cell = cell_noise(cell, w, h, 2);
+    let quartile = cfg.noise_from_lower_quartile;
+    let sigma_cell = cell_noise(cell, w, h, 2, quartile);
     let smooth = box_mean(cell, w, h, SMOOTH_CELLS);
     // The smoothed heights' noise, measured on them too (against boxes that do not overlap): cells
     // still correlated after the median keep it above sigma_cell / 5.
-    let sigma = cell_noise(&smooth, w, h, 2 * SMOOTH_CELLS + 1).max(sigma_cell / (2 * SMOOTH_CELLS + 1) as f32);
+    let sigma =
+        cell_noise(&smooth, w, h, 2 * SMOOTH_CELLS + 1, quartile).max(sigma_cell / (2 * SMOOTH_CELLS + 1) as f32);
     let scaled = SegmentConfig {
         min_height_m: cfg.min_height_m.max(4.0 * sigma),
         prominence_m: cfg.prominence_m.max(5.0 * sigma),
@@ -171,17 +169,15 @@ pub fn segment_cells(grid: &Cells<'_>, cfg: &SegmentConfig) -> CellLabels {
         }
     }
     // Grown onto the ground by the toe below the threshold: as wide as the threshold's height on
-    // the gentlest flank a pile stands at (30 degrees). Grown for a 45 degree flank, a noisy map
-    // (a survey pattern's, 1 m of threshold) left a metre of a 34 degree cone's toe outside the
-    // mask, its base was fitted on the flank, and the SITL's `big-pile` measured 19 % short.
-    let grow = ((scaled.min_height_m.max(cfg.dilate_m)) / TOE_SLOPE / cell_m).ceil() as usize;
+    // the flank `toe_slope` says.
+    let grow = ((scaled.min_height_m.max(cfg.dilate_m)) / cfg.toe_slope.max(0.1) / cell_m).ceil() as usize;
     CellLabels { labels: super::grow_labels(small, w, h, grow), objects, sigma_m: sigma }
 }
 
 /// The noise of one cell's height: each cell against the mean of its eight neighbours `d` cells away
 /// (beyond any correlation a matcher leaves between nearby cells; slopes cancel,
 /// so heaps and a tilted yard hardly count), robustly (the median absolute residual).
-fn cell_noise(cell: &[f32], w: usize, h: usize, d: usize) -> f32 {
+fn cell_noise(cell: &[f32], w: usize, h: usize, d: usize, lower_quartile: bool) -> f32 {
     let mut r = Vec::with_capacity(w * h);
     let di = d as i64;
     for v in d..h.saturating_sub(d) {
@@ -202,10 +198,11 @@ fn cell_noise(cell: &[f32], w: usize, h: usize, d: usize) -> f32 {
     if r.is_empty() {
         return 0.0;
     }
-    let mid = r.len() / 2;
-    let mad = *r.select_nth_unstable_by(mid, f32::total_cmp).1;
+    // The median absolute residual is sigma / 1.4826, the lower quartile sigma / 3.139.
+    let (at, scale) = if lower_quartile { (r.len() / 4, 3.139) } else { (r.len() / 2, 1.4826) };
+    let q = *r.select_nth_unstable_by(at, f32::total_cmp).1;
     // For independent cells the residual's variance is 9/8 of a cell's.
-    1.4826 * mad / (9.0f32 / 8.0).sqrt()
+    scale * q / (9.0f32 / 8.0).sqrt()
 }
 
 /// A plane over the grid (height = a + b u + c v), fitted to the ring of free cells around a region.
