@@ -856,7 +856,8 @@ impl Guidance {
         if shot || changed {
             pattern.next_ned_m = next_stop(pattern, here, self.cfg.pattern_overlap, start, max_reach);
         }
-        if shot && pattern.next_ned_m.is_none() {
+        // Done by this shot, or by the map shrinking onto the stops already shot.
+        if (shot || changed) && pattern.next_ned_m.is_none() {
             out.texts.push(format!(
                 "talus: heap {}: pattern flown, {} frames; measuring the mosaic",
                 target.heap,
