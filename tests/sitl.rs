@@ -158,6 +158,22 @@ fn sitl_big_pile_pattern_flies_safely() {
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
+/// A windrow 40 m long lying 20 degrees off the heading: the pattern follows it (a grid over its box
+/// flew 80-100 stops and gave up at `TAL_PATTERN_S`) and one mosaic is reported within 2 %, within
+/// the distance bound and the clearance, for both autopilots.
+#[test]
+fn sitl_long_windrow() {
+    for o in fly("long-windrow") {
+        let texts = o.statustexts.join("\n");
+        for said in ["flying a pattern over it", "pattern flown"] {
+            assert!(texts.contains(said), "never said {said:?}\n{texts}");
+        }
+        assert_eq!(o.patterns.len(), 1, "{texts}");
+        let frames = o.patterns[0].frames.len();
+        assert!((20..60).contains(&frames), "{frames} frames\n{texts}");
+        assert!(o.min_clearance_m >= 1.7, "{:.2} m", o.min_clearance_m);
+    }
+}
 #[test]
 fn sitl_link_drop() {
     fly("link-drop");
