@@ -94,7 +94,13 @@ pub struct PatternShot {
 
 /// The flown patterns (none when the file is missing); a flight cut short may end in half a line.
 pub fn read_patterns(dir: &Path) -> Result<Vec<PatternFlown>, InputError> {
-    let p = dir.join(PATTERNS_FILE);
+    read_lines(dir, PATTERNS_FILE)
+}
+
+/// One value per line of `dir/name` (none when the file is missing), up to the first line that does
+/// not parse: a flight cut short may end in half a line.
+fn read_lines<T: serde::de::DeserializeOwned>(dir: &Path, name: &str) -> Result<Vec<T>, InputError> {
+    let p = dir.join(name);
     if !p.is_file() {
         return Ok(Vec::new());
     }
@@ -118,12 +124,7 @@ pub struct HoverFused {
 /// The hover measurements (none when the file is missing: recordings made before it was kept);
 /// a flight cut short may end in half a line.
 pub fn read_hovers(dir: &Path) -> Result<Vec<HoverFused>, InputError> {
-    let p = dir.join(HOVERS_FILE);
-    if !p.is_file() {
-        return Ok(Vec::new());
-    }
-    let text = std::fs::read_to_string(&p).map_err(|e| InputError::at(&p, format!("cannot read: {e}")))?;
-    Ok(text.lines().map_while(|l| serde_json::from_str(l).ok()).collect())
+    read_lines(dir, HOVERS_FILE)
 }
 
 /// Depth units per metre in recordings.
