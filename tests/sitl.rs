@@ -270,9 +270,9 @@ fn demo_survey_and_a_byte_identical_replay() {
     let _one = crate::support::exclusive();
     let dir = tmp("demo");
     let rec = dir.join("flight");
-    // Twice real time: the real-time link is the point, not the wall-clock wait.
-    let out =
-        run(&["demo", "--scenario", "single", "--gcs", "none", "--speed", "2", "--record", rec.to_str().unwrap()]);
+    // Real time: the real-time link is the point. At twice real time, beside the other tests on a
+    // two-core machine, the companion fell behind and fused frames handed over 280 ms late.
+    let out = run(&["demo", "--scenario", "single", "--gcs", "none", "--record", rec.to_str().unwrap()]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(text.contains("1 report(s)"), "{text}");
@@ -303,14 +303,13 @@ fn demo_survey_and_a_byte_identical_replay() {
         .unwrap();
     eprintln!("offline hover: {best:.3} m3 against {truth:.3}; {} object(s)", heaps.len());
     assert!(((best - truth) / truth).abs() < 0.03, "{best} vs {truth}");
-    // The frames the flight fused (`hovers.jsonl`), not the last ones handed over: the same volume
-    // as in flight to 0.5 %, as `sitl_big_pile` holds its mosaic: the demo's companion takes its
-    // simulated camera's noise as uncorrelated, which camera.json cannot say, so the measurement of
-    // the recording debiases with the default correlation (0.06 % and 0.50 % apart on two runs),
-    // and the recording's depth is in millimetres.
-    let reports: serde_json::Value = serde_json::from_slice(&std::fs::read(rec.join("reports.json")).unwrap()).unwrap();
-    let flown = reports[0]["volume_m3"].as_f64().unwrap();
-    assert!(((best - flown) / flown).abs() <= 0.005, "offline {best} vs in flight {flown}");
+    // The frames the flight fused (`hovers.jsonl`), not the last ones handed over. Not the flight's
+    // volume: the recording keeps no masks and no ground, so `talus measure` segments the frames
+    // and fits their ground itself (0.06 % from the flight's volume on one run, 2.8 % on another
+    // beside a CI run, against the flight's 2.4 % sigma).
+    let fused = std::fs::read_to_string(rec.join("hovers.jsonl")).unwrap();
+    let fused: serde_json::Value = serde_json::from_str(fused.lines().next().unwrap()).unwrap();
+    assert_eq!(hovers[0]["report"]["frames_used"], fused["captured_us"].as_array().unwrap().len(), "{fused}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
