@@ -442,10 +442,45 @@ struct KnownHeap {
 }
 
 /// A heap measured or given up: never picked again.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 struct DoneHeap {
     ned_m: [f64; 2],
     footprint_m2: f64,
+    /// A pattern's pile: its map's cells, local NED, and their side. A sighting of a pile larger than
+    /// the view has its centroid wherever the view cut it, far from the first sighting's, and at its
+    /// flank even beyond the toe the map drew (the view's ground fit tilts under a cut pile): a heap
+    /// is this pile when its centroid lies on these cells or most of its box does.
+    cells_ned_m: Vec<[f64; 2]>,
+    cell_m: f64,
+}
+
+impl DoneHeap {
+    fn covers(&self, n: [f64; 2], footprint_m2: f64, extent_ned_m: Option<[[f64; 2]; 2]>) -> bool {
+        if norm(sub(self.ned_m, n)) < match_radius(self.footprint_m2.max(footprint_m2)) {
+            return true;
+        }
+        if self.cells_ned_m.is_empty() {
+            return false;
+        }
+        // Within `reach` of a cell's centre on both axes.
+        let on_pile = |q: [f64; 2], reach: f64| {
+            self.cells_ned_m.iter().any(|c| (c[0] - q[0]).abs() <= reach && (c[1] - q[1]).abs() <= reach)
+        };
+        if on_pile(n, self.cell_m) {
+            return true;
+        }
+        // Half the box on the pile's cells grown by a cell and a half: a fragment of its skirt
+        // (lower than the map's raised cells, drift since) lies there; a neighbour beside it has
+        // at most its near edge there.
+        let Some([lo, hi]) = extent_ned_m else { return false };
+        const N: u32 = 8;
+        let at = |a: f64, b: f64, k: u32| a + (b - a) * (f64::from(k) + 0.5) / f64::from(N);
+        let hits = (0..N)
+            .flat_map(|i| (0..N).map(move |j| [at(lo[0], hi[0], i), at(lo[1], hi[1], j)]))
+            .filter(|q| on_pile(*q, 2.0 * self.cell_m))
+            .count();
+        2 * hits >= (N * N) as usize
+    }
 }
 
 /// What the gate last said about why setpoints stopped, and since when.
@@ -969,11 +1004,12 @@ impl Guidance {
             }
             return (out, Some(r));
         }
+        let pile = self.pattern_pile();
         let Some(t) = self.state.take_target() else { return (out, None) };
         let r = report(&t, None);
         out.texts.push(report_text(m, t.heap));
         if let Some(ned) = t.ned_m {
-            self.mark_done(ned, t.footprint_m2);
+            self.mark_done(DoneHeap { ned_m: ned, footprint_m2: t.footprint_m2, ..pile });
         }
         self.state = State::Wait;
         (out, Some(r))
@@ -1153,7 +1189,7 @@ impl Guidance {
                     t.heap, self.cfg.max_dist_m
                 ));
                 let fp = t.footprint_m2;
-                self.mark_done(tn, fp);
+                self.mark_done(DoneHeap { ned_m: tn, footprint_m2: fp, cells_ned_m: Vec::new(), cell_m: 0.0 });
                 self.state = State::Wait;
                 return Some(hold);
             }
@@ -1186,12 +1222,22 @@ impl Guidance {
 
     /// The target is given up: it is never picked again.
     fn give_up_target(&mut self) {
+        let pile = self.pattern_pile();
         if let Some(t) = self.state.take_target()
             && let Some(ned) = t.ned_m
         {
-            self.mark_done(ned, t.footprint_m2);
+            self.mark_done(DoneHeap { ned_m: ned, footprint_m2: t.footprint_m2, ..pile });
         }
         self.state = State::Wait;
+    }
+
+    /// The pile a pattern mapped (no cells outside a pattern).
+    fn pattern_pile(&self) -> DoneHeap {
+        let (cells_ned_m, cell_m) = match &self.state {
+            State::Pattern { pattern, .. } => (pattern.map.pile_ned_m(), pattern.map.cell_m()),
+            _ => (Vec::new(), 0.0),
+        };
+        DoneHeap { ned_m: [0.0; 2], footprint_m2: 0.0, cells_ned_m, cell_m }
     }
 
     /// The camera height to hold above the ground: the target height, raised to clear the highest
@@ -1281,7 +1327,7 @@ impl Guidance {
     fn remember(&mut self, p: &Perception) {
         for h in &p.heaps {
             let Some(n) = h.ned_m else { continue };
-            if self.is_done(Some(n), h.footprint_m2) {
+            if self.is_done(Some(n), h.footprint_m2, h.extent_ned_m) {
                 continue;
             }
             let r = match_radius(h.footprint_m2);
@@ -1309,22 +1355,25 @@ impl Guidance {
         let here = ned2(i.position?.ned_m);
         self.known
             .iter()
-            .filter(|k| !self.is_done(Some(k.ned_m), k.footprint_m2))
+            .filter(|k| !self.is_done(Some(k.ned_m), k.footprint_m2, None))
             .filter(|k| self.start_ned.is_none_or(|s| norm(sub(k.ned_m, s)) <= self.cfg.max_dist_m))
             .map(|k| k.ned_m)
             .min_by(|a, b| norm(sub(*a, here)).total_cmp(&norm(sub(*b, here))))
     }
 
     /// A heap measured (or given up): never picked again, and the map forgets it.
-    fn mark_done(&mut self, ned: [f64; 2], footprint_m2: f64) {
-        self.done.push(DoneHeap { ned_m: ned, footprint_m2 });
-        let r = 1.5 * match_radius(footprint_m2);
-        self.known.retain(|k| norm(sub(k.ned_m, ned)) > r.max(match_radius(k.footprint_m2)));
+    fn mark_done(&mut self, d: DoneHeap) {
+        let r = 1.5 * match_radius(d.footprint_m2);
+        self.known.retain(|k| {
+            norm(sub(k.ned_m, d.ned_m)) > r.max(match_radius(k.footprint_m2))
+                && !d.covers(k.ned_m, k.footprint_m2, None)
+        });
+        self.done.push(d);
     }
 
-    fn is_done(&self, ned: Option<[f64; 2]>, footprint_m2: f64) -> bool {
+    fn is_done(&self, ned: Option<[f64; 2]>, footprint_m2: f64, extent_ned_m: Option<[[f64; 2]; 2]>) -> bool {
         let Some(n) = ned else { return false };
-        self.done.iter().any(|d| norm(sub(d.ned_m, n)) < match_radius(d.footprint_m2.max(footprint_m2)))
+        self.done.iter().any(|d| d.covers(n, footprint_m2, extent_ned_m))
     }
 
     /// The nearest heap in view not yet measured.
@@ -1332,7 +1381,7 @@ impl Guidance {
         let best = p
             .heaps
             .iter()
-            .filter(|h| !self.is_done(h.ned_m, h.footprint_m2))
+            .filter(|h| !self.is_done(h.ned_m, h.footprint_m2, h.extent_ned_m))
             // Unplaced (no local position, e.g. just after a link outage), a heap cannot be told apart
             // from one already measured: once any is done, wait for the position.
             .filter(|h| h.ned_m.is_some() || self.done.is_empty())
@@ -1596,6 +1645,23 @@ mod tests {
         boxed.extent_ned_m = boxed.map.extent_ned_m().unwrap();
         let all = pattern_stops(&boxed, h, 0.6).len();
         assert!(stops.len() * 4 <= all * 3, "{} stops against {all} over the box", stops.len());
+    }
+
+    /// A pattern's pile, once measured, is that pile wherever a later view's centroid falls on it
+    /// (after a mosaic report the vehicle sees the pile cut by the view again, its centroid metres
+    /// from the first sighting's); a heap beside it is not.
+    #[test]
+    fn a_mapped_pile_is_done_wherever_it_is_seen_again() {
+        let mut g = Guidance::new(GuidanceConfig::default());
+        let cells: Vec<[f64; 2]> =
+            (0..40).flat_map(|i| (0..6).map(move |j| [f64::from(i) - 20.0, f64::from(j) - 3.0])).collect();
+        g.mark_done(DoneHeap { ned_m: [-18.0, 0.0], footprint_m2: 20.0, cells_ned_m: cells, cell_m: 1.0 });
+        assert!(g.is_done(Some([-18.5, 0.5]), 20.0, None), "the first sighting");
+        assert!(g.is_done(Some([12.0, -1.0]), 30.0, None), "the far end, seen after the report");
+        // A flank cut by the view: its centroid beyond the toe, its box mostly on the windrow.
+        assert!(g.is_done(Some([5.0, 4.5]), 12.0, Some([[2.0, 0.0], [8.0, 5.0]])), "a flank");
+        assert!(!g.is_done(Some([12.0, 9.0]), 10.0, Some([[10.0, 5.5], [14.0, 12.5]])), "a heap beside it");
+        assert!(!g.is_done(None, 10.0, None), "unplaced");
     }
 
     /// The stops' views cover the extent and its margin, and neighbours overlap by at least 30 %,
