@@ -214,6 +214,10 @@ pub fn perceive(
         .enumerate()
         .skip(1)
         .filter(|(_, a)| a.1 > 0)
+        // A mask region whose blocks do not rise off the ground is not a heap to fly to: over a
+        // pile cut by the view, the ground fit tilts and the segmenter marks bare ground beside the
+        // flank, or a sliver of skirt no block of which is the region's. Guidance would centre on it.
+        .filter(|(id, _)| surface.heap_top_m.get(*id).is_some_and(|t| *t >= surface.ground_below_m))
         .map(|(id, a)| {
             let c = [a.0[0] / a.1 as f64, a.0[1] / a.1 as f64, a.0[2] / a.1 as f64];
             let hd = cam_to_heading(c, roll, pitch);
@@ -302,6 +306,8 @@ struct SurfaceView {
     /// The raised region's blocks and the ground's, their feet in the camera's x and y.
     feet: Vec<BlockFoot>,
     heap_top_m: Vec<f64>,
+    /// Below this a block counts as ground (half the raised threshold): no heap's top is that low.
+    ground_below_m: f64,
     below_m: Option<f64>,
     below_sigma_m: f64,
 }
@@ -412,7 +418,15 @@ fn surface_view(
         dev.sort_by(f64::total_cmp);
         1.25 * 1.48 * dev[dev.len() / 2] / (centre.len() as f64).sqrt()
     });
-    SurfaceView { top_m: top.map(|t| t.max(0.0)), raised, feet, heap_top_m: heap_top, below_m, below_sigma_m }
+    SurfaceView {
+        top_m: top.map(|t| t.max(0.0)),
+        raised,
+        feet,
+        heap_top_m: heap_top,
+        ground_below_m: raised_m / 2.0,
+        below_m,
+        below_sigma_m,
+    }
 }
 
 /// The raised region: the blocks connected (side by side) to the highest raised block, their feet's
