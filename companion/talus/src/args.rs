@@ -94,7 +94,8 @@ pub enum Command {
         /// ardupilot or px4.
         #[arg(long, default_value = "ardupilot")]
         autopilot: String,
-        /// SITL scenario to fly (single, yard, takeover, link-drop, lossy, half-view, wind, fence).
+        /// SITL scenario to fly (single, yard, takeover, link-drop, lossy, half-view, wind, fence, monitor,
+        /// tall-pile; big-pile and long-windrow: a pattern over a pile larger than the view).
         #[arg(long, default_value = "yard")]
         scenario: String,
         /// Simulated seconds per wall-clock second (the camera renders in real time: above 1 it may
