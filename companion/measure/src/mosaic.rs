@@ -24,8 +24,9 @@
 //! 4. **Measurement.** Per heap, one talus-core grid spans its whole extent
 //!    (`GridPlan::covering`). Every frame is accumulated into it at its offset, over the survey's
 //!    ground plane as its registered pose sees it. There is one base from the toe ring around the
-//!    whole pile, and one volume. The sigma adds each frame's height-registration uncertainty over
-//!    the share of the pile that frame measured, and the base's, interpolated across the pile.
+//!    whole pile, and one volume. The sigma adds the frames' height registration (their shares of
+//!    the pile through the covariance of their height shifts) and the base's, interpolated across
+//!    the pile.
 
 use crate::pipeline::{Depth, FrameRef};
 use crate::segment::SegmentConfig;
@@ -543,6 +544,9 @@ struct Registration {
     fits: Vec<Option<Fit>>,
     /// Frames that would not align, with why.
     rejected: Vec<(usize, String)>,
+    /// The covariance of the frames' height shifts (m^2, row-major, per frame index; zero where a
+    /// frame was not registered): see [`height_covariance`].
+    height_cov: Vec<f64>,
 }
 
 /// Adds a frame's cells, shifted by `shift`, to the map. Shifted, they land off the lattice: each is
@@ -667,7 +671,75 @@ fn register_frames(
             add_to_map_signed(&mut map, p, now, 1);
         }
     }
-    Registration { map, fits, rejected }
+    let height_cov = height_covariance(&usable, reference, &agreeing, &fits, dt_s, n);
+    Registration { map, fits, rejected, height_cov }
+}
+
+/// The covariance of the frames' registered height shifts, from the pairs that agree and the drift
+/// between frames neighbouring in time, the reference held. A pair's height is uncertain by its own
+/// noise and by what the pairs' closures show beyond it: over a long strip the pairs' heights come
+/// out several centimetres apart around loops while each claims a millimetre (occlusion, flank
+/// cells, the matcher's correlated noise), and a frame at the far end of a chain of such pairs is
+/// as uncertain as the chain's random walk, not as its last pair. Frames along a strip so share
+/// most of their error: the volume's variance is the full quadratic form, not a sum of squares.
+fn height_covariance(
+    usable: &[usize],
+    reference: Option<usize>,
+    agreeing: &[&Edge],
+    fits: &[Option<Fit>],
+    dt_s: impl Fn(usize, usize) -> f64,
+    n: usize,
+) -> Vec<f64> {
+    let mut cov = vec![0.0f64; n * n];
+    let frames: Vec<usize> = usable.iter().copied().filter(|&i| fits[i].is_some()).collect();
+    let m = frames.len();
+    let slot = |i: usize| frames.iter().position(|&f| f == i);
+    let z = |i: usize| fits[i].map_or(0.0, |f| f.shift[2]);
+    let edges: Vec<(usize, usize, f64, f64)> = agreeing
+        .iter()
+        .filter_map(|e| {
+            let (a, b) = (slot(e.from)?, slot(e.to)?);
+            Some((a, b, z(e.to) - z(e.from) - e.fit.shift[2], e.fit.sigma_z_m.max(1e-4)))
+        })
+        .collect();
+    // What the closures add to each pair's own sigma: their misfit beyond it, per degree of
+    // freedom (pairs beyond a spanning tree). Without a loop nothing shows, and nothing is added.
+    let dof = edges.len() as f64 - m.saturating_sub(1) as f64;
+    let excess_var = if dof >= 1.0 {
+        let misfit: f64 = edges.iter().map(|e| e.2 * e.2).sum::<f64>() / dof;
+        let own: f64 = edges.iter().map(|e| e.3 * e.3).sum::<f64>() / edges.len() as f64;
+        (misfit - own).max(0.0)
+    } else {
+        0.0
+    };
+    let mut a = vec![0.0f64; m * m];
+    let mut link = |i: usize, j: usize, w: f64| {
+        a[i * m + i] += w;
+        a[j * m + j] += w;
+        a[i * m + j] -= w;
+        a[j * m + i] -= w;
+    };
+    for &(i, j, _, s) in &edges {
+        link(i, j, 1.0 / (s * s + excess_var));
+    }
+    for w in frames.windows(2) {
+        link(
+            slot(w[0]).unwrap_or(0),
+            slot(w[1]).unwrap_or(0),
+            1.0 / (DRIFT_Z_M_PER_SQRT_S.powi(2) * dt_s(w[0], w[1])).max(1e-4),
+        );
+    }
+    let Some(r) = reference.and_then(slot).or((m > 0).then_some(0)) else { return cov };
+    a[r * m + r] += 1e8;
+    for c in 0..m {
+        let mut unit = vec![0.0; m];
+        unit[c] = 1.0;
+        let Some(col) = solve_dense(a.clone(), unit, m) else { return cov };
+        for (row, v) in col.iter().enumerate() {
+            cov[frames[row] * n + frames[c]] = *v;
+        }
+    }
+    cov
 }
 
 /// Every pair of `frames` that overlap, each registered to the other alone: the later against a map of
@@ -1091,6 +1163,7 @@ pub fn measure_frames(
     };
     let fits = reg.fits;
     let map = reg.map;
+    let height_cov = reg.height_cov;
     for (i, why) in reg.rejected.into_iter().chain(excluded) {
         rejected.push(RejectedJson { frame: frames[i].index, why: format!("does not align: {why}") });
         placed[i] = None;
@@ -1235,15 +1308,16 @@ pub fn measure_frames(
                 unclear.push(id);
                 continue;
             }
-            // Each frame's height registration moves the share of the pile it measured.
+            // Each frame's height registration moves the share of the pile it measured, and the
+            // frames' shifts are correlated (see `height_covariance`).
             let total: f64 = seen.iter().map(|s| s.1 as f64).sum();
+            let share = |px: usize| m.footprint_m2 * px as f64 / total.max(1.0);
             let var: f64 = seen
                 .iter()
-                .map(|&(i, px)| {
-                    let s = fits[i].map_or(0.0, |f| f.sigma_z_m) * m.footprint_m2 * px as f64 / total.max(1.0);
-                    s * s
-                })
-                .sum();
+                .flat_map(|&(i, pi)| seen.iter().map(move |&(j, pj)| (i, pi, j, pj)))
+                .map(|(i, pi, j, pj)| share(pi) * share(pj) * height_cov.get(i * n + j).copied().unwrap_or(0.0))
+                .sum::<f64>()
+                .max(0.0);
             // The base under a pile this wide is an interpolation across many metres of unseen
             // ground: it can be off by what the band's ground does that the base does not follow
             // (its scatter about the base), averaged over the band's independent stretches of
@@ -1410,6 +1484,51 @@ mod tests {
         let w = 1.0 / (sigma_m * sigma_m);
         let info = [[w, 0.0, 0.0], [0.0, w, 0.0], [0.0, 0.0, w]];
         Edge { from, to, fit: Fit { shift, info, residual_m: 0.05, overlap: 100, sigma_z_m: sigma_m } }
+    }
+
+    /// A strip of frames, each paired with the next two, the reference at one end: the height
+    /// variance grows along the strip (a chain's random walk); pairs whose closures miss by far more
+    /// than their own sigma widen it to what the misses show; and the frames share their error.
+    #[test]
+    fn height_covariance_counts_the_chain_and_the_closures() {
+        let n = 9;
+        let frames: Vec<usize> = (0..n).collect();
+        let dt = |a: usize, b: usize| 5.0 * (a as f64 - b as f64).abs();
+        let fit_at = |z: f64| {
+            Some(Fit { shift: [0.0, 0.0, z], info: [[0.0; 3]; 3], residual_m: 0.05, overlap: 100, sigma_z_m: 0.001 })
+        };
+        let var = |misses: bool| {
+            let mut edges = Vec::new();
+            for i in 0..n {
+                for j in [i + 1, i + 2].into_iter().filter(|&j| j < n) {
+                    // Closures that miss by +-3 cm, alternating, against a 1 mm sigma each.
+                    let miss = if misses && (i + j) % 2 == 0 {
+                        0.03
+                    } else if misses {
+                        -0.03
+                    } else {
+                        0.0
+                    };
+                    edges.push(edge(i, j, [0.0, 0.0, miss], 0.001));
+                }
+            }
+            let fits: Vec<Option<Fit>> = (0..n).map(|_| fit_at(0.0)).collect();
+            let agreeing: Vec<&Edge> = edges.iter().collect();
+            height_covariance(&frames, Some(0), &agreeing, &fits, dt, n)
+        };
+        let quiet = var(false);
+        let noisy = var(true);
+        let sd = |c: &[f64], i: usize| c[i * n + i].sqrt();
+        assert!(sd(&quiet, 0) < 1e-3 && sd(&noisy, 0) < 1e-3, "the reference is held");
+        for i in 2..n {
+            assert!(sd(&noisy, i) > sd(&noisy, i - 1), "frame {i}: {} after {}", sd(&noisy, i), sd(&noisy, i - 1));
+        }
+        // Eight frames out, through pairs missing by 3 cm: centimetres, not the pairs' millimetre.
+        assert!(sd(&noisy, n - 1) > 0.02 && sd(&noisy, n - 1) < 0.1, "{}", sd(&noisy, n - 1));
+        assert!(sd(&quiet, n - 1) < 0.005, "{}", sd(&quiet, n - 1));
+        // Neighbours along the strip share most of their error.
+        let corr = noisy[(n - 1) * n + n - 2] / (sd(&noisy, n - 1) * sd(&noisy, n - 2));
+        assert!(corr > 0.8, "correlation {corr}");
     }
 
     /// Five frames whose true corrections drift away from the reference: the pairs measure their
