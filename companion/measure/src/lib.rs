@@ -6,6 +6,7 @@
 //! - [`segment`]: the weight-free geometric segmenter.
 //! - [`detect`]: the `Detector` seam, the geometric detector and (feature `onnx`) ONNX models.
 //! - [`measure`]: command-line options -> `MeasureConfig`, a dataset measured, the report.
+//! - [`noise`]: the depth noise's correlation, measured on a frame's ground.
 //! - [`report`]: the report picture.
 //! - [`font`]: the embedded typeface of every picture.
 //! - [`site`]: site logs, identity across flights, histories, plots.
@@ -16,6 +17,7 @@ pub mod detect;
 pub mod font;
 pub mod measure;
 pub mod mosaic;
+pub mod noise;
 pub mod pipeline;
 pub mod report;
 pub mod segment;

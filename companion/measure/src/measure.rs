@@ -225,6 +225,14 @@ pub struct Report {
     /// A survey pattern's frames registered into one mosaic: how well.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mosaic: Option<crate::mosaic::MosaicJson>,
+    /// Pixels per independent sample of the depth noise, as measured on the first frame's ground
+    /// (`crate::noise`); left out where the pixels are independent.
+    #[serde(skip_serializing_if = "is_one")]
+    pub noise_correlated_px: f32,
+}
+
+fn is_one(x: &f32) -> bool {
+    *x == 1.0
 }
 
 /// A frame left out of the measurement.
@@ -363,6 +371,14 @@ pub fn measure_posed(
         Some(m) => (m.clone(), "mask".to_string(), Vec::new()),
         None => detect(ds, opts, &cfg)?,
     };
+    // How correlated the depth noise is, from the first frame's ground: the sigma counts independent
+    // samples, not pixels (the detector above keeps its own thresholds).
+    cfg.noise.correlated_px = crate::noise::correlated_px(
+        k.width() as usize,
+        k.height() as usize,
+        |i| first.depth.get(i).filter(|&&d| d > 0).map(|&d| f32::from(d) / scale),
+        |i| mask.get(i).is_some_and(|&m| m == 0),
+    );
     let masks: Vec<&[u16]> = ds.frames.iter().map(|f| f.mask.as_deref().unwrap_or(&mask)).collect();
     let refs: Vec<FrameRef<'_>> = ds
         .frames
@@ -427,6 +443,7 @@ pub fn measure_posed(
         heaps,
         skipped_frames: ds.skipped.iter().map(|s| SkippedJson { frame: s.index, why: s.why.clone() }).collect(),
         mosaic: None,
+        noise_correlated_px: cfg.noise.correlated_px,
     };
     Ok((report, measured, mask))
 }
@@ -454,6 +471,7 @@ fn mosaic_report(
         heaps,
         skipped_frames: ds.skipped.iter().map(|s| SkippedJson { frame: s.index, why: s.why.clone() }).collect(),
         mosaic: Some(mosaic),
+        noise_correlated_px: 1.0,
     }
 }
 

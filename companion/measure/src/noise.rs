@@ -1,0 +1,176 @@
+//! The depth noise's correlation, measured on a frame: how many neighbouring pixels share one
+//! independent sample of it (`StereoNoise::correlated_px`, which the core's sigma counts).
+//!
+//! Block-matching stereo (SGBM, a ZED's) correlates neighbouring pixels' errors over its window, so
+//! a mean over N pixels averages far fewer than N independent samples, and a sigma that counts N is
+//! optimistic. Nothing about the camera says by how much; the frame does. Second differences of
+//! inverse depth cancel any plane exactly (inverse depth is linear in the pixel on a plane) and a
+//! heap's flank wherever it is locally planar. Taken at two scales, single pixels against the pixels
+//! a block away and block means against their neighbouring blocks, they give the same variance per
+//! pixel for independent noise; for noise correlated over a patch of c pixels the block means keep c
+//! times more. Only ground pixels are used where a mask says which (a rough pile's own relief is not
+//! noise), and a ratio within its own scatter of 1 is read as independent pixels.
+
+/// Block side, pixels: well beyond a matcher's window (3-7 px), so pixels a block apart are
+/// independent and blocks average many correlated patches.
+const BLOCK_PX: usize = 16;
+/// Fewer usable blocks than this and nothing is measured (1 is returned).
+const MIN_BLOCKS: usize = 64;
+
+/// How many pixels share one independent noise sample in this frame (1 for independent pixels, at
+/// most a block's area). `depth_m(i)`: the depth of pixel `i` (row-major), if any; `ground(i)`:
+/// whether pixel `i` is ground (not a heap's, pit's or object's).
+pub fn correlated_px(
+    width: usize,
+    height: usize,
+    depth_m: impl Fn(usize) -> Option<f32>,
+    ground: impl Fn(usize) -> bool,
+) -> f32 {
+    let b = BLOCK_PX;
+    let inv = |u: usize, v: usize| {
+        let i = v * width + u;
+        if !ground(i) {
+            return None;
+        }
+        depth_m(i).filter(|z| *z > 0.0 && z.is_finite()).map(|z| 1.0 / f64::from(z))
+    };
+    // Pixels (every third on each axis: plenty, and a tenth of the work) against the four a block away.
+    let mut px = Vec::new();
+    for v in (b..height.saturating_sub(b)).step_by(3) {
+        for u in (b..width.saturating_sub(b)).step_by(3) {
+            let (Some(c), Some(l), Some(r), Some(t), Some(d)) =
+                (inv(u, v), inv(u - b, v), inv(u + b, v), inv(u, v - b), inv(u, v + b))
+            else {
+                continue;
+            };
+            px.push((c - (l + r + t + d) / 4.0).abs());
+        }
+    }
+    // Block means, of whole blocks only (a partial block's mean has another variance).
+    let (bw, bh) = (width / b, height / b);
+    let mut means = vec![f64::NAN; bw * bh];
+    for j in 0..bh {
+        for i in 0..bw {
+            let mut sum = 0.0;
+            let mut whole = true;
+            'block: for v in j * b..(j + 1) * b {
+                for u in i * b..(i + 1) * b {
+                    match inv(u, v) {
+                        Some(x) => sum += x,
+                        None => {
+                            whole = false;
+                            break 'block;
+                        }
+                    }
+                }
+            }
+            if whole {
+                means[j * bw + i] = sum / (b * b) as f64;
+            }
+        }
+    }
+    let mut blocks = Vec::new();
+    for j in 1..bh.saturating_sub(1) {
+        for i in 1..bw.saturating_sub(1) {
+            let m = |i: usize, j: usize| means[j * bw + i];
+            let d = m(i, j) - (m(i - 1, j) + m(i + 1, j) + m(i, j - 1) + m(i, j + 1)) / 4.0;
+            if d.is_finite() {
+                blocks.push(d.abs());
+            }
+        }
+    }
+    if blocks.len() < MIN_BLOCKS || px.len() < 4 * MIN_BLOCKS {
+        return 1.0;
+    }
+    let median = |v: &mut Vec<f64>| {
+        let k = v.len() / 2;
+        *v.select_nth_unstable_by(k, f64::total_cmp).1
+    };
+    let (mp, mb) = (median(&mut px), median(&mut blocks));
+    // No pixel noise at all (a rendered, noise-free frame): nothing shared either.
+    if mp.is_nan() || mp <= 0.0 {
+        return 1.0;
+    }
+    let area = (b * b) as f64;
+    let c = area * (mb / mp).powi(2);
+    // A squared median of N Gaussian samples scatters by about 2.3 / sqrt(N) of itself: within three
+    // of that of 1, the pixels are as good as independent (and the lab's white noise keeps its sigma).
+    let scatter = 2.3 / (blocks.len() as f64).sqrt();
+    if c <= 1.0 + 3.0 * scatter { 1.0 } else { c.min(area) as f32 }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A small deterministic generator (xorshift), Gaussian by the sum of twelve uniforms.
+    struct Rng(u64);
+    impl Rng {
+        fn gauss(&mut self) -> f64 {
+            let mut s = 0.0;
+            for _ in 0..12 {
+                self.0 ^= self.0 << 13;
+                self.0 ^= self.0 >> 7;
+                self.0 ^= self.0 << 17;
+                s += (self.0 >> 11) as f64 / (1u64 << 53) as f64;
+            }
+            s - 6.0
+        }
+    }
+
+    /// Depth of a tilted plane at 10 m with inverse-depth noise: white, or shared by square patches
+    /// of `patch` pixels a side (their area is the number of pixels per independent sample).
+    fn frame(w: usize, h: usize, patch: usize, seed: u64) -> Vec<f32> {
+        let mut rng = Rng(seed);
+        let (pw, ph) = (w.div_ceil(patch), h.div_ceil(patch));
+        let shared: Vec<f64> = (0..pw * ph).map(|_| rng.gauss()).collect();
+        (0..w * h)
+            .map(|i| {
+                let (u, v) = (i % w, i / w);
+                let plane = 0.1 + 2e-5 * u as f64 - 1e-5 * v as f64;
+                let e = if patch <= 1 { rng.gauss() } else { shared[(v / patch) * pw + u / patch] };
+                (1.0 / (plane + 2e-4 * e)) as f32
+            })
+            .collect()
+    }
+
+    #[test]
+    fn white_noise_is_independent_pixels() {
+        let (w, h) = (640, 360);
+        let d = frame(w, h, 1, 7);
+        assert_eq!(correlated_px(w, h, |i| Some(d[i]), |_| true), 1.0);
+    }
+
+    /// Noise shared by 4 x 4 patches: 16 pixels per independent sample, measured within 25 %.
+    #[test]
+    fn patches_of_shared_noise_are_counted() {
+        let (w, h) = (640, 360);
+        let d = frame(w, h, 4, 11);
+        let c = correlated_px(w, h, |i| Some(d[i]), |_| true);
+        assert!((12.0..=20.0).contains(&c), "{c}");
+    }
+
+    /// A heap's pixels (here: a steep bump the mask marks) do not count: only the ground's.
+    #[test]
+    fn only_the_ground_is_measured() {
+        let (w, h) = (640, 360);
+        let mut d = frame(w, h, 1, 5);
+        let inside = |i: usize| {
+            let (u, v) = ((i % w) as f64 - 320.0, (i / w) as f64 - 180.0);
+            u * u + v * v < 120.0 * 120.0
+        };
+        for (i, z) in d.iter_mut().enumerate() {
+            if inside(i) {
+                let (u, v) = ((i % w) as f64 - 320.0, (i / w) as f64 - 180.0);
+                *z -= (2.0 * (1.0 - (u * u + v * v).sqrt() / 120.0)) as f32 * (1.0 + (u * 0.3).sin() as f32);
+            }
+        }
+        assert_eq!(correlated_px(w, h, |i| Some(d[i]), |i| !inside(i)), 1.0);
+    }
+
+    #[test]
+    fn too_little_to_measure_is_independent() {
+        assert_eq!(correlated_px(40, 30, |_| Some(1.0), |_| true), 1.0);
+        assert_eq!(correlated_px(640, 360, |_| None, |_| true), 1.0);
+    }
+}
