@@ -86,6 +86,12 @@ pub struct GridConfig {
     /// Scan pixels this fraction of the heap's size beyond the toe ring as well: the ground a base
     /// surface other than the plane is fitted to (see `crate::base`). 0 scans the toe ring only.
     pub ring_scan_fraction: f32,
+    /// With a ring scanned, reach this much further, metres: depth noise moves a sample along its ray,
+    /// sideways by its depth error times the ray's slope, so a cell near the window's edge keeps the
+    /// samples pushed in from inside but loses those that would come from beyond it (the far, low
+    /// ones land outside, the near, high ones from outside never enter): its mean sinks, and a base
+    /// fitted to such cells sits low under the heap. Several of that spread keeps the ring clear of it.
+    pub ring_scan_noise_m: f32,
     /// Refuse plans above this many cells.
     pub max_cells: u32,
     /// Heap or pit.
@@ -101,6 +107,7 @@ impl Default for GridConfig {
             toe_margin_m: 0.03,
             margin_fraction: 0.1,
             ring_scan_fraction: 0.0,
+            ring_scan_noise_m: 0.0,
             max_cells: 16_000_000,
             kind: ObjectKind::Heap,
         }
@@ -262,6 +269,7 @@ impl GridPlan {
             && finite_nonneg(cfg.toe_margin_m)
             && finite_nonneg(cfg.margin_fraction)
             && finite_nonneg(cfg.ring_scan_fraction)
+            && finite_nonneg(cfg.ring_scan_noise_m)
             && cfg.cell_m.is_none_or(finite_pos);
         if !ok {
             return Err(PlanError::BadConfig);
@@ -327,7 +335,10 @@ impl GridPlan {
         // grows from the heap's own cells and needs no measured ground there). The ring lies on the
         // ground, so its size in pixels follows the ground's depth, not the peak's.
         let z_ground = plane.distance_m().max(zmin);
-        let scan_m = cfg.toe_margin_m + 3.0 * cell + cfg.ring_scan_fraction * (amax - amin).max(bmax - bmin);
+        let scan_m = cfg.toe_margin_m
+            + 3.0 * cell
+            + cfg.ring_scan_fraction * (amax - amin).max(bmax - bmin)
+            + if cfg.ring_scan_fraction > 0.0 { cfg.ring_scan_noise_m } else { 0.0 };
         let margin_px = math::ceil_i32(scan_m * k.focal_px() / z_ground.max(1e-3) + 2.0).clamp(0, 1 << 15) as u32;
         let window = bbox.grown(margin_px, margin_px, obs.width(), obs.height());
         let toe_cells = math::ceil_i32(cfg.toe_margin_m / cell).max(0) as u32;

@@ -501,6 +501,19 @@ pub fn plan_heap(obs: &Observation<'_>, id: u16, cfg: &MeasureConfig) -> Result<
     let mut grid = cfg.grid;
     if cfg.base != BaseSurface::Plane {
         grid.ring_scan_fraction = grid.ring_scan_fraction.max(0.1);
+        // Four of the sideways spread depth noise gives a ground sample at the box's farthest corner
+        // from the principal point (see `GridConfig::ring_scan_noise_m`).
+        let k = obs.camera();
+        let slope = |u: u32, v: u32| {
+            let (a, b) = ((u as f32 - k.cx()) / k.fx(), (v as f32 - k.cy()) / k.fy());
+            math::sqrt_f32(a * a + b * b)
+        };
+        let tan = [(bbox.u0, bbox.v0), (bbox.u1, bbox.v0), (bbox.u0, bbox.v1), (bbox.u1, bbox.v1)]
+            .iter()
+            .map(|&(u, v)| slope(u, v))
+            .fold(0.0f32, f32::max);
+        let spread_m = 4.0 * cfg.noise.sigma_z_m(ground.plane.distance_m(), k.focal_px()) * tan;
+        grid.ring_scan_noise_m = grid.ring_scan_noise_m.max(if spread_m.is_finite() { spread_m } else { 0.0 });
     }
     let plan =
         GridPlan::for_box(obs, id, bbox, &ground, &grid)?.with_stereo_debias(&cfg.noise, obs.camera().focal_px());
