@@ -125,6 +125,7 @@ pub fn segment_cells(grid: &Cells<'_>, cfg: &SegmentConfig) -> CellLabels {
         centroid_u: f64,
         cells: Vec<usize>,
         object: bool,
+        pit: bool,
     }
     let mut found = Vec::new();
     for (pit, label, list) in [(false, &heap_label, &heaps), (true, &pit_label, &pits)] {
@@ -153,7 +154,7 @@ pub fn segment_cells(grid: &Cells<'_>, cfg: &SegmentConfig) -> CellLabels {
             }
             let plateau = cells.iter().filter(|&&i| rel(i) > 0.85 * peak).count() as f32 / cells.len() as f32;
             let centroid_u = cells.iter().map(|&i| (i % w) as f64).sum::<f64>() / cells.len() as f64;
-            found.push(Found { centroid_u, cells, object: !pit && plateau >= PLATEAU_SHARE });
+            found.push(Found { centroid_u, cells, object: !pit && plateau >= PLATEAU_SHARE, pit });
         }
     }
     found.sort_by(|a, b| a.centroid_u.total_cmp(&b.centroid_u));
@@ -168,10 +169,78 @@ pub fn segment_cells(grid: &Cells<'_>, cfg: &SegmentConfig) -> CellLabels {
             objects.push(id);
         }
     }
+    let piles: Vec<bool> = std::iter::once(false).chain(found.iter().map(|f| !f.object && !f.pit)).collect();
+    split_mid_saddle(&mut small, &smooth, w, &piles, 2.0 * sigma);
     // Grown onto the ground by the toe below the threshold: as wide as the threshold's height on
     // the flank `toe_slope` says.
     let grow = ((scaled.min_height_m.max(cfg.dilate_m)) / cfg.toe_slope.max(0.1) / cell_m).ceil() as usize;
     CellLabels { labels: super::grow_labels(small, w, h, grow), objects, sigma_m: sigma }
+}
+
+/// Moves the boundary between touching piles to the middle of the ground they share.
+///
+/// The flood gives a saddle's cells to whichever pile reaches them first, and where two piles' flanks
+/// meet in a broad, nearly level col that is decided by noise and scan order: a boundary a few cells
+/// off the col's middle moves a cubic metre from one pile to the other. Here each pile keeps its
+/// cells standing more than `band_m` above its highest col (its core), and the cells below that
+/// (the col and every skirt) go to the nearest core, growing from all cores at once: a skirt facing
+/// no neighbour stays with its pile, the col is cut along its middle (for two flanks of one slope,
+/// where their heights are equal), and a sharp valley along its floor. `piles[id]`: the labels that
+/// take part (heaps, not objects or pits).
+fn split_mid_saddle(labels: &mut [u16], smooth: &[f32], w: usize, piles: &[bool], band_m: f32) {
+    let h = labels.len() / w.max(1);
+    let takes_part = |l: u16| piles.get(usize::from(l)).copied().unwrap_or(false);
+    // Each pile's highest col: the highest cell pair across its boundary with another pile.
+    let mut col = vec![f32::NEG_INFINITY; piles.len()];
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            let a = labels[i];
+            if !takes_part(a) {
+                continue;
+            }
+            for j in [(u + 1 < w).then(|| i + 1), (v + 1 < h).then(|| i + w)].into_iter().flatten() {
+                let b = labels[j];
+                if b != a && takes_part(b) {
+                    let pass = smooth[i].min(smooth[j]);
+                    for l in [a, b] {
+                        let c = &mut col[usize::from(l)];
+                        *c = c.max(pass);
+                    }
+                }
+            }
+        }
+    }
+    if col.iter().all(|c| !c.is_finite()) {
+        return;
+    }
+    let contested =
+        |i: usize| col.get(usize::from(labels[i])).is_some_and(|&c| c.is_finite() && smooth[i] < c + band_m);
+    // Breadth-first from the cores over the contested cells (8-connected), all piles at once.
+    let mut claim: Vec<u16> = (0..labels.len()).map(|i| if contested(i) { 0 } else { labels[i] }).collect();
+    let mut queue: std::collections::VecDeque<usize> =
+        (0..labels.len()).filter(|&i| claim[i] != 0 && takes_part(claim[i])).collect();
+    while let Some(i) = queue.pop_front() {
+        let (u, v) = ((i % w) as i64, (i / w) as i64);
+        for dv in -1..=1i64 {
+            for du in -1..=1i64 {
+                let (x, y) = (u + du, v + dv);
+                if (du == 0 && dv == 0) || x < 0 || y < 0 || x >= w as i64 || y >= h as i64 {
+                    continue;
+                }
+                let j = y as usize * w + x as usize;
+                if claim[j] == 0 && contested(j) {
+                    claim[j] = claim[i];
+                    queue.push_back(j);
+                }
+            }
+        }
+    }
+    for (l, c) in labels.iter_mut().zip(&claim) {
+        if *c != 0 {
+            *l = *c;
+        }
+    }
 }
 
 /// The noise of one cell's height: each cell against the mean of its eight neighbours `d` cells away
@@ -268,4 +337,53 @@ fn ring_base(smooth: &[f32], w: usize, h: usize, region: &[usize], taken: &[bool
     let kept: Vec<usize> =
         ring.iter().copied().filter(|&i| (smooth[i] - first.at(i % w, i / w)).abs() <= cut.max(1e-6)).collect();
     fit(&kept).or(Some(first))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two cones of one slope whose skirts overlap (their heights add): the col between them is
+    /// level, and wherever the flood put the boundary, it ends at the col's middle (where the two
+    /// flanks are equally high); the skirts facing away stay with their piles.
+    #[test]
+    fn touching_piles_split_at_the_middle_of_their_col() {
+        let (w, h) = (60usize, 40usize);
+        let cone = |u: usize, v: usize, cu: f32| {
+            (14.0 - ((u as f32 - cu).powi(2) + (v as f32 - 20.0).powi(2)).sqrt()).max(0.0)
+        };
+        let smooth: Vec<f32> =
+            (0..w * h).map(|i| 0.1 * (cone(i % w, i / w, 20.0) + cone(i % w, i / w, 40.0))).collect();
+        // The flood's boundary three cells off the middle (x = 30).
+        let mut labels: Vec<u16> = (0..w * h)
+            .map(|i| {
+                if smooth[i] <= 0.0 {
+                    0
+                } else if i % w < 33 {
+                    1
+                } else {
+                    2
+                }
+            })
+            .collect();
+        split_mid_saddle(&mut labels, &smooth, w, &[false, true, true], 0.05);
+        let row = |u: usize| labels[20 * w + u];
+        // From the outer toes (x = 7, 53) to the col's middle.
+        assert!((7..30).all(|u| row(u) == 1) && (31..54).all(|u| row(u) == 2), "{:?}", &labels[20 * w..21 * w]);
+        // A pile beside an object (not taking part) keeps its cells.
+        let mut labels: Vec<u16> = (0..w * h)
+            .map(|i| {
+                if smooth[i] <= 0.0 {
+                    0
+                } else if i % w < 33 {
+                    1
+                } else {
+                    2
+                }
+            })
+            .collect();
+        let before = labels.clone();
+        split_mid_saddle(&mut labels, &smooth, w, &[false, true, false], 0.05);
+        assert_eq!(labels, before);
+    }
 }
