@@ -7,8 +7,10 @@
 //! (heights over the plane, trimmed of outliers at 3 sigma once) follows a swell or a dip across the
 //! footprint, as a triangulated base over the toe does in stockpile tools, and smooths the ring's
 //! noise instead of passing it into the volume. A triangulated base ([`BaseSurface::Triangulated`],
-//! module `tin`) passes through the ring's sector means instead, as stockpile tools' TIN does. Its uncertainty (the fit's residual over the number
-//! of ring cells, per parameter) is part of the heap's sigma. All arithmetic is f64 with IEEE-exact
+//! module `tin`) passes through the ring's sector means instead, as stockpile tools' TIN does. A ring
+//! that lacks ground on one side pins a tilted plane (for auto), not a quadratic. Its uncertainty
+//! (the larger of the fit's residual over the ring's cells and its sectors' scatter, per parameter:
+//! see `surface_sigma_um`) is part of the heap's sigma. All arithmetic is f64 with IEEE-exact
 //! operations only: the same bits on every target.
 
 use crate::grid::{Cell, F_FOREIGN, F_HEAP};
@@ -23,7 +25,7 @@ pub enum BaseSurface {
     #[default]
     Plane,
     /// A quadratic surface over the ring of ground around the toe (falls back to the plane when the
-    /// ring is too thin to fit).
+    /// ring is too thin to fit or lacks ground on a side).
     Ring,
     /// Level with the lowest cell of the ring (the conservative choice of some stockpile tools: it
     /// counts the ground's relief as volume).
@@ -33,8 +35,9 @@ pub enum BaseSurface {
     /// height, the polygon of vertices cut into triangles and the base linear on each. It passes
     /// through the toe as measured (no smoothing across the pile), and any plane is reproduced exactly.
     Triangulated,
-    /// The ring where it moves the base under the heap by more than three of its own sigmas (the
-    /// ground there clearly is not the plane), else the plane; reported as the one used.
+    /// The ring where it moves the base under the heap by more than two of its own sigmas (the
+    /// ground there clearly is not the plane), else the plane with the ring's sigma; where the ring
+    /// lacks ground on one side, a tilted plane fitted to the other three. Reported as the one used.
     Auto,
 }
 
@@ -108,14 +111,13 @@ impl Ring {
         }
     }
 
-    /// Whether every side holds at least half of what a whole ring would (a ring cut by the image edge
-    /// or the grid's bound is not one): a surface fitted to part of a ring is an extrapolation across
-    /// the heap, not an interpolation.
-    fn surrounds(&self, cells: &[Cell], nx: u32) -> bool {
-        let mut sides = [0u32; 4];
+    /// How much of the ring holds ground: each side against half of what a whole ring would hold
+    /// there. A side may lack it where the image edge or the grid's bound cuts the ring, or where a
+    /// touching neighbour covers it.
+    fn enclosure(&self, cells: &[Cell], nx: u32) -> Enclosure {
         let i = self.inner;
-        self.visit(cells, nx, |x, y, _| {
-            let side = if x < i.x0 {
+        let side_of = |x: u32, y: u32| {
+            if x < i.x0 {
                 0
             } else if x >= i.x1 {
                 1
@@ -123,15 +125,37 @@ impl Ring {
                 2
             } else {
                 3
-            };
-            if let Some(s) = sides.get_mut(side) {
+            }
+        };
+        let mut sides = [0u32; 4];
+        self.visit(cells, nx, |x, y, _| {
+            if let Some(s) = sides.get_mut(side_of(x, y)) {
                 *s = s.saturating_add(1);
             }
         });
         let (w, h) = (self.own.x1.saturating_sub(self.own.x0), self.own.y1.saturating_sub(self.own.y0));
-        let whole = [h, h, w, w].map(|len| len.saturating_mul(self.width) / 2);
-        sides.iter().zip(whole).all(|(&s, half)| s >= half.max(MIN_RING / 4))
+        let half = [h, h, w, w].map(|len| len.saturating_mul(self.width) / 2);
+        let held = sides.iter().zip(half).filter(|&(&s, half)| s >= half.max(MIN_RING / 4)).count();
+        match held {
+            4 => Enclosure::Whole,
+            3 => Enclosure::ThreeSides,
+            _ => Enclosure::Open,
+        }
     }
+}
+
+/// How far the ring's ground goes round the heap, and so which surface it can pin.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Enclosure {
+    /// Every side: a quadratic interpolates across the heap.
+    Whole,
+    /// One side lacks ground (the image edge, a touching pile): the other three bands still span the
+    /// heap's box from end to end, so a tilted plane is pinned at both ends of every line across it,
+    /// but a quadratic's curvature would be a guess toward the open side (it bends a swell into a
+    /// bowl there).
+    ThreeSides,
+    /// Two sides or more: any surface is an extrapolation across the heap; the ground plane stays.
+    Open,
 }
 
 /// The box holding the ring around `own` (see [`apply`]).
@@ -167,15 +191,25 @@ pub(crate) fn apply(
         // Too little ground was scanned to judge the plane by (a base of `plane` scans the toe only).
         return BaseFit { rms_m: 0.0, ring_cells: 0, ..plane };
     }
-    if !ring.surrounds(cells, nx) {
+    // A ring cut on one side pins only a tilted plane, and only auto takes that: a ring asked for by
+    // name (a mosaic's, whose frames' image edges cut through it) stays the quadratic all round.
+    let enclosure = ring.enclosure(cells, nx);
+    let open = match enclosure {
+        Enclosure::Whole => false,
+        Enclosure::ThreeSides => surface != BaseSurface::Auto,
+        Enclosure::Open => true,
+    };
+    if open {
         return plane;
     }
+    let linear = enclosure == Enclosure::ThreeSides;
+    let params = if linear { 3.0 } else { 6.0 };
     let coef = match surface {
         BaseSurface::Plane => return plane,
         BaseSurface::Triangulated => {
             // The ring's outliers (a neighbour's toe, a machine) are judged against the trimmed
             // quadratic: a sector of a few cells cannot judge its own.
-            let Some((coef, rms)) = trimmed_fit(cells, nx, ring, &norm) else { return plane };
+            let Some((coef, rms)) = trimmed_fit(cells, nx, ring, &norm, linear) else { return plane };
             let band = Band { coef, lo_um: -3.0 * rms, hi_um: 3.0 * rms };
             let ground = |x: u32, y: u32, h: f64| {
                 let (u, v) = norm(x, y);
@@ -185,12 +219,15 @@ pub(crate) fn apply(
         }
         BaseSurface::Lowest => [lowest, 0.0, 0.0, 0.0, 0.0, 0.0],
         BaseSurface::Ring | BaseSurface::Auto => {
-            let Some((coef, rms)) = trimmed_fit(cells, nx, ring, &norm) else { return plane };
-            let (rms_um, used) =
-                residual_rms(cells, nx, ring, &norm, &Band { coef, lo_um: -3.0 * rms, hi_um: 3.0 * rms });
+            let Some((coef, rms)) = trimmed_fit(cells, nx, ring, &norm, linear) else { return plane };
+            let band = Band { coef, lo_um: -3.0 * rms, hi_um: 3.0 * rms };
+            let (rms_um, used) = residual_rms(cells, nx, ring, &norm, &band);
+            let sigma_um = surface_sigma_um(cells, nx, ring, &norm, &band, rms_um, used, params);
             // Auto keeps the plane unless the surface moves the base under the heap by more than
-            // three of its own sigmas: on flat ground the two agree within noise, and the plane
-            // carries less of it into the volume.
+            // two of its own sigmas: on flat ground the two agree within noise, and the plane
+            // carries less of it into the volume. The surface's sigma (or what it moved the base
+            // by, if more) stays in the plane's: the ring could not tell the plane from the ground
+            // under the heap any better than that.
             if surface == BaseSurface::Auto {
                 let (mut sum, mut count) = (0.0f64, 0u32);
                 for (y, rows) in (area.y0..area.y1).zip(area.rows(nx)) {
@@ -204,25 +241,32 @@ pub(crate) fn apply(
                     }
                 }
                 let shift_um = if count > 0 { sum / f64::from(count) } else { 0.0 };
-                if shift_um.abs() < 3.0 * rms_um * math::sqrt_f64(6.0 / f64::from(used.max(1))) {
-                    return plane;
+                if shift_um.abs() < 2.0 * sigma_um {
+                    return BaseFit { sigma_mean_m: shift_um.abs().max(sigma_um) * 1e-6, ..plane };
                 }
             }
-            return subtract(cells, nx, area, &norm, &coef, BaseSurface::Ring, rms_um, used);
+            return subtract(cells, nx, area, &norm, &coef, BaseSurface::Ring, rms_um, used, sigma_um);
         }
     };
     let (rms_um, used) = residual_rms(cells, nx, ring, &norm, &flat_at(coef));
-    subtract(cells, nx, area, &norm, &coef, surface, rms_um, used)
+    // The lowest cell carries all of one cell's variance.
+    subtract(cells, nx, area, &norm, &coef, surface, rms_um, used, rms_um)
 }
 
 /// Least squares over the ring, then again twice without what lies beyond 3 sigma of that (a
 /// neighbour's toe reaching into the ring, a machine, a ditch): the quadratic and the RMS of all the
 /// ring's residuals about it.
-fn trimmed_fit(cells: &[Cell], nx: u32, ring: Ring, norm: &impl Fn(u32, u32) -> (f64, f64)) -> Option<([f64; 6], f64)> {
-    let mut coef = fit(cells, nx, ring, norm, None)?;
+fn trimmed_fit(
+    cells: &[Cell],
+    nx: u32,
+    ring: Ring,
+    norm: &impl Fn(u32, u32) -> (f64, f64),
+    linear: bool,
+) -> Option<([f64; 6], f64)> {
+    let mut coef = fit(cells, nx, ring, norm, None, linear)?;
     for _ in 0..2 {
         let rms = residual_rms(cells, nx, ring, norm, &flat_at(coef)).0;
-        match fit(cells, nx, ring, norm, Some(&Band { coef, lo_um: -3.0 * rms, hi_um: 3.0 * rms })) {
+        match fit(cells, nx, ring, norm, Some(&Band { coef, lo_um: -3.0 * rms, hi_um: 3.0 * rms }), linear) {
             Some(c) => coef = c,
             None => break,
         }
@@ -250,6 +294,55 @@ impl Band {
     }
 }
 
+/// The 1-sigma of a fitted surface's mean under the heap, micrometres.
+///
+/// With independent cells that is one cell's residual over the samples per parameter. A ring's
+/// cells are not independent: stereo noise is shared over the matcher's block, a neighbour's skirt
+/// or a swell the surface cannot follow lifts a whole stretch of the ring, and the surface's
+/// constant and curvature follow such stretches into the middle. So the ring is also cut into the
+/// triangulated base's sectors, and the scatter of their mean residuals about the surface (over
+/// the sectors left after the parameters) taken as the variance of one sector's mean: the sigma is
+/// the larger of the two readings.
+#[allow(clippy::too_many_arguments)]
+fn surface_sigma_um(
+    cells: &[Cell],
+    nx: u32,
+    ring: Ring,
+    norm: &impl Fn(u32, u32) -> (f64, f64),
+    band: &Band,
+    rms_um: f64,
+    used: u32,
+    params: f64,
+) -> f64 {
+    let white = rms_um * math::sqrt_f64(params / f64::from(used.max(1)));
+    let mut sum = [0.0f64; tin::K];
+    let mut n = [0u32; tin::K];
+    ring.visit(cells, nx, |x, y, h| {
+        let (u, v) = norm(x, y);
+        if let Some(r) = band.residual(u, v, h) {
+            let k = tin::sector(&ring, x, y);
+            if let (Some(s), Some(c)) = (sum.get_mut(k), n.get_mut(k)) {
+                *s += r;
+                *c = c.saturating_add(1);
+            }
+        }
+    });
+    let (mut ss, mut sectors) = (0.0f64, 0u32);
+    for (s, &c) in sum.iter().zip(n.iter()) {
+        if c >= tin::MIN_CELLS {
+            let m = s / f64::from(c);
+            ss += m * m;
+            sectors = sectors.saturating_add(1);
+        }
+    }
+    let free = f64::from(sectors) - params;
+    if free < 1.0 {
+        return white;
+    }
+    let shared = math::sqrt_f64(ss / free * params / f64::from(sectors));
+    white.max(shared)
+}
+
 /// Subtracts the surface `coef` from every measured cell of `area`; the fit's report.
 #[allow(clippy::too_many_arguments)]
 fn subtract(
@@ -261,13 +354,8 @@ fn subtract(
     surface: BaseSurface,
     rms_um: f64,
     used: u32,
+    sigma_mean_um: f64,
 ) -> BaseFit {
-    // The mean of a fitted surface carries about (parameters / samples) of one sample's variance; the
-    // lowest cell carries all of one cell's.
-    let sigma_mean_um = match surface {
-        BaseSurface::Lowest => rms_um,
-        _ => rms_um * math::sqrt_f64(6.0 / f64::from(used.max(1))),
-    };
     for (y, rows) in (area.y0..area.y1).zip(area.rows(nx)) {
         let Some(row) = cells.get_mut(rows) else { continue };
         for (x, c) in (area.x0..area.x1).zip(row.iter_mut()) {
@@ -302,13 +390,15 @@ fn residual_rms(
     (if n > 0 { math::sqrt_f64(s / f64::from(n)) } else { 0.0 }, n)
 }
 
-/// Least-squares quadratic over the ring (with `trim`, only its cells inside that band).
+/// Least-squares quadratic over the ring (with `trim`, only its cells inside that band); with
+/// `linear`, a tilted plane (the quadratic terms held at zero).
 fn fit(
     cells: &[Cell],
     nx: u32,
     ring: Ring,
     norm: &impl Fn(u32, u32) -> (f64, f64),
     trim: Option<&Band>,
+    linear: bool,
 ) -> Option<[f64; 6]> {
     let mut a = [[0.0f64; 7]; 6];
     let mut n = 0u32;
@@ -330,6 +420,16 @@ fn fit(
     });
     if n < MIN_RING {
         return None;
+    }
+    if linear {
+        // Rows 3-5 become x_k = 0: with those coefficients zero, rows 0-2 are the plane's own normal
+        // equations.
+        for (k, row) in a.iter_mut().enumerate().skip(3) {
+            *row = [0.0; 7];
+            if let Some(e) = row.get_mut(k) {
+                *e = 1.0;
+            }
+        }
     }
     solve(a)
 }
@@ -379,10 +479,10 @@ mod tin {
     use crate::math;
 
     /// Sectors along the ring (eight a side of its box).
-    const K: usize = 32;
+    pub(super) const K: usize = 32;
     /// A sector with fewer cells than this is no vertex; fewer vertices than `MIN_V` and there is no
     /// surface.
-    const MIN_CELLS: u32 = 3;
+    pub(super) const MIN_CELLS: u32 = 3;
     const MIN_V: usize = 6;
 
     #[derive(Clone, Copy, Default)]
@@ -397,7 +497,7 @@ mod tin {
     /// Where along the ring's box a cell lies, 0..K: the box scaled to a square, the cell's
     /// direction from the centre met with the square's edge, the perimeter split evenly. Divisions
     /// and comparisons only (no trigonometry): the same sector on every target.
-    fn sector(ring: &Ring, x: u32, y: u32) -> usize {
+    pub(super) fn sector(ring: &Ring, x: u32, y: u32) -> usize {
         let o = ring.own;
         let (cx, cy) = (0.5 * (f64::from(o.x0) + f64::from(o.x1)), 0.5 * (f64::from(o.y0) + f64::from(o.y1)));
         let (hw, hh) = (
@@ -717,6 +817,61 @@ mod tests {
         let fit = apply(&mut cells, (40, 40), OWN, area, 4, BaseSurface::Triangulated);
         assert!(cells.iter().filter(|c| c.has(F_HEAP)).all(|c| (c.acc_um - 1_000_000).abs() <= 2), "{fit:?}");
         assert!(fit.rms_m < 1e-6, "the outliers are not ground: {fit:?}");
+    }
+
+    /// A ring cut on one side (the image edge, a touching pile) pins a tilted plane for auto,
+    /// reproduced exactly, and no curvature; cut on two, the ground plane stays.
+    #[test]
+    fn a_ring_open_on_one_side_fits_a_tilted_plane() {
+        let tilt = |x: f64, y: f64| 2.0e4 * x - 1.5e4 * y + 3.0e5;
+        let (mut cells, area) = yard(tilt);
+        for y in 0..40usize {
+            for c in cells[y * 40..y * 40 + 10].iter_mut() {
+                c.clear_samples();
+            }
+        }
+        let ring = Ring::around(OWN, 40, 40, 4);
+        assert!(ring.enclosure(&cells, 40) == Enclosure::ThreeSides);
+        let cut = cells.clone();
+        let fit = apply(&mut cells, (40, 40), OWN, area, 4, BaseSurface::Auto);
+        assert_eq!(fit.surface, BaseSurface::Ring);
+        assert!(fit.rms_m < 1e-6, "{fit:?}");
+        for c in cells.iter().filter(|c| c.has(F_HEAP)) {
+            assert!((c.acc_um - 1_000_000).abs() <= 2, "a tilted plane is reproduced: {}", c.acc_um);
+        }
+        // The ring asked for by name is the quadratic all round, or the plane.
+        let mut cells = cut;
+        assert_eq!(apply(&mut cells, (40, 40), OWN, area, 4, BaseSurface::Ring).surface, BaseSurface::Plane);
+        let (mut cells, area) = yard(tilt);
+        for (i, c) in cells.iter_mut().enumerate() {
+            if i % 40 < 10 || i / 40 < 10 {
+                c.clear_samples();
+            }
+        }
+        assert_eq!(apply(&mut cells, (40, 40), OWN, area, 4, BaseSurface::Auto).surface, BaseSurface::Plane);
+    }
+
+    /// A stretch of the ring lifted together (shared stereo noise, a neighbour's skirt) moves the
+    /// surface under the heap far more than its cells' scatter says: the sigma counts the sectors.
+    #[test]
+    fn a_lifted_stretch_of_the_ring_widens_the_base_sigma() {
+        let noise = |x: f64, y: f64| 2.0e3 * ((x * 12.9898 + y * 78.233).sin() * 43_758.545).fract();
+        let lifted = |x: f64, y: f64| noise(x, y) + if y < 10.0 && x < 20.0 { 2.0e4 } else { 0.0 };
+        let (mut cells, area) = yard(lifted);
+        let fit = apply(&mut cells, (40, 40), OWN, area, 4, BaseSurface::Ring);
+        assert_eq!(fit.surface, BaseSurface::Ring);
+        let white = f64::from(fit.rms_m) * (6.0 / f64::from(fit.ring_cells)).sqrt();
+        assert!(
+            fit.sigma_mean_m > 2.0 * white,
+            "sigma {} m against {} m for independent cells",
+            fit.sigma_mean_m,
+            white
+        );
+        // Auto keeps the plane on flat noise, but not with a zero sigma: the ring's stays in it.
+        let (mut cells, area) = yard(noise);
+        let fit = apply(&mut cells, (40, 40), OWN, area, 4, BaseSurface::Auto);
+        assert_eq!(fit.surface, BaseSurface::Plane);
+        assert!(fit.sigma_mean_m > 0.0, "{fit:?}");
     }
 
     #[test]

@@ -322,7 +322,8 @@ pub struct MeasureArgs {
     /// Measure only detections at least this confident (default: the sidecar's, else 0.9).
     #[arg(long)]
     pub min_score: Option<f32>,
-    /// The surface volumes stand on: auto (default: ring at survey height, plane at close range),
+    /// The surface volumes stand on: auto (default: ring at survey height where it moves the base
+    /// beyond its sigma, a tilted plane over three sides where one is cut; plane at close range),
     /// plane (the fitted ground), ring (a quadratic fitted to the ground around each pile, clear of
     /// its skirt), triangulated (a TIN over that ring's sectors, as other stockpile tools offer) or
     /// lowest (level with that ring's lowest cell).
