@@ -298,9 +298,11 @@ fn a_coal_pile_from_30_m_within_1_percent() {
     field_yard("field-coal-30m", 0.01);
 }
 
+/// Two of them touching: split along the middle of their col, each measured from the ground on its
+/// other three sides.
 #[test]
-fn three_piles_on_a_sloped_yard_from_15_m_are_all_found() {
-    field_yard("field-three-15m", 0.03);
+fn three_piles_on_a_sloped_yard_from_15_m_are_all_found_within_1_percent() {
+    field_yard("field-three-15m", 0.01);
 }
 
 /// No ground in view: the tlog's rangefinder becomes the (declared) ground; without it, a clear error.

@@ -192,7 +192,7 @@ pub fn table(seeds: u64, dir: &Path, out: &mut dyn Write) -> Result<()> {
     )?;
     // Per heap: truth within 2 sigma.
     let mut inside_2sigma: Vec<bool> = Vec::new();
-    // The field's sigma is not yet honest (issue 14: correlated noise, the base): reported apart.
+    // The field's: held to the same share, counted apart (its sigma carries the base's).
     let mut field_2sigma: Vec<bool> = Vec::new();
     let mut per_preset: Vec<PresetSummary> = Vec::new();
     for name in synth::PRESETS {
@@ -282,19 +282,22 @@ pub fn table(seeds: u64, dir: &Path, out: &mut dyn Write) -> Result<()> {
     let share = inside as f64 / inside_2sigma.len() as f64;
     writeln!(
         out,
-        "\ntest bed: mean |error| {:.3} % (target < 0.2), max {:.3} % (target < 0.6); truth within 2 sigma: {inside}/{} = {:.0} % (target >= 90 %)",
+        "\ntest bed: mean |error| {:.3} % (target <= 0.1), max {:.3} % (target < 0.6); truth within 2 sigma: {inside}/{} = {:.0} % (target >= 90 %)",
         100.0 * bed_sum / bed_n as f64,
         100.0 * bed_max,
         inside_2sigma.len(),
         100.0 * share
     )?;
-    ok &= share >= 0.9;
+    ok &= share >= 0.9 && bed_sum / bed_n as f64 <= 0.001;
+    let field_inside = field_2sigma.iter().filter(|&&x| x).count();
+    let field_share = field_inside as f64 / field_2sigma.len().max(1) as f64;
     writeln!(
         out,
-        "field presets: truth within 2 sigma {}/{} (reported, not yet held: the sigma does not yet count correlated stereo noise)",
-        field_2sigma.iter().filter(|&&x| x).count(),
-        field_2sigma.len()
+        "field presets: truth within 2 sigma {field_inside}/{} = {:.0} % (target >= 90 %)",
+        field_2sigma.len(),
+        100.0 * field_share
     )?;
+    ok &= field_share >= 0.9;
     if !ok {
         anyhow::bail!("accuracy targets missed");
     }
