@@ -355,7 +355,7 @@ mod tests {
         let smooth: Vec<f32> =
             (0..w * h).map(|i| 0.1 * (cone(i % w, i / w, 20.0) + cone(i % w, i / w, 40.0))).collect();
         // The flood's boundary three cells off the middle (x = 30).
-        let mut labels: Vec<u16> = (0..w * h)
+        let flooded: Vec<u16> = (0..w * h)
             .map(|i| {
                 if smooth[i] <= 0.0 {
                     0
@@ -366,24 +366,14 @@ mod tests {
                 }
             })
             .collect();
+        let mut labels = flooded.clone();
         split_mid_saddle(&mut labels, &smooth, w, &[false, true, true], 0.05);
         let row = |u: usize| labels[20 * w + u];
         // From the outer toes (x = 7, 53) to the col's middle.
         assert!((7..30).all(|u| row(u) == 1) && (31..54).all(|u| row(u) == 2), "{:?}", &labels[20 * w..21 * w]);
         // A pile beside an object (not taking part) keeps its cells.
-        let mut labels: Vec<u16> = (0..w * h)
-            .map(|i| {
-                if smooth[i] <= 0.0 {
-                    0
-                } else if i % w < 33 {
-                    1
-                } else {
-                    2
-                }
-            })
-            .collect();
-        let before = labels.clone();
+        let mut labels = flooded.clone();
         split_mid_saddle(&mut labels, &smooth, w, &[false, true, false], 0.05);
-        assert_eq!(labels, before);
+        assert_eq!(labels, flooded);
     }
 }
