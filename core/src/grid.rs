@@ -248,6 +248,17 @@ fn to_ground(plane: &Plane, axes: &([f32; 3], [f32; 3]), p: [f32; 3]) -> (f32, f
     (e1[0] * p[0] + e1[1] * p[1] + e1[2] * p[2], e2[0] * p[0] + e2[1] * p[1] + e2[2] * p[2], plane.height_m(p))
 }
 
+/// At most `max_cells` cells, and each side below 2^22 cells: the integrator clamps cell indices to
+/// 2^22 (exact f32 floors, `math::floor_i32_narrow`), so a clamped index must still lie outside.
+fn check_size(nx: u32, ny: u32, max_cells: u32) -> Result<(), PlanError> {
+    let needed = u64::from(nx).saturating_mul(u64::from(ny));
+    let side_lim = math::NARROW_LIM as u32;
+    if needed > u64::from(max_cells) || nx >= side_lim || ny >= side_lim {
+        return Err(PlanError::TooManyCells { needed: u32::try_from(needed).unwrap_or(u32::MAX) });
+    }
+    Ok(())
+}
+
 impl GridPlan {
     /// Sizes the grid for heap `id` over `ground` from the heap's pixels in `obs`.
     pub fn new(obs: &Observation<'_>, id: u16, ground: &GroundFit, cfg: &GridConfig) -> Result<Self, PlanError> {
@@ -327,10 +338,7 @@ impl GridPlan {
         let ib0 = math::floor_i32((bmin - margin) / cell);
         let nx = (math::ceil_i32((amax + margin) / cell).saturating_sub(ia0)).max(1) as u32;
         let ny = (math::ceil_i32((bmax + margin) / cell).saturating_sub(ib0)).max(1) as u32;
-        let needed = u64::from(nx).saturating_mul(u64::from(ny));
-        if needed > u64::from(cfg.max_cells) {
-            return Err(PlanError::TooManyCells { needed: u32::try_from(needed).unwrap_or(u32::MAX) });
-        }
+        check_size(nx, ny, cfg.max_cells)?;
         // Pixels are scanned out to the toe ring only (the grid's wider margin is room for infill, which
         // grows from the heap's own cells and needs no measured ground there). The ring lies on the
         // ground, so its size in pixels follows the ground's depth, not the peak's.
@@ -385,10 +393,7 @@ impl GridPlan {
         let na1 = ia1.max(math::ceil_i32(hi_m[0] / cell));
         let nb1 = ib1.max(math::ceil_i32(hi_m[1] / cell));
         let (nx, ny) = (na1.saturating_sub(na0).max(1) as u32, nb1.saturating_sub(nb0).max(1) as u32);
-        let needed = u64::from(nx).saturating_mul(u64::from(ny));
-        if needed > u64::from(max_cells) {
-            return Err(PlanError::TooManyCells { needed: u32::try_from(needed).unwrap_or(u32::MAX) });
-        }
+        check_size(nx, ny, max_cells)?;
         self.nx = nx;
         self.ny = ny;
         self.origin_m = [na0 as f32 * cell, nb0 as f32 * cell];
@@ -505,6 +510,9 @@ impl<'c> HeapGrid<'c> {
         // same bits as scalar code); then the branchy part, cell updates, one pixel at a time.
         const CHUNK: usize = 64;
         const LIM: f32 = 1.0e9;
+        // Cell indices clamp to 2^22 (the plan keeps both sides below it: a clamped index is still
+        // outside the grid), heights to 1e9 um.
+        const CELL_LIM: f32 = math::NARROW_LIM;
         let mut depth = [0.0f32; CHUNK];
         let mut ids = [0u16; CHUNK];
         let (mut ia, mut ib, mut hq, mut wq) = ([0i32; CHUNK], [0i32; CHUNK], [0i32; CHUNK], [0i32; CHUNK]);
@@ -535,8 +543,8 @@ impl<'c> HeapGrid<'c> {
                     let nr = n_s * uf + n_c;
                     // z / (1 + s^2 z^2) to first order; the rest is ~ (s z)^4, below 1e-8 here.
                     let z = z0 * (1.0 - var_inv * z0 * z0);
-                    *ia = math::floor_i32_small((z * (a_s * uf + a_c) - ox).clamp(-LIM, LIM));
-                    *ib = math::floor_i32_small((z * (b_s * uf + b_c) - oy).clamp(-LIM, LIM));
+                    *ia = math::floor_i32_narrow((z * (a_s * uf + a_c) - ox).clamp(-CELL_LIM, CELL_LIM));
+                    *ib = math::floor_i32_narrow((z * (b_s * uf + b_c) - oy).clamp(-CELL_LIM, CELL_LIM));
                     *hq = math::floor_i32_small(((d - z * nr) * 1.0e6).clamp(-LIM, LIM) + 0.5);
                     // The mean is weighted by the pixel's horizontal footprint, z^2 / (n . r): a noisy
                     // depth slides its point along the ray, and high readings bunch up while low ones
@@ -544,7 +552,7 @@ impl<'c> HeapGrid<'c> {
                     // cell. The weight undoes that density change. Within one cell n . r is constant to
                     // first order and cancels from the weighted mean, so z^2 alone is used, quantised to
                     // 1/1024 of its value at the plane's distance, and summed in `aux` until finish.
-                    *wq = math::floor_i32_small((z * z * footprint_scale).clamp(1.0, 1.0e6));
+                    *wq = math::floor_i32_narrow((z * z * footprint_scale).clamp(1.0, 1.0e6));
                     let m = z * z * nr;
                     *mo = m * m;
                 }
@@ -563,8 +571,8 @@ impl<'c> HeapGrid<'c> {
                             continue;
                         }
                         let z = d / nr;
-                        cx = math::floor_i32_small((z * (a_s * uf + a_c) - ox).clamp(-LIM, LIM));
-                        cy = math::floor_i32_small((z * (b_s * uf + b_c) - oy).clamp(-LIM, LIM));
+                        cx = math::floor_i32_narrow((z * (a_s * uf + a_c) - ox).clamp(-CELL_LIM, CELL_LIM));
+                        cy = math::floor_i32_narrow((z * (b_s * uf + b_c) - oy).clamp(-CELL_LIM, CELL_LIM));
                     }
                     // Negative indices become huge as u32: one compare per axis.
                     if cx as u32 >= nx as u32 || cy as u32 >= ny as u32 {

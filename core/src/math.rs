@@ -159,13 +159,51 @@ pub fn floor_i32(x: f32) -> i32 {
     t.saturating_sub(i32::from((t as f32) > x))
 }
 
-/// floor(x) for |x| <= 1e9 (the caller clamps): the cheapest exact form, for per-pixel use.
+/// floor(x) for |x| <= 1e9 (the caller clamps), 0 for NaN: exact, for per-pixel use.
 /// Outside that range the result is still an i32 but not the floor.
+///
+/// On x86, Rust's saturating `as i32` becomes per-lane branches under SSE2; there this form
+/// vectorises instead. Every f32 is exact in f64, and adding 1.5 * 2^52 leaves x rounded to an
+/// integer in the low mantissa bits (exact for |x| < 2^51), read back from the bits. Elsewhere the
+/// cast is one instruction (aarch64) or f64 is software (Cortex-M4), so the cast stays: both forms
+/// give the exact floor, so every target the same result.
 #[inline(always)]
 pub fn floor_i32_small(x: f32) -> i32 {
-    let t = x as i32;
-    // |x| <= 1e9 < 2^31: t is exact-truncated, and subtracting 0 or 1 cannot wrap.
-    t.wrapping_sub(i32::from((t as f32) > x))
+    #[cfg(any(target_arch = "x86_64", target_arch = "x86"))]
+    {
+        const MAGIC: f64 = 6_755_399_441_055_744.0; // 1.5 * 2^52
+        let xd = f64::from(x);
+        let shifted = xd + MAGIC;
+        let nearest = shifted - MAGIC;
+        let r = (shifted.to_bits() as i64).wrapping_sub(MAGIC.to_bits() as i64);
+        let floor = r.wrapping_sub(i64::from(nearest > xd));
+        // NaN lanes become 0, as `as i32` gives.
+        (floor * i64::from(!xd.is_nan())) as i32
+    }
+    #[cfg(not(any(target_arch = "x86_64", target_arch = "x86")))]
+    {
+        let t = x as i32;
+        // |x| <= 1e9 < 2^31: t is exact-truncated, and subtracting 0 or 1 cannot wrap.
+        t.wrapping_sub(i32::from((t as f32) > x))
+    }
+}
+
+/// The bound of [`floor_i32_narrow`]'s exact range, 2^22.
+pub const NARROW_LIM: f32 = 4_194_304.0;
+
+/// floor(x) for |x| <= 2^22 (the caller clamps to [`NARROW_LIM`]), 0 for NaN: exact, in f32 lanes
+/// (four to an SSE register, twice [`floor_i32_small`]'s), for cell indices and weights.
+///
+/// Adding 1.5 * 2^23 puts x in [2^23, 2^24], where the f32 spacing is 1: the sum is x rounded to an
+/// integer, and its bits minus the constant's bits are that integer.
+#[inline(always)]
+pub fn floor_i32_narrow(x: f32) -> i32 {
+    const MAGIC: f32 = 12_582_912.0; // 1.5 * 2^23
+    let shifted = x + MAGIC;
+    let nearest = shifted - MAGIC;
+    let r = (shifted.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
+    let floor = r.wrapping_sub(i32::from(nearest > x));
+    floor & -i32::from(!x.is_nan())
 }
 
 /// Smallest integer >= x, saturating at the i32 range; 0 for NaN.
@@ -221,8 +259,24 @@ mod tests {
         assert_eq!(round_i64(2.5), 3);
         assert_eq!(floor_i32(1e20), i32::MAX);
         assert_eq!(floor_i32(f32::NAN), 0);
-        for x in [-1e9f32, -3.5, -3.0, -0.2, 0.0, 0.7, 5.0, 1e9] {
+        for x in [-1e9f32, -3.5, -3.0, -2.5, -0.2, -0.0, 0.0, 0.5, 0.7, 1.5, 5.0, 8_388_607.5, 1e9, f32::NAN] {
             assert_eq!(floor_i32_small(x), floor_i32(x), "{x}");
+        }
+        for x in [-NARROW_LIM, -4_194_303.5, -0.5, -0.0, 0.0, 0.49, 0.5, 2.5, 4_194_303.5, NARROW_LIM, f32::NAN] {
+            assert_eq!(floor_i32_narrow(x), floor_i32(x), "{x}");
+        }
+        let top = NARROW_LIM.to_bits();
+        for bits in (0..=top).step_by((top / 500_000) as usize).chain([top]) {
+            for x in [f32::from_bits(bits), -f32::from_bits(bits)] {
+                assert_eq!(floor_i32_narrow(x), floor_i32(x), "{x}");
+            }
+        }
+        // A million f32s spread over the whole allowed range, both signs, every exponent.
+        let top = 1e9f32.to_bits();
+        for bits in (0..=top).step_by((top / 500_000) as usize) {
+            for x in [f32::from_bits(bits), -f32::from_bits(bits)] {
+                assert_eq!(floor_i32_small(x), floor_i32(x), "{x}");
+            }
         }
     }
 }
