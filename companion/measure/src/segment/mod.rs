@@ -180,12 +180,27 @@ fn label(obs: &Observation<'_>, g: &ground::GroundFit, noise: &StereoNoise, cfg:
     let mut keep: Vec<(f64, bool, u32)> =
         heaps.iter().map(|&(c, r)| (c, false, r)).chain(pits.iter().map(|&(c, r)| (c, true, r))).collect();
     keep.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let ids: std::collections::HashMap<(bool, u32), u16> =
-        keep.iter().enumerate().map(|(i, &(_, pit, r))| ((pit, r), (i + 1) as u16)).collect();
+    // Final id by flood root, one table per flood (a lookup per pixel: a hash map here cost more than
+    // the flood itself).
+    let table = |pit: bool| {
+        let len = keep.iter().filter(|k| k.1 == pit).map(|k| k.2 as usize + 1).max().unwrap_or(0);
+        let mut ids = vec![0u16; len];
+        for (i, &(_, p, r)) in keep.iter().enumerate() {
+            if p == pit {
+                ids[r as usize] = (i + 1) as u16;
+            }
+        }
+        ids
+    };
+    let (heap_ids, pit_ids) = (table(false), table(true));
+    let id_of = |ids: &[u16], l: u32| ids.get(l as usize).copied().unwrap_or(0);
     let small: Vec<u16> = heap_label
         .iter()
         .zip(&pit_label)
-        .map(|(&hl, &pl)| ids.get(&(false, hl)).or_else(|| ids.get(&(true, pl))).copied().unwrap_or(0))
+        .map(|(&hl, &pl)| match id_of(&heap_ids, hl) {
+            0 => id_of(&pit_ids, pl),
+            id => id,
+        })
         .collect();
     let grow_px = (cfg.dilate_m * k.focal_px() / g.plane.distance_m() / step as f32).ceil() as usize;
     let small = grow_labels(small, w, h, grow_px);
@@ -345,20 +360,23 @@ fn flood(smooth: &[f32], w: usize, step: usize, cfg: &SegmentConfig) -> (Vec<u32
         label[p] = winner;
     }
     // Final ids: roots with enough pixels and a tall enough peak, numbered by centroid column.
-    let mut stats: std::collections::BTreeMap<u32, (usize, f64)> = Default::default();
+    // Pixel count and column sum per root, indexed by root (in root order, as the ids are numbered).
+    let mut stats: Vec<(usize, f64)> = vec![(0, 0.0); parent.len()];
     for (i, l) in label.iter_mut().enumerate() {
         if *l != 0 {
             let r = find(&mut parent, *l);
             *l = r;
-            let e = stats.entry(r).or_insert((0, 0.0));
+            let e = &mut stats[r as usize];
             e.0 += 1;
             e.1 += (i % w) as f64;
         }
     }
-    let keep: Vec<(f64, u32)> = stats
-        .iter()
-        .filter(|(r, (count, _))| *count * step * step >= cfg.min_pixels && peak[**r as usize] >= cfg.min_peak_m)
-        .map(|(r, (count, su))| (su / *count as f64, *r))
+    let keep: Vec<(f64, u32)> = (0u32..)
+        .zip(&stats)
+        .filter(|&(r, &(count, _))| {
+            count > 0 && count * step * step >= cfg.min_pixels && peak[r as usize] >= cfg.min_peak_m
+        })
+        .map(|(r, &(count, su))| (su / count as f64, r))
         .collect();
     (label, keep)
 }
