@@ -87,5 +87,5 @@ fn main() {
         mpx / pmed.as_secs_f64()
     );
     println!("  ratio core / plain sum: {:.1}x", tmed.as_secs_f64() / pmed.as_secs_f64());
-    println!("  target: median <= 5 ms -> {}", if ms(tmed) <= 5.0 { "met" } else { "NOT met" });
+    println!("  target: median <= 4 ms -> {}", if ms(tmed) <= 4.0 { "met" } else { "NOT met" });
 }
