@@ -2,7 +2,7 @@
 
 use crate::pipeline::{self, Depth, FrameRef};
 use crate::segment::SegmentConfig;
-use anyhow::Result;
+use anyhow::{Result, anyhow};
 use serde::Serialize;
 use talus_core::{GroundSpec, HeapMeasurement, Material, MeasureConfig, Plane, Repose};
 use talus_data::dataset::{Dataset, InputError};
@@ -477,24 +477,39 @@ fn mosaic_report(
 
 /// The dataset without the frames that hold no usable depth (a recording's frames on the ground read
 /// nothing within the camera's range), each noted in `skipped`; a dataset with none left is refused.
-pub fn usable_frames(ds: &Dataset) -> Result<Dataset> {
+/// Borrowed when every frame is usable (frames are megabytes each: no copy for nothing).
+pub fn usable_frames(ds: &Dataset) -> Result<std::borrow::Cow<'_, Dataset>> {
     let k = ds.intrinsics;
-    let mut out = ds.clone();
-    out.frames.clear();
-    for f in &ds.frames {
-        let empty = vec![0u16; f.depth.len()];
-        let r =
-            FrameRef { depth: Depth::U16 { data: &f.depth, units_per_m: ds.camera.depth_scale as f32 }, mask: &empty };
-        match pipeline::observation(k, &r) {
-            Ok(_) => out.frames.push(f.clone()),
-            Err(e) => out.skipped.push(talus_data::dataset::SkippedFrame { index: f.index, why: format!("{e:#}") }),
+    let scale = ds.camera.depth_scale as f32;
+    let check = |f: &talus_data::dataset::Frame| {
+        let depth = talus_core::DepthFrame::from_u16(k.width(), k.height(), &f.depth, scale)
+            .map_err(|e| anyhow!("depth: {e}"))?;
+        let mask = talus_core::Mask::empty(k.width(), k.height()).map_err(|e| anyhow!("mask: {e}"))?;
+        talus_core::Observation::new(k, depth, mask).map(|_| ()).map_err(|e| anyhow!("{e}"))
+    };
+    let why: Vec<Option<anyhow::Error>> = ds.frames.iter().map(|f| check(f).err()).collect();
+    if why.iter().all(Option::is_none) && !ds.frames.is_empty() {
+        return Ok(std::borrow::Cow::Borrowed(ds));
+    }
+    let mut out = Dataset {
+        root: ds.root.clone(),
+        camera: ds.camera.clone(),
+        intrinsics: k,
+        frames: Vec::new(),
+        telemetry: ds.telemetry.clone(),
+        skipped: ds.skipped.clone(),
+    };
+    for (f, e) in ds.frames.iter().zip(why) {
+        match e {
+            None => out.frames.push(f.clone()),
+            Some(e) => out.skipped.push(talus_data::dataset::SkippedFrame { index: f.index, why: format!("{e:#}") }),
         }
     }
     if out.frames.is_empty() {
         let why = out.skipped.first().map_or("no frames".to_string(), |s| format!("frame {:06}: {}", s.index, s.why));
         return Err(InputError(format!("{}: no frame can be measured ({why})", ds.root.display())).into());
     }
-    Ok(out)
+    Ok(std::borrow::Cow::Owned(out))
 }
 
 /// Runs the requested detector on the first frame: the id mask, the detector's name, and per id
