@@ -373,10 +373,11 @@ pub fn measure_posed(
     };
     // How correlated the depth noise is, from the first frame's ground: the sigma counts independent
     // samples, not pixels (the detector above keeps its own thresholds).
+    let inv_depth: Vec<f64> = (0..=u16::MAX).map(|d| 1.0 / f64::from(f32::from(d) / scale)).collect();
     cfg.noise.correlated_px = crate::noise::correlated_px(
         k.width() as usize,
         k.height() as usize,
-        |i| first.depth.get(i).filter(|&&d| d > 0).map(|&d| f32::from(d) / scale),
+        |i| first.depth.get(i).filter(|&&d| d > 0).map(|&d| inv_depth[usize::from(d)]),
         |i| mask.get(i).is_some_and(|&m| m == 0),
     );
     let masks: Vec<&[u16]> = ds.frames.iter().map(|f| f.mask.as_deref().unwrap_or(&mask)).collect();

@@ -18,12 +18,13 @@ const BLOCK_PX: usize = 16;
 const MIN_BLOCKS: usize = 64;
 
 /// How many pixels share one independent noise sample in this frame (1 for independent pixels, at
-/// most a block's area). `depth_m(i)`: the depth of pixel `i` (row-major), if any; `ground(i)`:
+/// most a block's area). `inv_depth(i)`: the inverse depth of pixel `i` (row-major), 1/m, if any
+/// (the caller's table from raw depth to inverse depth spares a division per read); `ground(i)`:
 /// whether pixel `i` is ground (not a heap's, pit's or object's).
 pub fn correlated_px(
     width: usize,
     height: usize,
-    depth_m: impl Fn(usize) -> Option<f32>,
+    inv_depth: impl Fn(usize) -> Option<f64>,
     ground: impl Fn(usize) -> bool,
 ) -> f32 {
     let b = BLOCK_PX;
@@ -32,7 +33,7 @@ pub fn correlated_px(
         if !ground(i) {
             return None;
         }
-        depth_m(i).filter(|z| *z > 0.0 && z.is_finite()).map(|z| 1.0 / f64::from(z))
+        inv_depth(i).filter(|x| *x > 0.0 && x.is_finite())
     };
     // Pixels (every third on each axis: plenty, and a tenth of the work) against the four a block away.
     let mut px = Vec::new();
@@ -138,7 +139,7 @@ mod tests {
     fn white_noise_is_independent_pixels() {
         let (w, h) = (640, 360);
         let d = frame(w, h, 1, 7);
-        assert_eq!(correlated_px(w, h, |i| Some(d[i]), |_| true), 1.0);
+        assert_eq!(correlated_px(w, h, |i| Some(1.0 / f64::from(d[i])), |_| true), 1.0);
     }
 
     /// Noise shared by 4 x 4 patches: 16 pixels per independent sample, measured within 25 %.
@@ -146,7 +147,7 @@ mod tests {
     fn patches_of_shared_noise_are_counted() {
         let (w, h) = (640, 360);
         let d = frame(w, h, 4, 11);
-        let c = correlated_px(w, h, |i| Some(d[i]), |_| true);
+        let c = correlated_px(w, h, |i| Some(1.0 / f64::from(d[i])), |_| true);
         assert!((12.0..=20.0).contains(&c), "{c}");
     }
 
@@ -165,7 +166,7 @@ mod tests {
                 *z -= (2.0 * (1.0 - (u * u + v * v).sqrt() / 120.0)) as f32 * (1.0 + (u * 0.3).sin() as f32);
             }
         }
-        assert_eq!(correlated_px(w, h, |i| Some(d[i]), |i| !inside(i)), 1.0);
+        assert_eq!(correlated_px(w, h, |i| Some(1.0 / f64::from(d[i])), |i| !inside(i)), 1.0);
     }
 
     #[test]
