@@ -9,7 +9,7 @@
 pub mod yard;
 
 use talus_core::ground::{self, FitConfig};
-use talus_core::{Mask, Observation, PixelRect, StereoNoise};
+use talus_core::{Intrinsics, Mask, Observation, PixelRect, StereoNoise};
 
 /// Views whose median range is beyond this (a drone over a yard, not the lab's bench) are segmented
 /// by the yard segmenter ([`yard`]): piles of cubic metres under decimetres of correlated noise.
@@ -81,21 +81,22 @@ pub fn segment_with_ground(
     noise: &StereoNoise,
     cfg: &SegmentConfig,
 ) -> Option<(Vec<u16>, ground::GroundFit)> {
-    bench(obs, noise, cfg)
+    bench(obs, noise, cfg, median_depth_m(obs))
 }
 
 /// [`segment_with_ground`], also saying which ids are objects: the yard segmenter beyond
 /// [`YARD_RANGE_M`], the bench's below.
 pub fn segment_all(obs: &Observation<'_>, noise: &StereoNoise, cfg: &SegmentConfig) -> Option<Segmentation> {
     let full = PixelRect { u0: 0, v0: 0, u1: obs.width(), v1: obs.height() };
-    if median_depth_m(obs).is_some_and(|z| z > YARD_RANGE_M) {
+    let z_median = median_depth_m(obs);
+    if z_median.is_some_and(|z| z > YARD_RANGE_M) {
         let g = ground::fit_window(obs, full, noise, &FitConfig::default()).ok()?;
         let y = yard::segment(obs, &g, cfg);
         // The ground once more without what was found: the height the flight holds comes from it.
         let ground = if y.ids.iter().any(|&i| i != 0) { ground_outside(obs, &y.ids, noise).unwrap_or(g) } else { g };
         return Some(Segmentation { ids: y.ids, objects: y.objects, ground });
     }
-    bench(obs, noise, cfg).map(|(ids, ground)| Segmentation { ids, objects: Vec::new(), ground })
+    bench(obs, noise, cfg, z_median).map(|(ids, ground)| Segmentation { ids, objects: Vec::new(), ground })
 }
 
 /// The median range of the pixels with depth (a sample of every seventh).
@@ -109,11 +110,18 @@ pub fn median_depth_m(obs: &Observation<'_>) -> Option<f32> {
     Some(*depths.select_nth_unstable_by(mid, f32::total_cmp).1)
 }
 
-/// The bench segmenter: centimetre heaps at a metre.
-fn bench(obs: &Observation<'_>, noise: &StereoNoise, cfg: &SegmentConfig) -> Option<(Vec<u16>, ground::GroundFit)> {
+/// The bench segmenter: centimetre heaps at a metre. `z_median`: [`median_depth_m`] of `obs`.
+fn bench(
+    obs: &Observation<'_>,
+    noise: &StereoNoise,
+    cfg: &SegmentConfig,
+    z_median: Option<f32>,
+) -> Option<(Vec<u16>, ground::GroundFit)> {
     let full = PixelRect { u0: 0, v0: 0, u1: obs.width(), v1: obs.height() };
     let g = ground::fit_window(obs, full, noise, &FitConfig::default()).ok()?;
-    let first = label(obs, &g, noise, cfg);
+    let step = label_step(obs);
+    let scaled = noise_scaled(cfg, z_median, obs.camera(), noise, step, (cfg.smooth_px as usize).div_ceil(step));
+    let first = label(obs, &g, &scaled);
     if first.iter().all(|&l| l == 0) {
         return Some((first, g));
     }
@@ -127,15 +135,14 @@ fn bench(obs: &Observation<'_>, noise: &StereoNoise, cfg: &SegmentConfig) -> Opt
     // at every corner of the view, the first stands (and close-range results stay what they were).
     let k = obs.camera();
     let (w, h) = (obs.width() as f32 - 0.5, obs.height() as f32 - 0.5);
-    let step = if obs.width() >= 640 { 2 } else { 1 };
-    let threshold = noise_scaled(cfg, obs, noise, step, (cfg.smooth_px as usize).div_ceil(step)).min_height_m / 4.0;
+    let threshold = scaled.min_height_m / 4.0;
     match refit {
         Some(g2)
             if [(-0.5, -0.5), (w, -0.5), (w, h), (-0.5, h)]
                 .iter()
                 .any(|&(u, v)| g.plane.intersect(k, u, v).is_some_and(|p| g2.plane.height_m(p).abs() > threshold)) =>
         {
-            Some((label(obs, &g2, noise, cfg), g2))
+            Some((label(obs, &g2, &scaled), g2))
         }
         _ => Some((first, g)),
     }
@@ -152,12 +159,17 @@ pub fn ground_outside(obs: &Observation<'_>, mask: &[u16], noise: &StereoNoise) 
 
 /// One pass: heights over the plane of `g`, smoothed, flooded for heaps and pits, each grown onto
 /// the ground; the instance mask at full resolution.
-fn label(obs: &Observation<'_>, g: &ground::GroundFit, noise: &StereoNoise, cfg: &SegmentConfig) -> Vec<u16> {
+/// Frames wider than 640 px are segmented at half resolution: heap outlines need no finer grid (the
+/// core measures a toe ring beyond the mask anyway), and every stage gets four times cheaper.
+fn label_step(obs: &Observation<'_>) -> usize {
+    if obs.width() >= 640 { 2 } else { 1 }
+}
+
+/// `cfg`: thresholds already scaled to the frame's noise ([`noise_scaled`]).
+fn label(obs: &Observation<'_>, g: &ground::GroundFit, cfg: &SegmentConfig) -> Vec<u16> {
     let (w, h) = (obs.width() as usize, obs.height() as usize);
     let k = obs.camera();
-    // Frames wider than 640 px are segmented at half resolution: heap outlines need no finer grid
-    // (the core measures a toe ring beyond the mask anyway), and every stage gets four times cheaper.
-    let step = if w >= 640 { 2 } else { 1 };
+    let step = label_step(obs);
     let (fw, fh) = (w, h);
     let (w, h) = (fw.div_ceil(step), fh.div_ceil(step));
     // Height map, NaN where there is no depth.
@@ -172,7 +184,6 @@ fn label(obs: &Observation<'_>, g: &ground::GroundFit, noise: &StereoNoise, cfg:
     }
     let r = (cfg.smooth_px as usize).div_ceil(step);
     let smooth = box_mean(&height, w, h, r);
-    let cfg = &noise_scaled(cfg, obs, noise, step, r);
     // Heaps, then pits (the same flood on negated heights); ids by centroid column over both.
     let (heap_label, heaps) = flood(&smooth, w, step, cfg);
     let sunk: Vec<f32> = smooth.iter().map(|&x| -x).collect();
@@ -206,9 +217,10 @@ fn label(obs: &Observation<'_>, g: &ground::GroundFit, noise: &StereoNoise, cfg:
     let small = grow_labels(small, w, h, grow_px);
     // Back to full resolution: each pixel takes its block's label.
     let mut out = vec![0u16; fw * fh];
-    for v in 0..fh {
-        for u in 0..fw {
-            out[v * fw + u] = small[(v / step) * w + u / step];
+    for (v, row) in out.chunks_exact_mut(fw).enumerate() {
+        let src = &small[(v / step) * w..][..w];
+        for (block, &l) in row.chunks_mut(step).zip(src) {
+            block.fill(l);
         }
     }
     out
@@ -217,27 +229,42 @@ fn label(obs: &Observation<'_>, g: &ground::GroundFit, noise: &StereoNoise, cfg:
 /// Each label grown by `grow_px` (city-block) onto the unlabelled pixels around it, the nearest label
 /// winning: one forward and one backward pass.
 fn grow_labels(mut small: Vec<u16>, w: usize, h: usize, grow_px: usize) -> Vec<u16> {
-    let mut dist: Vec<u32> = small.iter().map(|&l| if l != 0 { 0 } else { u32::MAX / 2 }).collect();
+    const FAR: u32 = u32::MAX / 2;
+    let mut dist: Vec<u32> = small.iter().map(|&l| if l != 0 { 0 } else { FAR }).collect();
+    if w == 0 {
+        return small;
+    }
+    // Forward: from the left, then from above (in that order: the left wins a tie). A pixel's left
+    // neighbour was just settled, so it rides along in registers.
     for v in 0..h {
+        let (mut left_d, mut left_l) = (FAR, 0u16);
         for u in 0..w {
             let i = v * w + u;
-            for j in [(u > 0).then(|| i - 1), (v > 0).then(|| i - w)].into_iter().flatten() {
-                if dist[j] + 1 < dist[i] {
-                    dist[i] = dist[j] + 1;
-                    small[i] = small[j];
-                }
+            let (mut d, mut l) = (dist[i], small[i]);
+            if u > 0 && left_d + 1 < d {
+                (d, l) = (left_d + 1, left_l);
             }
+            if v > 0 && dist[i - w] + 1 < d {
+                (d, l) = (dist[i - w] + 1, small[i - w]);
+            }
+            (dist[i], small[i]) = (d, l);
+            (left_d, left_l) = (d, l);
         }
     }
+    // Backward: from the right, then from below.
     for v in (0..h).rev() {
+        let (mut right_d, mut right_l) = (FAR, 0u16);
         for u in (0..w).rev() {
             let i = v * w + u;
-            for j in [(u + 1 < w).then(|| i + 1), (v + 1 < h).then(|| i + w)].into_iter().flatten() {
-                if dist[j] + 1 < dist[i] {
-                    dist[i] = dist[j] + 1;
-                    small[i] = small[j];
-                }
+            let (mut d, mut l) = (dist[i], small[i]);
+            if u + 1 < w && right_d + 1 < d {
+                (d, l) = (right_d + 1, right_l);
             }
+            if v + 1 < h && dist[i + w] + 1 < d {
+                (d, l) = (dist[i + w] + 1, small[i + w]);
+            }
+            (dist[i], small[i]) = (d, l);
+            (right_d, right_l) = (d, l);
         }
     }
     for (l, d) in small.iter_mut().zip(&dist) {
@@ -256,19 +283,13 @@ fn grow_labels(mut small: Vec<u16>, w: usize, h: usize, grow_px: usize) -> Vec<u
 /// the box, not of its pixel count.
 fn noise_scaled(
     cfg: &SegmentConfig,
-    obs: &Observation<'_>,
+    z_median: Option<f32>,
+    k: &Intrinsics,
     noise: &StereoNoise,
     step: usize,
     r: usize,
 ) -> SegmentConfig {
-    let k = obs.camera();
-    let n = (obs.width() * obs.height()) as usize;
-    let mut depths: Vec<f32> = (0..n).step_by(7).filter_map(|i| obs.depth().depth_m(i)).collect();
-    if depths.is_empty() {
-        return *cfg;
-    }
-    let mid = depths.len() / 2;
-    let z = *depths.select_nth_unstable_by(mid, f32::total_cmp).1;
+    let Some(z) = z_median else { return *cfg };
     let sigma_px = noise.sigma_z_m(z, k.focal_px());
     let side = (2 * r + 1) as f32 * step as f32;
     let independent = (side / noise.correlated_px.max(step as f32)).powi(2).max(1.0);
@@ -382,30 +403,146 @@ fn flood(smooth: &[f32], w: usize, step: usize, cfg: &SegmentConfig) -> (Vec<u32
 }
 
 /// Mean of the finite values in a (2r+1)^2 box around each pixel (NaN where none), by summed-area tables.
+/// Only the table's rows a box spans are kept (a ring of 2r + 2 rows, filled as the output rows go
+/// down): a whole-frame table was megabytes of fresh memory per frame, and the sums are the same.
 fn box_mean(x: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
-    let mut sum = vec![0f64; (w + 1) * (h + 1)];
-    let mut cnt = vec![0u32; (w + 1) * (h + 1)];
-    for v in 0..h {
-        for u in 0..w {
-            let val = x[v * w + u];
-            let (s, c) = if val.is_finite() { (f64::from(val), 1) } else { (0.0, 0) };
-            let i = (v + 1) * (w + 1) + u + 1;
-            sum[i] = s + sum[i - 1] + sum[i - (w + 1)] - sum[i - (w + 1) - 1];
-            cnt[i] = c + cnt[i - 1] + cnt[i - (w + 1)] - cnt[i - (w + 1) - 1];
-        }
-    }
+    let (ring, stride) = (2 * r + 2, w + 1);
+    let mut sum = vec![0f64; ring * stride];
+    let mut cnt = vec![0u32; ring * stride];
+    // Table rows 0..=done are computed (row 0, all zeros, is slot 0 as allocated).
+    let mut done = 0usize;
     let mut out = vec![f32::NAN; w * h];
     for v in 0..h {
         let (v0, v1) = (v.saturating_sub(r), (v + r + 1).min(h));
+        // Row t of the table from image row t - 1; it overwrites row t - ring, above every box left.
+        while done < v1 {
+            let t = done + 1;
+            let (prev, cur) = ((t - 1) % ring * stride, t % ring * stride);
+            sum[cur] = 0.0;
+            cnt[cur] = 0;
+            for u in 0..w {
+                let val = x[(t - 1) * w + u];
+                let (s, c) = if val.is_finite() { (f64::from(val), 1) } else { (0.0, 0) };
+                sum[cur + u + 1] = s + sum[cur + u] + sum[prev + u + 1] - sum[prev + u];
+                cnt[cur + u + 1] = c + cnt[cur + u] + cnt[prev + u + 1] - cnt[prev + u];
+            }
+            done = t;
+        }
+        let (r0, r1) = (v0 % ring * stride, v1 % ring * stride);
         for u in 0..w {
             let (u0, u1) = (u.saturating_sub(r), (u + r + 1).min(w));
-            let at = |vv: usize, uu: usize| vv * (w + 1) + uu;
-            let c = cnt[at(v1, u1)] + cnt[at(v0, u0)] - cnt[at(v0, u1)] - cnt[at(v1, u0)];
+            let c = cnt[r1 + u1] + cnt[r0 + u0] - cnt[r0 + u1] - cnt[r1 + u0];
             if c > 0 {
-                let s = sum[at(v1, u1)] + sum[at(v0, u0)] - sum[at(v0, u1)] - sum[at(v1, u0)];
+                let s = sum[r1 + u1] + sum[r0 + u0] - sum[r0 + u1] - sum[r1 + u0];
                 out[v * w + u] = (s / f64::from(c)) as f32;
             }
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The summed-area table over the whole frame, as `box_mean` computed it before keeping only a
+    /// ring of rows: the reference the ring must match bit for bit.
+    fn box_mean_whole_table(x: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
+        let mut sum = vec![0f64; (w + 1) * (h + 1)];
+        let mut cnt = vec![0u32; (w + 1) * (h + 1)];
+        for v in 0..h {
+            for u in 0..w {
+                let val = x[v * w + u];
+                let (s, c) = if val.is_finite() { (f64::from(val), 1) } else { (0.0, 0) };
+                let i = (v + 1) * (w + 1) + u + 1;
+                sum[i] = s + sum[i - 1] + sum[i - (w + 1)] - sum[i - (w + 1) - 1];
+                cnt[i] = c + cnt[i - 1] + cnt[i - (w + 1)] - cnt[i - (w + 1) - 1];
+            }
+        }
+        let mut out = vec![f32::NAN; w * h];
+        let at = |vv: usize, uu: usize| vv * (w + 1) + uu;
+        for v in 0..h {
+            let (v0, v1) = (v.saturating_sub(r), (v + r + 1).min(h));
+            for u in 0..w {
+                let (u0, u1) = (u.saturating_sub(r), (u + r + 1).min(w));
+                let c = cnt[at(v1, u1)] + cnt[at(v0, u0)] - cnt[at(v0, u1)] - cnt[at(v1, u0)];
+                if c > 0 {
+                    let s = sum[at(v1, u1)] + sum[at(v0, u0)] - sum[at(v0, u1)] - sum[at(v1, u0)];
+                    out[v * w + u] = (s / f64::from(c)) as f32;
+                }
+            }
+        }
+        out
+    }
+
+    /// `grow_labels` as it was written first (neighbours through an iterator): the reference.
+    fn grow_labels_reference(mut small: Vec<u16>, w: usize, h: usize, grow_px: usize) -> Vec<u16> {
+        let mut dist: Vec<u32> = small.iter().map(|&l| if l != 0 { 0 } else { u32::MAX / 2 }).collect();
+        for v in 0..h {
+            for u in 0..w {
+                let i = v * w + u;
+                for j in [(u > 0).then(|| i - 1), (v > 0).then(|| i - w)].into_iter().flatten() {
+                    if dist[j] + 1 < dist[i] {
+                        dist[i] = dist[j] + 1;
+                        small[i] = small[j];
+                    }
+                }
+            }
+        }
+        for v in (0..h).rev() {
+            for u in (0..w).rev() {
+                let i = v * w + u;
+                for j in [(u + 1 < w).then(|| i + 1), (v + 1 < h).then(|| i + w)].into_iter().flatten() {
+                    if dist[j] + 1 < dist[i] {
+                        dist[i] = dist[j] + 1;
+                        small[i] = small[j];
+                    }
+                }
+            }
+        }
+        for (l, d) in small.iter_mut().zip(&dist) {
+            if *d as usize > grow_px {
+                *l = 0;
+            }
+        }
+        small
+    }
+
+    #[test]
+    fn grown_labels_match_the_reference() {
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        for (w, h, grow) in [(50, 40, 3), (1, 9, 2), (9, 1, 2), (120, 80, 12), (31, 17, 0)] {
+            let small: Vec<u16> = (0..w * h)
+                .map(|_| {
+                    state ^= state << 13;
+                    state ^= state >> 7;
+                    state ^= state << 17;
+                    if state.is_multiple_of(61) { (state % 5) as u16 + 1 } else { 0 }
+                })
+                .collect();
+            assert_eq!(grow_labels(small.clone(), w, h, grow), grow_labels_reference(small, w, h, grow), "{w}x{h}");
+        }
+    }
+
+    #[test]
+    fn box_mean_over_a_ring_of_rows_matches_the_whole_table() {
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for (w, h, r) in [(97, 61, 2), (64, 5, 3), (33, 40, 0), (200, 120, 9), (7, 3, 6)] {
+            // Heights of a few metres with noise, and holes (NaN) in runs.
+            let x: Vec<f32> = (0..w * h)
+                .map(|_| {
+                    let n = next();
+                    if n.is_multiple_of(17) { f32::NAN } else { (n >> 11) as f32 / (1u64 << 53) as f32 * 3.0 - 0.5 }
+                })
+                .collect();
+            let (a, b) = (box_mean(&x, w, h, r), box_mean_whole_table(&x, w, h, r));
+            assert!(a.iter().zip(&b).all(|(p, q)| p.to_bits() == q.to_bits()), "{w}x{h} r {r}");
+        }
+    }
 }
