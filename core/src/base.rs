@@ -208,8 +208,9 @@ pub(crate) fn apply(
         BaseSurface::Plane => return plane,
         BaseSurface::Triangulated => {
             // The ring's outliers (a neighbour's toe, a machine) are judged against the trimmed
-            // quadratic: a sector of a few cells cannot judge its own.
-            let Some((coef, rms)) = trimmed_fit(cells, nx, ring, &norm, linear) else { return plane };
+            // quadratic: a sector of a few cells cannot judge its own. Only a whole ring gets here
+            // (one open on a side is open for every base but auto), so it is the quadratic.
+            let Some((coef, rms)) = trimmed_fit(cells, nx, ring, &norm, false) else { return plane };
             let band = Band { coef, lo_um: -3.0 * rms, hi_um: 3.0 * rms };
             let ground = |x: u32, y: u32, h: f64| {
                 let (u, v) = norm(x, y);
@@ -224,10 +225,11 @@ pub(crate) fn apply(
             let (rms_um, used) = residual_rms(cells, nx, ring, &norm, &band);
             let sigma_um = surface_sigma_um(cells, nx, ring, &norm, &band, rms_um, used, params);
             // Auto keeps the plane unless the surface moves the base under the heap by more than
-            // two of its own sigmas: on flat ground the two agree within noise, and the plane
-            // carries less of it into the volume. The surface's sigma (or what it moved the base
-            // by, if more) stays in the plane's: the ring could not tell the plane from the ground
-            // under the heap any better than that.
+            // two of its own sigmas: on flat ground the two agree within noise, and the plane's
+            // error is the smaller there (it has no curvature to get wrong). The surface's sigma (or
+            // what it moved the base by, if more) stays in the plane's: the ring could not tell the
+            // plane from the ground under the heap any better than that, so the sigma does not
+            // prefer the plane, only the error does.
             if surface == BaseSurface::Auto {
                 let (mut sum, mut count) = (0.0f64, 0u32);
                 for (y, rows) in (area.y0..area.y1).zip(area.rows(nx)) {
@@ -254,8 +256,8 @@ pub(crate) fn apply(
 }
 
 /// Least squares over the ring, then again twice without what lies beyond 3 sigma of that (a
-/// neighbour's toe reaching into the ring, a machine, a ditch): the quadratic and the RMS of all the
-/// ring's residuals about it.
+/// neighbour's toe reaching into the ring, a machine, a ditch): the quadratic (the tilted plane when
+/// `linear`) and the RMS of all the ring's residuals about it.
 fn trimmed_fit(
     cells: &[Cell],
     nx: u32,
