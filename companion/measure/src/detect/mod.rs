@@ -75,11 +75,14 @@ impl Detector for Geometric {
 /// Bounding box of a 0/1 mask, image pixels (x2, y2 exclusive).
 pub fn bbox(mask: &[u8], width: usize) -> [f32; 4] {
     let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
-    for (i, _) in mask.iter().enumerate().filter(|(_, m)| **m != 0) {
-        let (x, y) = (i % width, i / width);
-        x0 = x0.min(x);
+    // Row by row, each row's first and last set pixel only (no division per pixel).
+    for (y, row) in mask.chunks(width.max(1)).enumerate() {
+        let (Some(first), Some(last)) = (row.iter().position(|&m| m != 0), row.iter().rposition(|&m| m != 0)) else {
+            continue;
+        };
+        x0 = x0.min(first);
         y0 = y0.min(y);
-        x1 = x1.max(x + 1);
+        x1 = x1.max(last + 1);
         y1 = y1.max(y + 1);
     }
     if x1 == 0 { [0.0; 4] } else { [x0 as f32, y0 as f32, x1 as f32, y1 as f32] }
@@ -126,4 +129,22 @@ fn model_path(spec: &str) -> Result<&std::path::Path> {
     spec.strip_prefix("onnx:").map(std::path::Path::new).ok_or_else(|| {
         talus_data::InputError(format!("--detector: {spec:?} is not geometric or onnx:<model.onnx>")).into()
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bbox_spans_the_set_pixels() {
+        let (w, h) = (7, 5);
+        let mut m = vec![0u8; w * h];
+        assert_eq!(bbox(&m, w), [0.0; 4]);
+        m[w + 4] = 1;
+        m[3 * w + 2] = 1;
+        m[3 * w + 5] = 1;
+        assert_eq!(bbox(&m, w), [2.0, 1.0, 6.0, 4.0]);
+        m[w * h - 1] = 1;
+        assert_eq!(bbox(&m, w), [2.0, 1.0, 7.0, 5.0]);
+    }
 }
