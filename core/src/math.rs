@@ -162,14 +162,14 @@ pub fn floor_i32(x: f32) -> i32 {
 /// floor(x) for |x| <= 1e9 (the caller clamps), 0 for NaN: exact, for per-pixel use.
 /// Outside that range the result is still an i32 but not the floor.
 ///
-/// On x86, Rust's saturating `as i32` becomes per-lane branches under SSE2; there this form
+/// On x86-64, Rust's saturating `as i32` becomes per-lane branches under SSE2; there this form
 /// vectorises instead. Every f32 is exact in f64, and adding 1.5 * 2^52 leaves x rounded to an
 /// integer in the low mantissa bits (exact for |x| < 2^51), read back from the bits. Elsewhere the
 /// cast is one instruction (aarch64) or f64 is software (Cortex-M4), so the cast stays: both forms
 /// give the exact floor, so every target the same result.
 #[inline(always)]
 pub fn floor_i32_small(x: f32) -> i32 {
-    #[cfg(any(target_arch = "x86_64", target_arch = "x86"))]
+    #[cfg(target_arch = "x86_64")]
     {
         const MAGIC: f64 = 6_755_399_441_055_744.0; // 1.5 * 2^52
         let xd = f64::from(x);
@@ -180,7 +180,7 @@ pub fn floor_i32_small(x: f32) -> i32 {
         // NaN lanes become 0, as `as i32` gives.
         (floor * i64::from(!xd.is_nan())) as i32
     }
-    #[cfg(not(any(target_arch = "x86_64", target_arch = "x86")))]
+    #[cfg(not(target_arch = "x86_64"))]
     {
         let t = x as i32;
         // |x| <= 1e9 < 2^31: t is exact-truncated, and subtracting 0 or 1 cannot wrap.
@@ -191,19 +191,28 @@ pub fn floor_i32_small(x: f32) -> i32 {
 /// The bound of [`floor_i32_narrow`]'s exact range, 2^22.
 pub const NARROW_LIM: f32 = 4_194_304.0;
 
-/// floor(x) for |x| <= 2^22 (the caller clamps to [`NARROW_LIM`]), 0 for NaN: exact, in f32 lanes
-/// (four to an SSE register, twice [`floor_i32_small`]'s), for cell indices and weights.
+/// floor(x) for |x| <= 2^22 (the caller clamps to [`NARROW_LIM`]), 0 for NaN: exact, for cell
+/// indices and weights.
 ///
-/// Adding 1.5 * 2^23 puts x in [2^23, 2^24], where the f32 spacing is 1: the sum is x rounded to an
-/// integer, and its bits minus the constant's bits are that integer.
+/// On x86-64 in f32 lanes (four to an SSE register, twice [`floor_i32_small`]'s): adding 1.5 * 2^23
+/// puts x in [2^23, 2^24], where the f32 spacing is 1, so the sum is x rounded to an integer, and its
+/// bits minus the constant's bits are that integer. Elsewhere the plain cast (see
+/// [`floor_i32_small`]): the same exact floor.
 #[inline(always)]
 pub fn floor_i32_narrow(x: f32) -> i32 {
-    const MAGIC: f32 = 12_582_912.0; // 1.5 * 2^23
-    let shifted = x + MAGIC;
-    let nearest = shifted - MAGIC;
-    let r = (shifted.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
-    let floor = r.wrapping_sub(i32::from(nearest > x));
-    floor & -i32::from(!x.is_nan())
+    #[cfg(target_arch = "x86_64")]
+    {
+        const MAGIC: f32 = 12_582_912.0; // 1.5 * 2^23
+        let shifted = x + MAGIC;
+        let nearest = shifted - MAGIC;
+        let r = (shifted.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
+        let floor = r.wrapping_sub(i32::from(nearest > x));
+        floor & -i32::from(!x.is_nan())
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        floor_i32_small(x)
+    }
 }
 
 /// Smallest integer >= x, saturating at the i32 range; 0 for NaN.
