@@ -373,13 +373,22 @@ pub fn measure_posed(
     };
     // How correlated the depth noise is, from the first frame's ground: the sigma counts independent
     // samples, not pixels (the detector above keeps its own thresholds).
-    let inv_depth: Vec<f64> = (0..=u16::MAX).map(|d| 1.0 / f64::from(f32::from(d) / scale)).collect();
-    cfg.noise.correlated_px = crate::noise::correlated_px(
-        k.width() as usize,
-        k.height() as usize,
-        |i| first.depth.get(i).filter(|&&d| d > 0).map(|&d| inv_depth[usize::from(d)]),
-        |i| mask.get(i).is_some_and(|&m| m == 0),
-    );
+    // NaN for no depth (raw 0): the table says which pixels have none.
+    let inv_depth: Vec<f64> = (0..=u16::MAX)
+        .map(|d| 1.0 / f64::from(f32::from(d) / scale))
+        .map(|x| if x > 0.0 && x.is_finite() { x } else { f64::NAN })
+        .collect();
+    let width = k.width() as usize;
+    cfg.noise.correlated_px = crate::noise::correlated_px(width, k.height() as usize, |v, row| {
+        let span = v * width..(v + 1) * width;
+        let (Some(depth), Some(ids)) = (first.depth.get(span.clone()), mask.get(span)) else {
+            row.fill(f64::NAN);
+            return;
+        };
+        for ((x, &d), &id) in row.iter_mut().zip(depth).zip(ids) {
+            *x = if id == 0 { inv_depth.get(usize::from(d)).copied().unwrap_or(f64::NAN) } else { f64::NAN };
+        }
+    });
     let masks: Vec<&[u16]> = ds.frames.iter().map(|f| f.mask.as_deref().unwrap_or(&mask)).collect();
     let refs: Vec<FrameRef<'_>> = ds
         .frames

@@ -18,55 +18,53 @@ const BLOCK_PX: usize = 16;
 const MIN_BLOCKS: usize = 64;
 
 /// How many pixels share one independent noise sample in this frame (1 for independent pixels, at
-/// most a block's area). `inv_depth(i)`: the inverse depth of pixel `i` (row-major), 1/m, if any
-/// (the caller's table from raw depth to inverse depth spares a division per read); `ground(i)`:
-/// whether pixel `i` is ground (not a heap's, pit's or object's).
-pub fn correlated_px(
-    width: usize,
-    height: usize,
-    inv_depth: impl Fn(usize) -> Option<f64>,
-    ground: impl Fn(usize) -> bool,
-) -> f32 {
+/// most a block's area). `ground_row(v, row)` writes row `v`'s inverse depths, 1/m, into `row`
+/// (`width` long): finite and positive, or NaN where a pixel has no depth or is no ground (a heap's,
+/// pit's or object's). A caller's loop over its own rows runs without a call or a check per pixel.
+pub fn correlated_px(width: usize, height: usize, mut ground_row: impl FnMut(usize, &mut [f64])) -> f32 {
     let b = BLOCK_PX;
-    let inv = |u: usize, v: usize| {
-        let i = v * width + u;
-        if !ground(i) {
-            return None;
-        }
-        inv_depth(i).filter(|x| *x > 0.0 && x.is_finite())
-    };
-    // Pixels (every third on each axis: plenty, and a tenth of the work) against the four a block away.
-    let mut px = Vec::new();
-    for v in (b..height.saturating_sub(b)).step_by(3) {
-        for u in (b..width.saturating_sub(b)).step_by(3) {
-            let (Some(c), Some(l), Some(r), Some(t), Some(d)) =
-                (inv(u, v), inv(u - b, v), inv(u + b, v), inv(u, v - b), inv(u, v + b))
-            else {
-                continue;
-            };
-            px.push((c - (l + r + t + d) / 4.0).abs());
-        }
-    }
-    // Block means, of whole blocks only (a partial block's mean has another variance).
+    // Each pixel is read once, into a ring of the last 2b + 1 rows (NaN where it has no usable
+    // depth or is no ground): the pixel differences reach a block up and down, and a block's sum takes
+    // its rows as they come.
+    let ring_rows = 2 * b + 1;
+    let mut ring = vec![f64::NAN; ring_rows * width];
     let (bw, bh) = (width / b, height / b);
     let mut means = vec![f64::NAN; bw * bh];
-    for j in 0..bh {
-        for i in 0..bw {
-            let mut sum = 0.0;
-            let mut whole = true;
-            'block: for v in j * b..(j + 1) * b {
-                for u in i * b..(i + 1) * b {
-                    match inv(u, v) {
-                        Some(x) => sum += x,
-                        None => {
-                            whole = false;
-                            break 'block;
-                        }
-                    }
+    let mut sums = vec![0.0f64; bw];
+    let mut px = Vec::new();
+    for v in 0..height {
+        let start = (v % ring_rows) * width;
+        let Some(row) = ring.get_mut(start..start + width) else { break };
+        ground_row(v, row);
+        // Block means, of whole blocks only (a partial block's mean has another variance): a pixel
+        // without depth makes its block's sum NaN.
+        if v < bh * b {
+            if v % b == 0 {
+                sums.fill(0.0);
+            }
+            for (s, chunk) in sums.iter_mut().zip(row.chunks_exact(b)) {
+                for &x in chunk {
+                    *s += x;
                 }
             }
-            if whole {
-                means[j * bw + i] = sum / (b * b) as f64;
+            if v % b == b - 1
+                && let Some(m) = means.get_mut((v / b) * bw..(v / b + 1) * bw)
+            {
+                for (m, s) in m.iter_mut().zip(&sums) {
+                    *m = *s / (b * b) as f64;
+                }
+            }
+        }
+        // Pixels (every third on each axis: plenty, and a tenth of the work) against the four a block
+        // away, for the pixel row a block above this one.
+        if v >= 2 * b && (v - 2 * b).is_multiple_of(3) {
+            let at = |r: usize| &ring[(r % ring_rows) * width..][..width];
+            let (up, mid, down) = (at(v - 2 * b), at(v - b), at(v));
+            for u in (b..width.saturating_sub(b)).step_by(3) {
+                let e = mid[u] - (mid[u - b] + mid[u + b] + up[u] + down[u]) / 4.0;
+                if !e.is_nan() {
+                    px.push(e.abs());
+                }
             }
         }
     }
@@ -104,6 +102,100 @@ pub fn correlated_px(
 mod tests {
     use super::*;
 
+    /// Rows for [`correlated_px`] from a pixel's inverse depth and whether it is ground.
+    fn rows(
+        width: usize,
+        inv_depth: impl Fn(usize) -> Option<f64>,
+        ground: impl Fn(usize) -> bool,
+    ) -> impl FnMut(usize, &mut [f64]) {
+        move |v, row| {
+            for (u, x) in row.iter_mut().enumerate() {
+                let i = v * width + u;
+                *x = inv_depth(i).filter(|x| ground(i) && *x > 0.0 && x.is_finite()).unwrap_or(f64::NAN);
+            }
+        }
+    }
+
+    /// The pixel-by-pixel reading this module had before its ring of rows: the same number, bit for bit.
+    fn reference(
+        width: usize,
+        height: usize,
+        inv_depth: impl Fn(usize) -> Option<f64>,
+        ground: impl Fn(usize) -> bool,
+    ) -> f32 {
+        let b = BLOCK_PX;
+        let inv = |u: usize, v: usize| {
+            let i = v * width + u;
+            if !ground(i) {
+                return None;
+            }
+            inv_depth(i).filter(|x| *x > 0.0 && x.is_finite())
+        };
+        // Pixels (every third on each axis: plenty, and a tenth of the work) against the four a block away.
+        let mut px = Vec::new();
+        for v in (b..height.saturating_sub(b)).step_by(3) {
+            for u in (b..width.saturating_sub(b)).step_by(3) {
+                let (Some(c), Some(l), Some(r), Some(t), Some(d)) =
+                    (inv(u, v), inv(u - b, v), inv(u + b, v), inv(u, v - b), inv(u, v + b))
+                else {
+                    continue;
+                };
+                px.push((c - (l + r + t + d) / 4.0).abs());
+            }
+        }
+        // Block means, of whole blocks only (a partial block's mean has another variance).
+        let (bw, bh) = (width / b, height / b);
+        let mut means = vec![f64::NAN; bw * bh];
+        for j in 0..bh {
+            for i in 0..bw {
+                let mut sum = 0.0;
+                let mut whole = true;
+                'block: for v in j * b..(j + 1) * b {
+                    for u in i * b..(i + 1) * b {
+                        match inv(u, v) {
+                            Some(x) => sum += x,
+                            None => {
+                                whole = false;
+                                break 'block;
+                            }
+                        }
+                    }
+                }
+                if whole {
+                    means[j * bw + i] = sum / (b * b) as f64;
+                }
+            }
+        }
+        let mut blocks = Vec::new();
+        for j in 1..bh.saturating_sub(1) {
+            for i in 1..bw.saturating_sub(1) {
+                let m = |i: usize, j: usize| means[j * bw + i];
+                let d = m(i, j) - (m(i - 1, j) + m(i + 1, j) + m(i, j - 1) + m(i, j + 1)) / 4.0;
+                if d.is_finite() {
+                    blocks.push(d.abs());
+                }
+            }
+        }
+        if blocks.len() < MIN_BLOCKS || px.len() < 4 * MIN_BLOCKS {
+            return 1.0;
+        }
+        let median = |v: &mut Vec<f64>| {
+            let k = v.len() / 2;
+            *v.select_nth_unstable_by(k, f64::total_cmp).1
+        };
+        let (mp, mb) = (median(&mut px), median(&mut blocks));
+        // No pixel noise at all (a rendered, noise-free frame): nothing shared either.
+        if mp.is_nan() || mp <= 0.0 {
+            return 1.0;
+        }
+        let area = (b * b) as f64;
+        let c = area * (mb / mp).powi(2);
+        // A squared median of N Gaussian samples scatters by about 2.3 / sqrt(N) of itself: within three
+        // of that of 1, the pixels are as good as independent (and the lab's white noise keeps its sigma).
+        let scatter = 2.3 / (blocks.len() as f64).sqrt();
+        if c <= 1.0 + 3.0 * scatter { 1.0 } else { c.min(area) as f32 }
+    }
+
     /// A small deterministic generator (xorshift), Gaussian by the sum of twelve uniforms.
     struct Rng(u64);
     impl Rng {
@@ -135,11 +227,33 @@ mod tests {
             .collect()
     }
 
+    /// The ring of rows gives the reference's number bit for bit: white and patchy noise, holes and
+    /// heaps scattered over the frame, sizes that are not whole blocks, frames too small to measure.
+    #[test]
+    fn the_ring_of_rows_matches_the_reference() {
+        let mut rng = Rng(99);
+        for &(w, h, patch) in &[(640, 360, 1), (640, 360, 4), (333, 257, 3), (100, 700, 5), (47, 33, 1), (16, 16, 1)] {
+            let d = frame(w, h, patch, w as u64 * 31 + h as u64);
+            // No holes, about 1 pixel in 10 000 (a block in 40), about 1 in 700 (a block in 3).
+            for holes in [f64::INFINITY, 3.7, 3.0] {
+                let hole: Vec<bool> = (0..w * h).map(|_| rng.gauss() > holes).collect();
+                let heap = |i: usize| {
+                    let (u, v) = ((i % w) as f64 - 0.3 * w as f64, (i / w) as f64 - 0.6 * h as f64);
+                    u * u + v * v < 0.04 * (w * w) as f64
+                };
+                let inv = |i: usize| (!hole[i]).then(|| 1.0 / f64::from(d[i]));
+                let new = correlated_px(w, h, rows(w, inv, |i| !heap(i)));
+                let old = reference(w, h, inv, |i| !heap(i));
+                assert_eq!(new.to_bits(), old.to_bits(), "{w}x{h} patch {patch} holes {holes}: {new} vs {old}");
+            }
+        }
+    }
+
     #[test]
     fn white_noise_is_independent_pixels() {
         let (w, h) = (640, 360);
         let d = frame(w, h, 1, 7);
-        assert_eq!(correlated_px(w, h, |i| Some(1.0 / f64::from(d[i])), |_| true), 1.0);
+        assert_eq!(correlated_px(w, h, rows(w, |i| Some(1.0 / f64::from(d[i])), |_| true)), 1.0);
     }
 
     /// Noise shared by 4 x 4 patches: 16 pixels per independent sample, measured within 25 %.
@@ -147,7 +261,7 @@ mod tests {
     fn patches_of_shared_noise_are_counted() {
         let (w, h) = (640, 360);
         let d = frame(w, h, 4, 11);
-        let c = correlated_px(w, h, |i| Some(1.0 / f64::from(d[i])), |_| true);
+        let c = correlated_px(w, h, rows(w, |i| Some(1.0 / f64::from(d[i])), |_| true));
         assert!((12.0..=20.0).contains(&c), "{c}");
     }
 
@@ -166,12 +280,12 @@ mod tests {
                 *z -= (2.0 * (1.0 - (u * u + v * v).sqrt() / 120.0)) as f32 * (1.0 + (u * 0.3).sin() as f32);
             }
         }
-        assert_eq!(correlated_px(w, h, |i| Some(1.0 / f64::from(d[i])), |i| !inside(i)), 1.0);
+        assert_eq!(correlated_px(w, h, rows(w, |i| Some(1.0 / f64::from(d[i])), |i| !inside(i))), 1.0);
     }
 
     #[test]
     fn too_little_to_measure_is_independent() {
-        assert_eq!(correlated_px(40, 30, |_| Some(1.0), |_| true), 1.0);
-        assert_eq!(correlated_px(640, 360, |_| None, |_| true), 1.0);
+        assert_eq!(correlated_px(40, 30, rows(40, |_| Some(1.0), |_| true)), 1.0);
+        assert_eq!(correlated_px(640, 360, rows(640, |_| None, |_| true)), 1.0);
     }
 }
