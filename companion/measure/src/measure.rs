@@ -2,7 +2,7 @@
 
 use crate::pipeline::{self, Depth, FrameRef};
 use crate::segment::SegmentConfig;
-use anyhow::{Result, anyhow};
+use anyhow::Result;
 use serde::Serialize;
 use talus_core::{GroundSpec, HeapMeasurement, Material, MeasureConfig, Plane, Repose};
 use talus_data::dataset::{Dataset, InputError};
@@ -295,10 +295,8 @@ fn heap_json(m: &HeapMeasurement, label: &str, object: bool, density: Option<Den
 /// The auto base: the ring at survey height (yards swell and slope under piles), the plane at close
 /// range (a bench's floor is flat and its frame has little ground beyond the toe to fit).
 fn auto_base(k: talus_core::Intrinsics, first: &talus_data::dataset::Frame, scale: f32) -> talus_core::BaseSurface {
-    let far = talus_core::DepthFrame::from_u16(k.width(), k.height(), &first.depth, scale)
+    let far = pipeline::depth_observation(k, Depth::U16 { data: &first.depth, units_per_m: scale })
         .ok()
-        .zip(talus_core::Mask::empty(k.width(), k.height()).ok())
-        .and_then(|(d, m)| talus_core::Observation::new(k, d, m).ok())
         .and_then(|o| crate::segment::median_depth_m(&o))
         .is_some_and(|z| z > crate::segment::YARD_RANGE_M);
     if far { talus_core::BaseSurface::Auto } else { talus_core::BaseSurface::Plane }
@@ -492,10 +490,7 @@ pub fn usable_frames(ds: &Dataset) -> Result<std::borrow::Cow<'_, Dataset>> {
     let k = ds.intrinsics;
     let scale = ds.camera.depth_scale as f32;
     let check = |f: &talus_data::dataset::Frame| {
-        let depth = talus_core::DepthFrame::from_u16(k.width(), k.height(), &f.depth, scale)
-            .map_err(|e| anyhow!("depth: {e}"))?;
-        let mask = talus_core::Mask::empty(k.width(), k.height()).map_err(|e| anyhow!("mask: {e}"))?;
-        talus_core::Observation::new(k, depth, mask).map(|_| ()).map_err(|e| anyhow!("{e}"))
+        pipeline::depth_observation(k, Depth::U16 { data: &f.depth, units_per_m: scale }).map(|_| ())
     };
     let why: Vec<Option<anyhow::Error>> = ds.frames.iter().map(|f| check(f).err()).collect();
     if why.iter().all(Option::is_none) && !ds.frames.is_empty() {
@@ -537,11 +532,9 @@ struct Label {
 fn detect(ds: &Dataset, opts: &Options, cfg: &MeasureConfig) -> Result<(Vec<u16>, String, Labels)> {
     let k = ds.intrinsics;
     let first = &ds.frames[0];
-    let empty = vec![0u16; first.depth.len()];
-    let f =
-        FrameRef { depth: Depth::U16 { data: &first.depth, units_per_m: ds.camera.depth_scale as f32 }, mask: &empty };
-    let obs = pipeline::observation(k, &f)
-        .map_err(|e| InputError(format!("{}: frame {:06}: {e:#}", ds.root.display(), first.index)))?;
+    let obs =
+        pipeline::depth_observation(k, Depth::U16 { data: &first.depth, units_per_m: ds.camera.depth_scale as f32 })
+            .map_err(|e| InputError(format!("{}: frame {:06}: {e:#}", ds.root.display(), first.index)))?;
     let frame = crate::detect::Frame { width: k.width(), height: k.height(), rgb: first.rgb.as_deref(), obs: &obs };
     let spec = opts.detector.as_deref().unwrap_or("geometric");
     let pixels = first.depth.len();

@@ -22,13 +22,28 @@ pub struct FrameRef<'a> {
 
 /// Validates one frame against the camera.
 pub fn observation<'a>(k: Intrinsics, f: &'a FrameRef<'a>) -> Result<Observation<'a>> {
+    with_mask(k, f.depth, || Mask::from_u16(k.width(), k.height(), f.mask))
+}
+
+/// Validates a frame's depth alone against the camera: an observation whose mask marks nothing (what
+/// a detector or a check of the depth reads).
+pub fn depth_observation(k: Intrinsics, depth: Depth<'_>) -> Result<Observation<'_>> {
+    with_mask(k, depth, || Mask::empty(k.width(), k.height()))
+}
+
+/// The depth, then the mask, then the two against the camera: the first problem is the one said.
+fn with_mask<'a>(
+    k: Intrinsics,
+    depth: Depth<'a>,
+    mask: impl FnOnce() -> Result<Mask<'a>, talus_core::FrameError>,
+) -> Result<Observation<'a>> {
     let (w, h) = (k.width(), k.height());
-    let depth = match f.depth {
+    let depth = match depth {
         Depth::U16 { data, units_per_m } => DepthFrame::from_u16(w, h, data, units_per_m),
         Depth::F32(d) => DepthFrame::from_f32_m(w, h, d),
     }
     .map_err(|e| anyhow!("depth: {e}"))?;
-    let mask = Mask::from_u16(w, h, f.mask).map_err(|e| anyhow!("mask: {e}"))?;
+    let mask = mask().map_err(|e| anyhow!("mask: {e}"))?;
     Observation::new(k, depth, mask).map_err(|e| anyhow!("{e}"))
 }
 
