@@ -68,6 +68,12 @@ pub fn correlated_px(width: usize, height: usize, mut ground_row: impl FnMut(usi
             }
         }
     }
+    count_from(px, &means, bw, bh)
+}
+
+/// The count from the two scales' differences: `px`, pixels against their neighbours a block away;
+/// `means`, the `bw` x `bh` block means (NaN for a block with a pixel missing).
+fn count_from(mut px: Vec<f64>, means: &[f64], bw: usize, bh: usize) -> f32 {
     let mut blocks = Vec::new();
     for j in 1..bh.saturating_sub(1) {
         for i in 1..bw.saturating_sub(1) {
@@ -90,7 +96,7 @@ pub fn correlated_px(width: usize, height: usize, mut ground_row: impl FnMut(usi
     if mp.is_nan() || mp <= 0.0 {
         return 1.0;
     }
-    let area = (b * b) as f64;
+    let area = (BLOCK_PX * BLOCK_PX) as f64;
     let c = area * (mb / mp).powi(2);
     // A squared median of N Gaussian samples scatters by about 2.3 / sqrt(N) of itself: within three
     // of that of 1, the pixels are as good as independent (and the lab's white noise keeps its sigma).
@@ -116,7 +122,7 @@ mod tests {
         }
     }
 
-    /// The pixel-by-pixel reading this module had before its ring of rows: the same number, bit for bit.
+    /// The pixel-by-pixel reading this module had before its ring of rows: the same differences.
     fn reference(
         width: usize,
         height: usize,
@@ -166,34 +172,7 @@ mod tests {
                 }
             }
         }
-        let mut blocks = Vec::new();
-        for j in 1..bh.saturating_sub(1) {
-            for i in 1..bw.saturating_sub(1) {
-                let m = |i: usize, j: usize| means[j * bw + i];
-                let d = m(i, j) - (m(i - 1, j) + m(i + 1, j) + m(i, j - 1) + m(i, j + 1)) / 4.0;
-                if d.is_finite() {
-                    blocks.push(d.abs());
-                }
-            }
-        }
-        if blocks.len() < MIN_BLOCKS || px.len() < 4 * MIN_BLOCKS {
-            return 1.0;
-        }
-        let median = |v: &mut Vec<f64>| {
-            let k = v.len() / 2;
-            *v.select_nth_unstable_by(k, f64::total_cmp).1
-        };
-        let (mp, mb) = (median(&mut px), median(&mut blocks));
-        // No pixel noise at all (a rendered, noise-free frame): nothing shared either.
-        if mp.is_nan() || mp <= 0.0 {
-            return 1.0;
-        }
-        let area = (b * b) as f64;
-        let c = area * (mb / mp).powi(2);
-        // A squared median of N Gaussian samples scatters by about 2.3 / sqrt(N) of itself: within three
-        // of that of 1, the pixels are as good as independent (and the lab's white noise keeps its sigma).
-        let scatter = 2.3 / (blocks.len() as f64).sqrt();
-        if c <= 1.0 + 3.0 * scatter { 1.0 } else { c.min(area) as f32 }
+        count_from(px, &means, bw, bh)
     }
 
     /// A small deterministic generator (xorshift), Gaussian by the sum of twelve uniforms.
