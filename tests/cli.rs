@@ -474,3 +474,40 @@ fn bases_on_a_swelling_yard_say_what_they_are() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The stereo noise sets the depth debias and the sigma, so a report says which it used and whence;
+/// a camera.json that declares none is measured with a ZED Mini's, said in the table, never silently.
+#[test]
+fn the_report_says_which_stereo_noise_it_used() {
+    let dir = tmp("noise-declared");
+    write_scene(&dir, &golden_scene("0001_cone_mask"), 2, true);
+    let d = dir.to_str().unwrap();
+    let json = |extra: &[&str]| {
+        let out = run(&[&["measure", d, "--json"], extra].concat());
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let declared = json(&[]);
+    assert_eq!(declared["noise"]["baseline_from"], "camera.json", "{}", declared["noise"]);
+    assert_eq!(declared["noise"]["sigma_from"], "camera.json");
+    let table = String::from_utf8(run(&["measure", d]).stdout).unwrap();
+    assert!(!table.contains("assumed"), "{table}");
+
+    // The same dataset with the Talus keys taken out of camera.json.
+    let path = dir.join("camera.json");
+    let mut cam: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let obj = cam.as_object_mut().unwrap();
+    assert!(obj.remove("stereo_baseline_m").is_some() && obj.remove("sigma_disparity_px").is_some());
+    std::fs::write(&path, serde_json::to_string(&cam).unwrap()).unwrap();
+    let assumed = json(&[]);
+    assert_eq!(assumed["noise"]["baseline_from"], "assumed");
+    assert_eq!(assumed["noise"]["sigma_from"], "assumed");
+    let table = String::from_utf8(run(&["measure", d]).stdout).unwrap();
+    assert!(table.contains("stereo noise assumed, not declared: baseline 0.063 m"), "{table}");
+    // What it says it assumed is what it used: the same figures given on the command line measure
+    // the same volume, declared this time.
+    let given = json(&["--baseline-m", "0.063", "--sigma-disparity", "0.2"]);
+    assert_eq!(given["noise"]["baseline_from"], "options");
+    assert_eq!(given["heaps"][0]["volume_m3"], assumed["heaps"][0]["volume_m3"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -229,6 +229,28 @@ pub struct Report {
     /// (`crate::noise`); left out where the pixels are independent.
     #[serde(skip_serializing_if = "is_one")]
     pub noise_correlated_px: f32,
+    /// The stereo noise the depths were debiased and the sigma computed with, and where it came from.
+    pub noise: NoiseJson,
+}
+
+/// The stereo noise model a measurement used. The depth debias and the sigma both scale with it, so a
+/// report says whether it was declared or assumed: an assumed lab camera on a yard camera's depth is
+/// percents of volume at 15 m.
+#[derive(Debug, Clone, Serialize)]
+pub struct NoiseJson {
+    pub baseline_m: f32,
+    pub sigma_disparity_px: f32,
+    /// Where the baseline came from: `options`, `camera.json` or `assumed`.
+    pub baseline_from: &'static str,
+    /// Where the disparity noise came from: `options`, `camera.json` or `assumed`.
+    pub sigma_from: &'static str,
+}
+
+impl NoiseJson {
+    /// Either figure assumed rather than declared.
+    pub fn assumed(&self) -> bool {
+        self.baseline_from == "assumed" || self.sigma_from == "assumed"
+    }
 }
 
 fn is_one(x: &f32) -> bool {
@@ -323,6 +345,13 @@ pub fn measure_posed(
     let usable = usable_frames(ds)?;
     let ds = &usable;
     let (mut cfg, label) = opts.config()?;
+    let from = |given: bool, declared: bool| match (given, declared) {
+        (true, _) => "options",
+        (false, true) => "camera.json",
+        (false, false) => "assumed",
+    };
+    let baseline_from = from(opts.baseline_m.is_some(), ds.camera.stereo_baseline_m.is_some());
+    let sigma_from = from(opts.sigma_disparity_px.is_some(), ds.camera.sigma_disparity_px.is_some());
     if let Some(b) = ds.camera.stereo_baseline_m
         && opts.baseline_m.is_none()
     {
@@ -333,6 +362,12 @@ pub fn measure_posed(
     {
         cfg.noise.sigma_disparity_px = s as f32;
     }
+    let noise = NoiseJson {
+        baseline_m: cfg.noise.baseline_m,
+        sigma_disparity_px: cfg.noise.sigma_disparity_px,
+        baseline_from,
+        sigma_from,
+    };
     // A rangefinder in the telemetry is the fallback when no height was given (declared, never silent:
     // the heap's ground mode then reads "camera-height").
     // Not for a flight's pattern: the flight measured its mosaic without it.
@@ -356,7 +391,7 @@ pub fn measure_posed(
             cfg.base = b;
         }
         let m = crate::mosaic::measure(ds, cfg, opts.base.is_some(), &poses, given.is_some(), progress)?;
-        let report = mosaic_report(ds, opts, &m.heaps, m.mosaic);
+        let report = mosaic_report(ds, opts, &m.heaps, m.mosaic, noise);
         return Ok((report, m.heaps.into_iter().map(|h| h.0).collect(), m.mask));
     }
     let k = ds.intrinsics;
@@ -452,6 +487,7 @@ pub fn measure_posed(
         skipped_frames: ds.skipped.iter().map(|s| SkippedJson { frame: s.index, why: s.why.clone() }).collect(),
         mosaic: None,
         noise_correlated_px: cfg.noise.correlated_px,
+        noise,
     };
     Ok((report, measured, mask))
 }
@@ -463,6 +499,7 @@ fn mosaic_report(
     opts: &Options,
     measured: &[(HeapMeasurement, bool)],
     mosaic: crate::mosaic::MosaicJson,
+    noise: NoiseJson,
 ) -> Report {
     let material = opts.material.as_deref().and_then(Material::from_name);
     let density = opts.density_t_m3.map(Density::given).or(material.map(Density::of));
@@ -480,6 +517,7 @@ fn mosaic_report(
         skipped_frames: ds.skipped.iter().map(|s| SkippedJson { frame: s.index, why: s.why.clone() }).collect(),
         mosaic: Some(mosaic),
         noise_correlated_px: 1.0,
+        noise,
     }
 }
 
@@ -623,6 +661,12 @@ pub fn table(r: &Report) -> String {
     }
     for k in &r.skipped_frames {
         s += &format!("frame {:06} skipped: {}\n", k.frame, k.why);
+    }
+    if r.noise.assumed() {
+        s += &format!(
+            "stereo noise assumed, not declared: baseline {} m ({}), disparity noise {} px ({}); the depths are debiased and the sigma computed with it: give --baseline-m and --sigma-disparity, or stereo_baseline_m and sigma_disparity_px in camera.json\n",
+            r.noise.baseline_m, r.noise.baseline_from, r.noise.sigma_disparity_px, r.noise.sigma_from
+        );
     }
     if let Some(m) = &r.mosaic {
         s += &format!(
