@@ -223,7 +223,26 @@ pub(crate) fn apply(
             let Some((coef, rms)) = trimmed_fit(cells, nx, ring, &norm, linear) else { return plane };
             let band = Band { coef, lo_um: -3.0 * rms, hi_um: 3.0 * rms };
             let (rms_um, used) = residual_rms(cells, nx, ring, &norm, &band);
-            let sigma_um = surface_sigma_um(cells, nx, ring, &norm, &band, rms_um, used, params);
+            // The surface's terms averaged over the heap's cells: its mean under the heap is their
+            // dot product with the coefficients.
+            let (mut mean_terms, mut count) = ([0.0f64; 6], 0u32);
+            for (y, rows) in (area.y0..area.y1).zip(area.rows(nx)) {
+                let Some(row) = cells.get(rows) else { continue };
+                for (x, c) in (area.x0..area.x1).zip(row.iter()) {
+                    if c.samples() > 0 {
+                        let (u, v) = norm(x, y);
+                        for (m, t) in mean_terms.iter_mut().zip(terms(u, v).iter()) {
+                            *m += t;
+                        }
+                        count = count.saturating_add(1);
+                    }
+                }
+            }
+            for m in &mut mean_terms {
+                *m /= f64::from(count.max(1));
+            }
+            let lev = leverage(cells, nx, ring, &norm, &band, linear, mean_terms, (used, params));
+            let sigma_um = surface_sigma_um(cells, nx, ring, &norm, &band, rms_um, used, params) * math::sqrt_f64(lev);
             // Auto keeps the plane unless the surface moves the base under the heap by more than
             // two of its own sigmas: on flat ground the two agree within noise, and the plane's
             // error is the smaller there (it has no curvature to get wrong). The surface's sigma (or
@@ -231,18 +250,8 @@ pub(crate) fn apply(
             // plane from the ground under the heap any better than that, so the sigma does not
             // prefer the plane, only the error does.
             if surface == BaseSurface::Auto {
-                let (mut sum, mut count) = (0.0f64, 0u32);
-                for (y, rows) in (area.y0..area.y1).zip(area.rows(nx)) {
-                    let Some(row) = cells.get(rows) else { continue };
-                    for (x, c) in (area.x0..area.x1).zip(row.iter()) {
-                        if c.samples() > 0 {
-                            let (u, v) = norm(x, y);
-                            sum += terms(u, v).iter().zip(coef.iter()).map(|(a, b)| a * b).sum::<f64>();
-                            count = count.saturating_add(1);
-                        }
-                    }
-                }
-                let shift_um = if count > 0 { sum / f64::from(count) } else { 0.0 };
+                let shift_um =
+                    if count > 0 { mean_terms.iter().zip(coef.iter()).map(|(a, b)| a * b).sum::<f64>() } else { 0.0 };
                 if shift_um.abs() < 2.0 * sigma_um {
                     return BaseFit { sigma_mean_m: shift_um.abs().max(sigma_um) * 1e-6, ..plane };
                 }
@@ -402,6 +411,19 @@ fn fit(
     trim: Option<&Band>,
     linear: bool,
 ) -> Option<[f64; 6]> {
+    solve(normal_equations(cells, nx, ring, norm, trim, linear)?)
+}
+
+/// The least-squares normal equations of [`fit`] (the ring's heights in the last column), or `None`
+/// with too few cells.
+fn normal_equations(
+    cells: &[Cell],
+    nx: u32,
+    ring: Ring,
+    norm: &impl Fn(u32, u32) -> (f64, f64),
+    trim: Option<&Band>,
+    linear: bool,
+) -> Option<[[f64; 7]; 6]> {
     let mut a = [[0.0f64; 7]; 6];
     let mut n = 0u32;
     ring.visit(cells, nx, |x, y, h| {
@@ -433,7 +455,38 @@ fn fit(
             }
         }
     }
-    solve(a)
+    Some(a)
+}
+
+/// How much more a fitted surface's error weighs under the heap than on the ring it was fitted to:
+/// `g' (X'X)^-1 g` for `g` the mean of the surface's terms over the heap's cells, against `p / n`,
+/// its mean over the ring's own `n` cells (always exactly that). The heap lies inside its ring, where
+/// a quadratic's constant and curvature are pinned only by the ring's width: on a thin ring they
+/// trade against each other, and the surface's error in the middle exceeds what it is on the ring
+/// (by a third on a heap of 10 cells with its ring 5-8 cells out; more on thinner rings). Never below
+/// 1: the sector reading's scatter is taken as it is. 1 where it cannot be computed.
+#[allow(clippy::too_many_arguments)]
+fn leverage(
+    cells: &[Cell],
+    nx: u32,
+    ring: Ring,
+    norm: &impl Fn(u32, u32) -> (f64, f64),
+    band: &Band,
+    linear: bool,
+    mean_terms: [f64; 6],
+    (used, params): (u32, f64),
+) -> f64 {
+    let Some(mut a) = normal_equations(cells, nx, ring, norm, Some(band), linear) else { return 1.0 };
+    for (k, (row, g)) in a.iter_mut().zip(mean_terms.iter()).enumerate() {
+        if let Some(last) = row.last_mut() {
+            // The plane's held terms stay zero (their rows say x_k = 0).
+            *last = if linear && k >= 3 { 0.0 } else { *g };
+        }
+    }
+    let Some(x) = solve(a) else { return 1.0 };
+    let quad: f64 = x.iter().zip(mean_terms.iter()).map(|(a, b)| a * b).sum();
+    let ratio = quad * f64::from(used) / params;
+    if ratio.is_finite() && ratio > 1.0 { ratio } else { 1.0 }
 }
 
 /// Gaussian elimination with partial pivoting on the augmented 6 x 7 system; `None` when singular.
@@ -771,6 +824,53 @@ mod tests {
         let fit = apply(&mut cells, (40, 40), OWN, area, 4, BaseSurface::Plane);
         assert_eq!(fit.surface, BaseSurface::Plane);
         assert!(fit.rms_m > 0.05 && cells.iter().filter(|c| c.has(F_HEAP)).all(|c| c.acc_um > 1_100_000));
+    }
+
+    /// The ring's sigma is the scatter its quadratic really has under the heap: white noise of a
+    /// centimetre per cell, 400 draws, the base's mean over the heap's region against the sigma each
+    /// draw reported. The quadratic's error in the middle is larger than on the ring it was fitted
+    /// to (here by a third), so a sigma taken as if it were the ring's own undercounts it.
+    #[test]
+    fn the_ring_sigma_is_the_scatter_under_the_heap() {
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        let mut gauss = move || {
+            // Sum of 12 uniforms less 6: unit variance, close enough to normal for a scatter.
+            let mut s = -6.0;
+            for _ in 0..12 {
+                state = state.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+                s += (state >> 11) as f64 / (1u64 << 53) as f64;
+            }
+            s
+        };
+        let region = Rect { x0: 13, y0: 13, x1: 27, y1: 27 };
+        let (mut sum, mut sum2, mut sigma, draws) = (0.0f64, 0.0f64, 0.0f64, 400);
+        for _ in 0..draws {
+            let noise: Vec<f64> = (0..1600).map(|_| 1.0e4 * gauss()).collect();
+            let (mut cells, _) = yard(|x, y| noise[(y as usize) * 40 + x as usize]);
+            let truth: Vec<i64> = cells.iter().map(|c| c.acc_um).collect();
+            let fit = apply(&mut cells, (40, 40), OWN, region, 4, BaseSurface::Ring);
+            assert_eq!(fit.surface, BaseSurface::Ring);
+            // What the base took off, averaged over the region's cells: the base's mean there.
+            let (mut b, mut n) = (0.0f64, 0.0f64);
+            for y in region.y0..region.y1 {
+                for x in region.x0..region.x1 {
+                    let i = (y * 40 + x) as usize;
+                    b += (truth[i] - cells[i].acc_um) as f64;
+                    n += 1.0;
+                }
+            }
+            let m = b / n;
+            sum += m;
+            sum2 += m * m;
+            sigma += f64::from(fit.sigma_mean_m) * 1e6;
+        }
+        let d = f64::from(draws);
+        let scatter = (sum2 / d - (sum / d).powi(2)).sqrt();
+        let said = sigma / d;
+        assert!(
+            said > 0.85 * scatter && said < 1.3 * scatter,
+            "the base under the heap scatters by {scatter:.0} um; its sigma says {said:.0} um"
+        );
     }
 
     /// Auto takes the ring only where it moves the base beyond its own noise.
