@@ -5,7 +5,8 @@
 //!         `cross --target aarch64-unknown-linux-gnu`: the companion for a Jetson, run under qemu-user
 //! qemu    run the known-answer vector on an emulated Cortex-M4 (with and without defmt) and on aarch64
 //!         under qemu-user, and compare each with the host, bit for bit
-//! bench   time the core, the whole path and detection pre/post-processing on a 1280x720 frame, and
+//! bench   whole-process `talus measure` (1080p yards, one 720p test-bed frame), the core, the whole
+//!         path and detection pre/post-processing on a 1280x720 frame, and
 //!         (with OpenCV installed) the stereo path at 1280x720 and 672x376
 //! fuzz    run the cargo-fuzz targets for a bounded time (needs nightly and cargo-fuzz)
 //! accuracy  every synthetic preset measured against its exact volumes, with the seed method beside
@@ -279,21 +280,49 @@ fn bench() -> Result<()> {
     }
 }
 
-/// Whole-process `talus measure` of five-frame 1080p yard hovers without masks (the field target:
-/// <= 0.3 s and <= 200 MiB peak), the median of five runs; the peak through GNU time where present.
+/// Whole-process `talus measure` as a user runs it, no masks: five-frame 1080p yard hovers (the field
+/// target: <= 0.3 s and <= 200 MiB peak) and one 720p test-bed frame (the lab target: <= 30 ms), the
+/// median of several runs; the peak through GNU time where present.
 fn field_bench() -> Result<()> {
     step("build", cargo().args(["build", "--release", "--quiet", "-p", "talus"]))?;
     let talus = Path::new("target/release/talus");
     let tmp = std::env::temp_dir().join(format!("talus-field-bench-{}", std::process::id()));
-    println!("\n== field bench: talus measure, 5 frames at 1920x1080, no masks (target <= 0.3 s, <= 200 MiB)");
     let gnu_time = Path::new("/usr/bin/time").exists();
-    for preset in ["field-rough-8m", "field-coal-30m"] {
-        let dir = tmp.join(preset);
-        let ok = Command::new(talus).arg("synth").arg(&dir).args(["--preset", preset]).output()?.status.success();
-        anyhow::ensure!(ok, "talus synth {preset} failed");
+    struct Case {
+        preset: &'static str,
+        /// Frames kept (the rest of the preset's are removed before timing).
+        frames: usize,
+        runs: usize,
+        wall_s: f64,
+        peak_mib: f64,
+    }
+    println!("\n== whole-process bench: talus measure, no masks");
+    let cases = [
+        Case { preset: "field-rough-8m", frames: 5, runs: 5, wall_s: 0.3, peak_mib: 200.0 },
+        Case { preset: "field-coal-30m", frames: 5, runs: 5, wall_s: 0.3, peak_mib: 200.0 },
+        Case { preset: "test-bed-25l", frames: 1, runs: 21, wall_s: 0.03, peak_mib: f64::INFINITY },
+    ];
+    for c in cases {
+        let dir = tmp.join(c.preset);
+        let ok = Command::new(talus).arg("synth").arg(&dir).args(["--preset", c.preset]).output()?.status.success();
+        anyhow::ensure!(ok, "talus synth {} failed", c.preset);
+        let mut frames: Vec<PathBuf> =
+            std::fs::read_dir(dir.join("frames"))?.map(|e| e.map(|e| e.path())).collect::<std::io::Result<_>>()?;
+        frames.sort();
+        // Frame files are NNNNNN.<kind>.png: drop every file of the frames past the first `frames`.
+        let index = |p: &Path| p.file_name().and_then(|n| n.to_str()).and_then(|n| n.get(..6)).map(str::to_owned);
+        let mut kept: Vec<String> = frames.iter().filter_map(|p| index(p)).collect();
+        kept.dedup();
+        kept.truncate(c.frames);
+        for f in &frames {
+            if index(f).is_some_and(|i| !kept.contains(&i)) {
+                std::fs::remove_file(f)?;
+            }
+        }
+        let _ = std::fs::remove_file(dir.join("frames.jsonl"));
         let mut walls = Vec::new();
         let mut peak_kb = 0u64;
-        for _ in 0..5 {
+        for _ in 0..c.runs {
             let start = std::time::Instant::now();
             let out = if gnu_time {
                 Command::new("/usr/bin/time").args(["-f", "%M"]).arg(talus).arg("measure").arg(&dir).output()?
@@ -301,16 +330,38 @@ fn field_bench() -> Result<()> {
                 Command::new(talus).arg("measure").arg(&dir).output()?
             };
             walls.push(start.elapsed().as_secs_f64());
-            anyhow::ensure!(out.status.success(), "talus measure {preset} failed");
+            anyhow::ensure!(out.status.success(), "talus measure {} failed", c.preset);
             let err = String::from_utf8_lossy(&out.stderr);
             peak_kb = peak_kb.max(err.lines().last().and_then(|l| l.trim().parse().ok()).unwrap_or(0));
         }
         walls.sort_by(f64::total_cmp);
         let wall = walls[walls.len() / 2];
         let mib = peak_kb as f64 / 1024.0;
-        let met = wall <= 0.3 && (!gnu_time || mib <= 200.0);
+        let met = wall <= c.wall_s && (!gnu_time || mib <= c.peak_mib);
         let mem = if gnu_time { format!("{mib:.0} MiB peak") } else { "peak not measured (no GNU time)".into() };
-        println!("{preset:<16} {:.3} s median, {mem}: {}", wall, if met { "met" } else { "MISSED" });
+        let target = if c.peak_mib.is_finite() {
+            format!("<= {} s, <= {} MiB", c.wall_s, c.peak_mib)
+        } else {
+            format!("<= {} s", c.wall_s)
+        };
+        // The frame size as the dataset declares it (`"width": W, "height": H` in camera.json).
+        let camera = std::fs::read_to_string(dir.join("camera.json"))?;
+        let key = |k: &str| {
+            camera
+                .split(&format!("\"{k}\":"))
+                .nth(1)
+                .and_then(|r| r.split([',', '}']).next())
+                .map(|v| v.trim().to_owned())
+        };
+        let size = format!("{}x{}", key("width").unwrap_or_default(), key("height").unwrap_or_default());
+        println!(
+            "{:<16} {} frame(s) at {size}: {:.3} s median of {}, {mem} (target {target}): {}",
+            c.preset,
+            kept.len(),
+            wall,
+            c.runs,
+            if met { "met" } else { "MISSED" }
+        );
     }
     let _ = std::fs::remove_dir_all(&tmp);
     Ok(())
