@@ -35,8 +35,9 @@ pub enum BaseSurface {
     /// height, the polygon of vertices cut into triangles and the base linear on each. It passes
     /// through the toe as measured (no smoothing across the pile), and any plane is reproduced exactly.
     Triangulated,
-    /// The ring where it moves the base under the heap by more than two of its own sigmas (the
-    /// ground there clearly is not the plane), else the plane with the ring's sigma; where the ring
+    /// The ring where it moves the base under the heap by more than two of its sigmas as measured at
+    /// the ring (the ground there clearly is not the plane), else the plane with the ring's sigma
+    /// under the heap (the larger: see `leverage`); where the ring
     /// lacks ground on one side, a tilted plane fitted to the other three. Reported as the one used.
     Auto,
 }
@@ -241,18 +242,23 @@ pub(crate) fn apply(
             for m in &mut mean_terms {
                 *m /= f64::from(count.max(1));
             }
+            let at_ring_um = surface_sigma_um(cells, nx, ring, &norm, &band, rms_um, used, params);
             let lev = leverage(cells, nx, ring, &norm, &band, linear, mean_terms, (used, params));
-            let sigma_um = surface_sigma_um(cells, nx, ring, &norm, &band, rms_um, used, params) * math::sqrt_f64(lev);
+            let sigma_um = at_ring_um * math::sqrt_f64(lev);
             // Auto keeps the plane unless the surface moves the base under the heap by more than
-            // two of its own sigmas: on flat ground the two agree within noise, and the plane's
-            // error is the smaller there (it has no curvature to get wrong). The surface's sigma (or
+            // two of its sigmas at the ring: on flat ground the two agree within noise, and the
+            // plane's error is the smaller there (it has no curvature to get wrong). The test is
+            // against the sigma where the ring was measured, not the larger one under the heap: on
+            // a swelling yard the plane's error is a bias the ring does not have, and a threshold
+            // that grew with the leverage would hand more heaps to that bias (seen on
+            // field-three-15m: -0.5 % on the ring, -2.3 % on the plane). The surface's sigma (or
             // what it moved the base by, if more) stays in the plane's: the ring could not tell the
             // plane from the ground under the heap any better than that, so the sigma does not
             // prefer the plane, only the error does.
             if surface == BaseSurface::Auto {
                 let shift_um =
                     if count > 0 { mean_terms.iter().zip(coef.iter()).map(|(a, b)| a * b).sum::<f64>() } else { 0.0 };
-                if shift_um.abs() < 2.0 * sigma_um {
+                if shift_um.abs() < 2.0 * at_ring_um {
                     return BaseFit { sigma_mean_m: shift_um.abs().max(sigma_um) * 1e-6, ..plane };
                 }
             }
