@@ -1021,3 +1021,28 @@ fn only_multicopters_are_steered() {
         "told why"
     );
 }
+
+/// A flight's hover counts its depth noise's correlation as `talus measure` does: on a yard frame
+/// with matcher-like noise (correlated over 5 px) several pixels share one independent sample, on the
+/// same frame with white noise one; and the dataset written from the frame reports the same count.
+#[test]
+fn a_hover_counts_correlated_depth_noise_as_measure_does() {
+    let p = talus_sim::synth::preset("field-swell-720p", 1).unwrap();
+    let (w, h) = (p.scene.camera.width as usize, p.scene.camera.height as usize);
+    let f = p.scene.render(7);
+    let correlated = talus_measure::noise::correlated_px_of_m(w, h, &f.depth_m, &f.mask);
+    let mut white = p.scene.clone();
+    white.noise_corr_px = 0.0;
+    let fw = white.render(7);
+    let independent = talus_measure::noise::correlated_px_of_m(w, h, &fw.depth_m, &fw.mask);
+    assert!(correlated > 3.0 && independent < 1.5, "correlated {correlated}, white {independent}");
+    // The same frame as a dataset (millimetre depth PNG, the renderer's masks), through the binary.
+    let dir = crate::support::tmp("hover-noise");
+    crate::support::write_scene(&dir, &p.scene, 1, true);
+    let out = crate::support::run(&["measure", dir.to_str().unwrap(), "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let offline = v["noise_correlated_px"].as_f64().unwrap();
+    assert!((offline / f64::from(correlated) - 1.0).abs() < 0.1, "flight {correlated}, measure {offline}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

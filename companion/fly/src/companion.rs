@@ -611,7 +611,15 @@ impl Companion {
     }
 
     fn measure(&mut self, now: Micros, out: &mut Vec<Vec<u8>>) {
-        let cfg = self.measure_config();
+        let mut cfg = self.measure_config();
+        // How correlated the depth noise is, from the first frame's ground, as `talus measure` takes
+        // it: the sigma counts independent samples, not pixels (a block matcher shares its errors
+        // over its window, and a flight's sigma would otherwise be several times too small).
+        if let Some(first) = self.collected.first() {
+            let (width, height) = (self.cfg.camera.width() as usize, self.cfg.camera.height() as usize);
+            cfg.noise.correlated_px =
+                talus_measure::noise::correlated_px_of_m(width, height, &first.depth_m, &first.mask);
+        }
         let frames: Vec<FrameRef<'_>> =
             self.collected.iter().map(|c| FrameRef { depth: Depth::F32(&c.depth_m), mask: &c.mask }).collect();
         let n = frames.len();

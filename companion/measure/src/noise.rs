@@ -71,6 +71,23 @@ pub fn correlated_px(width: usize, height: usize, mut ground_row: impl FnMut(usi
     count_from(px, &means, bw, bh)
 }
 
+/// [`correlated_px`] of a frame in metres (`depth_m`, row-major, `width` wide; 0 or non-finite for
+/// no depth) with its instance ids (`ids`, 0 = ground): what the flight companion measures its
+/// hovers' noise with.
+pub fn correlated_px_of_m(width: usize, height: usize, depth_m: &[f32], ids: &[u16]) -> f32 {
+    correlated_px(width, height, |v, row| {
+        let span = v * width..(v + 1) * width;
+        let (Some(depth), Some(ids)) = (depth_m.get(span.clone()), ids.get(span)) else {
+            row.fill(f64::NAN);
+            return;
+        };
+        for ((x, &z), &id) in row.iter_mut().zip(depth).zip(ids) {
+            let inv = 1.0 / f64::from(z);
+            *x = if id == 0 && inv > 0.0 && inv.is_finite() { inv } else { f64::NAN };
+        }
+    })
+}
+
 /// The count from the two scales' differences: `px`, pixels against their neighbours a block away;
 /// `means`, the `bw` x `bh` block means (NaN for a block with a pixel missing).
 fn count_from(mut px: Vec<f64>, means: &[f64], bw: usize, bh: usize) -> f32 {
