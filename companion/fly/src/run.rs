@@ -363,6 +363,14 @@ pub fn fly(mut opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
     };
     let k = cam_json.intrinsics().map_err(|e| anyhow::anyhow!("camera: {e}"))?;
     let mut warnings = Vec::new();
+    if cam_json.stereo_baseline_m.is_none() || cam_json.sigma_disparity_px.is_none() {
+        // The depth debias and the sigma follow the noise model: never assumed without a word.
+        let n = cam_json.noise();
+        warnings.push(format!(
+            "camera: no stereo noise declared; assuming baseline {} m, {} px",
+            n.baseline_m, n.sigma_disparity_px
+        ));
+    }
     let signing_state = match (&opts.signing_state, &opts.signing_state_file) {
         (Some(s), _) => Some(s.clone()),
         (None, Some(p)) if opts.signing.is_some() && p.exists() => match load_signing_state(p) {
