@@ -868,7 +868,7 @@ mod tests {
             let m = b / n;
             sum += m;
             sum2 += m * m;
-            sigma += f64::from(fit.sigma_mean_m) * 1e6;
+            sigma += fit.sigma_mean_m * 1e6;
         }
         let d = f64::from(draws);
         let scatter = (sum2 / d - (sum / d).powi(2)).sqrt();
