@@ -280,10 +280,12 @@ fn trimmed_fit(
     norm: &impl Fn(u32, u32) -> (f64, f64),
     linear: bool,
 ) -> Option<([f64; 6], f64)> {
-    let mut coef = fit(cells, nx, ring, norm, None, linear)?;
+    let mut coef = normal_equations(cells, nx, ring, norm, None, linear).and_then(solve)?;
     for _ in 0..2 {
         let rms = residual_rms(cells, nx, ring, norm, &flat_at(coef)).0;
-        match fit(cells, nx, ring, norm, Some(&Band { coef, lo_um: -3.0 * rms, hi_um: 3.0 * rms }), linear) {
+        match normal_equations(cells, nx, ring, norm, Some(&Band { coef, lo_um: -3.0 * rms, hi_um: 3.0 * rms }), linear)
+            .and_then(solve)
+        {
             Some(c) => coef = c,
             None => break,
         }
@@ -407,21 +409,9 @@ fn residual_rms(
     (if n > 0 { math::sqrt_f64(s / f64::from(n)) } else { 0.0 }, n)
 }
 
-/// Least-squares quadratic over the ring (with `trim`, only its cells inside that band); with
-/// `linear`, a tilted plane (the quadratic terms held at zero).
-fn fit(
-    cells: &[Cell],
-    nx: u32,
-    ring: Ring,
-    norm: &impl Fn(u32, u32) -> (f64, f64),
-    trim: Option<&Band>,
-    linear: bool,
-) -> Option<[f64; 6]> {
-    solve(normal_equations(cells, nx, ring, norm, trim, linear)?)
-}
-
-/// The least-squares normal equations of [`fit`] (the ring's heights in the last column), or `None`
-/// with too few cells.
+/// The normal equations of the least-squares quadratic over the ring (with `trim`, only its cells
+/// inside that band; with `linear`, a tilted plane: the quadratic terms held at zero), the ring's
+/// heights in the last column; `None` with too few cells. [`solve`] gives the surface.
 fn normal_equations(
     cells: &[Cell],
     nx: u32,
