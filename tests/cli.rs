@@ -488,8 +488,8 @@ fn the_report_says_which_stereo_noise_it_used() {
         serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
     };
     let declared = json(&[]);
-    assert_eq!(declared["noise"]["baseline_from"], "camera.json", "{}", declared["noise"]);
-    assert_eq!(declared["noise"]["sigma_from"], "camera.json");
+    assert_eq!(declared["noise"]["baseline_from"], "camera", "{}", declared["noise"]);
+    assert_eq!(declared["noise"]["sigma_from"], "camera");
     let table = String::from_utf8(run(&["measure", d]).stdout).unwrap();
     assert!(!table.contains("assumed"), "{table}");
 

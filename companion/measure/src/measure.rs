@@ -240,9 +240,11 @@ pub struct Report {
 pub struct NoiseJson {
     pub baseline_m: f32,
     pub sigma_disparity_px: f32,
-    /// Where the baseline came from: `options`, `camera.json` or `assumed`.
+    /// Where the baseline came from: `options`, `camera` (the dataset's camera.json, or a video
+    /// source's calibration) or `assumed`.
     pub baseline_from: &'static str,
-    /// Where the disparity noise came from: `options`, `camera.json` or `assumed`.
+    /// Where the disparity noise came from: `options`, `camera` (camera.json, or for a video source
+    /// the stereo matcher's own figure) or `assumed`.
     pub sigma_from: &'static str,
 }
 
@@ -347,7 +349,7 @@ pub fn measure_posed(
     let (mut cfg, label) = opts.config()?;
     let from = |given: bool, declared: bool| match (given, declared) {
         (true, _) => "options",
-        (false, true) => "camera.json",
+        (false, true) => "camera",
         (false, false) => "assumed",
     };
     let baseline_from = from(opts.baseline_m.is_some(), ds.camera.stereo_baseline_m.is_some());
