@@ -363,13 +363,20 @@ pub fn fly(mut opts: FlyOptions, port: &mut dyn Port) -> Result<FlySummary> {
     };
     let k = cam_json.intrinsics().map_err(|e| anyhow::anyhow!("camera: {e}"))?;
     let mut warnings = Vec::new();
-    if cam_json.stereo_baseline_m.is_none() || cam_json.sigma_disparity_px.is_none() {
-        // The depth debias and the sigma follow the noise model: never assumed without a word.
-        let n = cam_json.noise();
-        warnings.push(format!(
-            "camera: no stereo noise declared; assuming baseline {} m, {} px",
-            n.baseline_m, n.sigma_disparity_px
-        ));
+    // The depth debias and the sigma follow the noise model: never assumed without a word.
+    let n = cam_json.noise();
+    let missing: Vec<String> = [
+        cam_json.stereo_baseline_m.is_none().then(|| format!("stereo_baseline_m (assuming {} m)", n.baseline_m)),
+        cam_json
+            .sigma_disparity_px
+            .is_none()
+            .then(|| format!("sigma_disparity_px (assuming {} px)", n.sigma_disparity_px)),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    if !missing.is_empty() {
+        warnings.push(format!("camera: no {} declared", missing.join(" or ")));
     }
     let signing_state = match (&opts.signing_state, &opts.signing_state_file) {
         (Some(s), _) => Some(s.clone()),
