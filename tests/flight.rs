@@ -1022,11 +1022,13 @@ fn only_multicopters_are_steered() {
     );
 }
 
-/// A flight's hover counts its depth noise's correlation as `talus measure` does: on a yard frame
-/// with matcher-like noise (correlated over 5 px) several pixels share one independent sample, on the
-/// same frame with white noise one; and the dataset written from the frame reports the same count.
+/// The count the flight companion takes of a hover's noise correlation (`correlated_px_of_m`, on
+/// depth in metres, what `Companion::measure` calls on its first frame) agrees with `talus measure`'s:
+/// on a yard frame with matcher-like noise (correlated over 5 px) many pixels share one independent
+/// sample, on the same frame with white noise one, and the dataset written from the frame reports
+/// the same count. (The companion's own hover is not run here: the SITL camera's noise is white.)
 #[test]
-fn a_hover_counts_correlated_depth_noise_as_measure_does() {
+fn the_flights_noise_count_matches_measure() {
     let p = talus_sim::synth::preset("field-swell-720p", 1).unwrap();
     let (w, h) = (p.scene.camera.width as usize, p.scene.camera.height as usize);
     let f = p.scene.render(7);
