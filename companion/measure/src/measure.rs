@@ -240,18 +240,45 @@ pub struct Report {
 pub struct NoiseJson {
     pub baseline_m: f32,
     pub sigma_disparity_px: f32,
-    /// Where the baseline came from: `options`, `camera` (the dataset's camera.json, or a video
-    /// source's calibration) or `assumed`.
-    pub baseline_from: &'static str,
-    /// Where the disparity noise came from: `options`, `camera` (camera.json, or for a video source
-    /// the stereo matcher's own figure) or `assumed`.
-    pub sigma_from: &'static str,
+    pub baseline_from: NoiseSource,
+    pub sigma_from: NoiseSource,
+}
+
+/// Where one figure of the noise model came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NoiseSource {
+    /// `--baseline-m` / `--sigma-disparity`.
+    Options,
+    /// The dataset's camera.json, or a video source's calibration and the stereo matcher's figure.
+    Camera,
+    /// Neither: a ZED Mini's.
+    Assumed,
+}
+
+impl NoiseSource {
+    fn of(given: bool, declared: bool) -> Self {
+        match (given, declared) {
+            (true, _) => NoiseSource::Options,
+            (false, true) => NoiseSource::Camera,
+            (false, false) => NoiseSource::Assumed,
+        }
+    }
+
+    /// The name in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            NoiseSource::Options => "options",
+            NoiseSource::Camera => "camera",
+            NoiseSource::Assumed => "assumed",
+        }
+    }
 }
 
 impl NoiseJson {
     /// Either figure assumed rather than declared.
     pub fn assumed(&self) -> bool {
-        self.baseline_from == "assumed" || self.sigma_from == "assumed"
+        self.baseline_from == NoiseSource::Assumed || self.sigma_from == NoiseSource::Assumed
     }
 }
 
@@ -347,13 +374,8 @@ pub fn measure_posed(
     let usable = usable_frames(ds)?;
     let ds = &usable;
     let (mut cfg, label) = opts.config()?;
-    let from = |given: bool, declared: bool| match (given, declared) {
-        (true, _) => "options",
-        (false, true) => "camera",
-        (false, false) => "assumed",
-    };
-    let baseline_from = from(opts.baseline_m.is_some(), ds.camera.stereo_baseline_m.is_some());
-    let sigma_from = from(opts.sigma_disparity_px.is_some(), ds.camera.sigma_disparity_px.is_some());
+    let baseline_from = NoiseSource::of(opts.baseline_m.is_some(), ds.camera.stereo_baseline_m.is_some());
+    let sigma_from = NoiseSource::of(opts.sigma_disparity_px.is_some(), ds.camera.sigma_disparity_px.is_some());
     if let Some(b) = ds.camera.stereo_baseline_m
         && opts.baseline_m.is_none()
     {
@@ -667,7 +689,10 @@ pub fn table(r: &Report) -> String {
     if r.noise.assumed() {
         s += &format!(
             "stereo noise assumed, not declared: baseline {} m ({}), disparity noise {} px ({}); the depths are debiased and the sigma computed with it: give --baseline-m and --sigma-disparity, or stereo_baseline_m and sigma_disparity_px in camera.json\n",
-            r.noise.baseline_m, r.noise.baseline_from, r.noise.sigma_disparity_px, r.noise.sigma_from
+            r.noise.baseline_m,
+            r.noise.baseline_from.name(),
+            r.noise.sigma_disparity_px,
+            r.noise.sigma_from.name()
         );
     }
     if let Some(m) = &r.mosaic {
