@@ -344,16 +344,9 @@ fn field_bench() -> Result<()> {
         } else {
             format!("<= {} s", c.wall_s)
         };
-        // The frame size as the dataset declares it (`"width": W, "height": H` in camera.json).
-        let camera = std::fs::read_to_string(dir.join("camera.json"))?;
-        let key = |k: &str| {
-            camera
-                .split(&format!("\"{k}\":"))
-                .nth(1)
-                .and_then(|r| r.split([',', '}']).next())
-                .map(|v| v.trim().to_owned())
-        };
-        let size = format!("{}x{}", key("width").unwrap_or_default(), key("height").unwrap_or_default());
+        // The frame size as the dataset declares it.
+        let camera: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("camera.json"))?)?;
+        let size = format!("{}x{}", camera["width"], camera["height"]);
         println!(
             "{:<16} {} frame(s) at {size}: {:.3} s median of {}, {mem} (target {target}): {}",
             c.preset,
