@@ -100,14 +100,32 @@ fn read_png(path: &Path) -> Result<Png> {
     if info.color_type == png::ColorType::Indexed {
         return Err(bad(path, "palette PNGs are not accepted; write grayscale"));
     }
-    let mut buf = vec![0u8; reader.output_buffer_size().ok_or_else(|| bad(path, "PNG too large"))?];
-    let frame = reader.next_frame(&mut buf).map_err(|e| bad(path, format!("corrupt PNG data: {e}")))?;
-    buf.truncate(frame.buffer_size());
-    let data = if bits == 16 {
-        buf.chunks_exact(2).map(|c| u16::from_be_bytes([c[0], c[1]])).collect()
-    } else {
-        buf.iter().map(|&b| u16::from(b)).collect()
+    let corrupt = |e: png::DecodingError| bad(path, format!("corrupt PNG data: {e}"));
+    let samples = width as usize * height as usize * channels;
+    let widen = |row: &[u8], data: &mut Vec<u16>| {
+        if bits == 16 {
+            data.extend(row.chunks_exact(2).map(|c| u16::from_be_bytes([c[0], c[1]])));
+        } else {
+            data.extend(row.iter().map(|&b| u16::from(b)));
+        }
     };
+    let mut data = Vec::with_capacity(samples);
+    if reader.info().interlaced {
+        // Adam7 passes arrive out of order: the whole image first, then widened.
+        let mut buf = vec![0u8; reader.output_buffer_size().ok_or_else(|| bad(path, "PNG too large"))?];
+        let frame = reader.next_frame(&mut buf).map_err(corrupt)?;
+        widen(&buf[..frame.buffer_size()], &mut data);
+    } else {
+        // Row by row into the samples: a whole decoded image beside them was a frame's worth of fresh
+        // memory (a twentieth of a 720p measure's time went to the kernel zeroing pages).
+        let mut row = vec![0u8; reader.output_line_size(width).ok_or_else(|| bad(path, "PNG too large"))?];
+        while reader.read_row(&mut row).map_err(corrupt)?.is_some() {
+            widen(&row, &mut data);
+        }
+    }
+    if data.len() != samples {
+        return Err(bad(path, format!("corrupt PNG data: {} samples for {width}x{height}x{channels}", data.len())));
+    }
     Ok(Png { width, height, bits, channels, data })
 }
 
