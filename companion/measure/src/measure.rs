@@ -601,17 +601,28 @@ fn detect(ds: &Dataset, opts: &Options, cfg: &MeasureConfig) -> Result<(Vec<u16>
     let spec = opts.detector.as_deref().unwrap_or("geometric");
     let pixels = first.depth.len();
     if spec == "geometric" {
-        use crate::detect::Detector;
-        let mut g = crate::detect::Geometric { noise: cfg.noise, config: SegmentConfig::default() };
-        let inst = g
-            .detect(&frame)
-            .map_err(|e| InputError(format!("{}: frame {:06}: {e}", ds.root.display(), first.index)))?;
-        let (ids, kept) = crate::detect::to_id_mask(&inst, opts.min_score.unwrap_or(0.0), pixels);
-        let labels = kept
-            .iter()
-            .map(|i| Label { name: i.label.clone(), material: None, object: i.label == crate::detect::OBJECT })
+        // The segmenter's ids as they are: through the `Detector` seam each instance became a whole
+        // frame of mask bytes, painted back into these same ids (every instance scores 1).
+        let Some(s) = crate::segment::segment_all(&obs, &cfg.noise, &SegmentConfig::default()) else {
+            return Err(InputError(format!(
+                "{}: frame {:06}: no ground plane found to segment heaps against",
+                ds.root.display(),
+                first.index
+            ))
+            .into());
+        };
+        if opts.min_score.is_some_and(|m| m.is_nan() || m > 1.0) {
+            return Ok((vec![0; pixels], "geometric".into(), Vec::new()));
+        }
+        let n = s.ids.iter().copied().max().unwrap_or(0);
+        let labels = (1..=n)
+            .map(|id| {
+                let object = s.objects.contains(&id);
+                let name = if object { crate::detect::OBJECT } else { "heap" };
+                Label { name: name.into(), material: None, object }
+            })
             .collect();
-        return Ok((ids, "geometric".into(), labels));
+        return Ok((s.ids, "geometric".into(), labels));
     }
     let Some(model) = spec.strip_prefix("onnx:") else {
         return Err(InputError(format!("--detector: {spec:?} is not geometric or onnx:<model.onnx>")).into());
