@@ -31,7 +31,8 @@ pub fn correlated_px(width: usize, height: usize, mut ground_row: impl FnMut(usi
     let (bw, bh) = (width / b, height / b);
     let mut means = vec![f64::NAN; bw * bh];
     let mut sums = vec![0.0f64; bw];
-    let mut px = Vec::new();
+    // Every third pixel of every third row (below), reserved: grown by doubling it was megabytes.
+    let mut px = Vec::with_capacity((width / 3 + 1) * (height / 3 + 1));
     for v in 0..height {
         let start = (v % ring_rows) * width;
         let Some(row) = ring.get_mut(start..start + width) else { break };
@@ -155,7 +156,8 @@ mod tests {
             inv_depth(i).filter(|x| *x > 0.0 && x.is_finite())
         };
         // Pixels (every third on each axis: plenty, and a tenth of the work) against the four a block away.
-        let mut px = Vec::new();
+        // Every third pixel of every third row (below), reserved: grown by doubling it was megabytes.
+        let mut px = Vec::with_capacity((width / 3 + 1) * (height / 3 + 1));
         for v in (b..height.saturating_sub(b)).step_by(3) {
             for u in (b..width.saturating_sub(b)).step_by(3) {
                 let (Some(c), Some(l), Some(r), Some(t), Some(d)) =

@@ -102,7 +102,8 @@ pub fn segment_all(obs: &Observation<'_>, noise: &StereoNoise, cfg: &SegmentConf
 /// The median range of the pixels with depth (a sample of every seventh).
 pub fn median_depth_m(obs: &Observation<'_>) -> Option<f32> {
     let n = (obs.width() * obs.height()) as usize;
-    let mut depths: Vec<f32> = (0..n).step_by(7).filter_map(|i| obs.depth().depth_m(i)).collect();
+    let mut depths: Vec<f32> = Vec::with_capacity(n.div_ceil(7));
+    depths.extend((0..n).step_by(7).filter_map(|i| obs.depth().depth_m(i)));
     if depths.is_empty() {
         return None;
     }
