@@ -186,9 +186,8 @@ fn label(obs: &Observation<'_>, g: &ground::GroundFit, cfg: &SegmentConfig) -> V
     let r = (cfg.smooth_px as usize).div_ceil(step);
     let smooth = box_mean(&height, w, h, r);
     // Heaps, then pits (the same flood on negated heights); ids by centroid column over both.
-    let (heap_label, heaps) = flood(&smooth, w, step, cfg);
-    let sunk: Vec<f32> = smooth.iter().map(|&x| -x).collect();
-    let (pit_label, pits) = flood(&sunk, w, step, cfg);
+    let (heap_label, heaps) = flood(&smooth, Sense::Heap, w, step, cfg);
+    let (pit_label, pits) = flood(&smooth, Sense::Pit, w, step, cfg);
     let mut keep: Vec<(f64, bool, u32)> =
         heaps.iter().map(|&(c, r)| (c, false, r)).chain(pits.iter().map(|&(c, r)| (c, true, r))).collect();
     keep.sort_by(|a, b| a.0.total_cmp(&b.0));
@@ -306,19 +305,37 @@ fn noise_scaled(
     }
 }
 
-/// Watershed from the top of `smooth` (heights over the ground, NaN where unknown): per pixel the root
-/// label of its region (0 = none), and the regions kept (big and tall enough) with their centroid column.
-fn flood(smooth: &[f32], w: usize, step: usize, cfg: &SegmentConfig) -> (Vec<u32>, Vec<(f64, u32)>) {
+/// Which way a [`flood`] runs: heaps rise out of the ground, pits sink into it (the same flood on the
+/// negated heights).
+#[derive(Clone, Copy)]
+enum Sense {
+    Heap,
+    Pit,
+}
+
+/// Watershed from the top of `smooth` (heights over the ground, NaN where unknown; negated for
+/// [`Sense::Pit`]): per pixel the root label of its region (0 = none), and the regions kept (big and
+/// tall enough) with their centroid column.
+fn flood(smooth: &[f32], sense: Sense, w: usize, step: usize, cfg: &SegmentConfig) -> (Vec<u32>, Vec<(f64, u32)>) {
     let h = smooth.len() / w.max(1);
+    // Times -1 is the negation exactly: a negated copy of the heights was a frame of fresh memory.
+    let sign = match sense {
+        Sense::Heap => 1.0f32,
+        Sense::Pit => -1.0,
+    };
+    let at = |i: usize| sign * smooth[i];
     // Flood from the top: pixels in decreasing height, by a counting sort on 0.1 mm steps (ties in
     // index order, so the result is deterministic).
     const Q: f32 = 1.0e4;
     let key = |x: f32| (x * Q) as usize;
-    let above: Vec<u32> = (0..w * h).filter(|&i| smooth[i] > cfg.min_height_m).map(|i| i as u32).collect();
-    let top = above.iter().map(|&i| key(smooth[i as usize])).max().unwrap_or(0);
+    // Reserved for every pixel: only the pages written are ever touched, and growing by doubling
+    // copied it a dozen times.
+    let mut above: Vec<u32> = Vec::with_capacity(w * h);
+    above.extend((0..w * h).filter(|&i| at(i) > cfg.min_height_m).map(|i| i as u32));
+    let top = above.iter().map(|&i| key(at(i as usize))).max().unwrap_or(0);
     let mut bucket = vec![0u32; top + 2];
     for &i in &above {
-        bucket[top - key(smooth[i as usize])] += 1;
+        bucket[top - key(at(i as usize))] += 1;
     }
     let mut start = 0u32;
     for b in bucket.iter_mut() {
@@ -328,7 +345,7 @@ fn flood(smooth: &[f32], w: usize, step: usize, cfg: &SegmentConfig) -> (Vec<u32
     }
     let mut order = vec![0u32; above.len()];
     for &i in &above {
-        let b = &mut bucket[top - key(smooth[i as usize])];
+        let b = &mut bucket[top - key(at(i as usize))];
         order[*b as usize] = i;
         *b += 1;
     }
@@ -345,7 +362,7 @@ fn flood(smooth: &[f32], w: usize, step: usize, cfg: &SegmentConfig) -> (Vec<u32
     for &p in &order {
         let p = p as usize;
         let (pu, pv) = ((p % w) as i64, (p / w) as i64);
-        let hp = smooth[p];
+        let hp = at(p);
         let mut roots: [u32; 8] = [0; 8];
         let mut n = 0;
         for dv in -1..=1i64 {

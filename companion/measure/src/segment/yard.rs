@@ -10,7 +10,7 @@
 //! is flatter than a few degrees), hold a volume well beyond the noise's, and have a positive one. A
 //! region that is mostly flat top (a container, a truck, a shed) is an object, not a heap.
 
-use super::{SegmentConfig, box_mean, flood};
+use super::{SegmentConfig, Sense, box_mean, flood};
 use talus_core::Observation;
 use talus_core::ground::GroundFit;
 
@@ -113,9 +113,8 @@ pub fn segment_cells(grid: &Cells<'_>, cfg: &SegmentConfig) -> CellLabels {
         ..*cfg
     };
     let cell_m2 = cell_m * cell_m;
-    let (heap_label, heaps) = flood(&smooth, w, px_side, &scaled);
-    let sunk: Vec<f32> = smooth.iter().map(|&x| -x).collect();
-    let (pit_label, pits) = flood(&sunk, w, px_side, &scaled);
+    let (heap_label, heaps) = flood(&smooth, Sense::Heap, w, px_side, &scaled);
+    let (pit_label, pits) = flood(&smooth, Sense::Pit, w, px_side, &scaled);
     // Every candidate's cells, so that rings leave the others out.
     let mut taken = vec![false; w * h];
     for (i, t) in taken.iter_mut().enumerate() {
