@@ -355,3 +355,96 @@ impl Dataset {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 16-bit grayscale PNG, Adam7-interlaced or not, written by hand (stored deflate blocks): the
+    /// png crate's encoder writes no interlaced images.
+    fn png_bytes(width: u32, height: u32, samples: &[u16], interlaced: bool) -> Vec<u8> {
+        fn crc32(bytes: &[u8]) -> u32 {
+            let mut c = !0u32;
+            for &b in bytes {
+                c ^= u32::from(b);
+                for _ in 0..8 {
+                    c = if c & 1 != 0 { 0xEDB8_8320 ^ (c >> 1) } else { c >> 1 };
+                }
+            }
+            !c
+        }
+        fn chunk(out: &mut Vec<u8>, kind: &[u8; 4], data: &[u8]) {
+            out.extend((data.len() as u32).to_be_bytes());
+            let start = out.len();
+            out.extend(kind);
+            out.extend(data);
+            let crc = crc32(&out[start..]);
+            out.extend(crc.to_be_bytes());
+        }
+        // Rows with filter byte 0: one pass of the whole image, or Adam7's seven (start, step) grids.
+        let passes: &[(u32, u32, u32, u32)] = if interlaced {
+            &[(0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4), (0, 2, 2, 4), (1, 0, 2, 2), (0, 1, 1, 2)]
+        } else {
+            &[(0, 0, 1, 1)]
+        };
+        let mut raw = Vec::new();
+        for &(u0, v0, du, dv) in passes {
+            if u0 >= width || v0 >= height {
+                continue;
+            }
+            for v in (v0..height).step_by(dv as usize) {
+                raw.push(0);
+                for u in (u0..width).step_by(du as usize) {
+                    raw.extend(samples[(v * width + u) as usize].to_be_bytes());
+                }
+            }
+        }
+        // zlib: header, stored blocks of at most 65535 bytes, Adler-32.
+        let mut z = vec![0x78, 0x01];
+        let blocks: Vec<&[u8]> = raw.chunks(65535).collect();
+        for (i, b) in blocks.iter().enumerate() {
+            z.push(u8::from(i + 1 == blocks.len()));
+            z.extend((b.len() as u16).to_le_bytes());
+            z.extend((!(b.len() as u16)).to_le_bytes());
+            z.extend(*b);
+        }
+        let (mut a, mut s) = (1u32, 0u32);
+        for &x in &raw {
+            a = (a + u32::from(x)) % 65521;
+            s = (s + a) % 65521;
+        }
+        z.extend(((s << 16) | a).to_be_bytes());
+        let mut out = b"\x89PNG\r\n\x1a\n".to_vec();
+        let mut ihdr = Vec::new();
+        ihdr.extend(width.to_be_bytes());
+        ihdr.extend(height.to_be_bytes());
+        ihdr.extend([16, 0, 0, 0, u8::from(interlaced)]);
+        chunk(&mut out, b"IHDR", &ihdr);
+        chunk(&mut out, b"IDAT", &z);
+        chunk(&mut out, b"IEND", &[]);
+        out
+    }
+
+    #[test]
+    fn interlaced_and_plain_pngs_read_the_same_samples() {
+        let (w, h) = (13u32, 11u32);
+        let samples: Vec<u16> = (0..w * h).map(|i| (i.wrapping_mul(2_654_435_761) >> 16) as u16).collect();
+        let dir = std::env::temp_dir().join(format!("talus-png-{}", std::process::id()));
+        fs::create_dir_all(&dir).unwrap();
+        for interlaced in [false, true] {
+            let path = dir.join(format!("{interlaced}.png"));
+            fs::write(&path, png_bytes(w, h, &samples, interlaced)).unwrap();
+            let png = read_png(&path).unwrap();
+            assert_eq!((png.width, png.height, png.bits, png.channels), (w, h, 16, 1));
+            assert_eq!(png.data, samples, "interlaced: {interlaced}");
+        }
+        // Cut short: an error that says so, not a frame of zeros.
+        let mut cut = png_bytes(w, h, &samples, false);
+        cut.truncate(cut.len() - 60);
+        let path = dir.join("cut.png");
+        fs::write(&path, cut).unwrap();
+        let err = read_png(&path).map(|_| ()).unwrap_err();
+        assert!(format!("{err:#}").contains("corrupt PNG data"), "{err:#}");
+        fs::remove_dir_all(&dir).unwrap();
+    }
+}
