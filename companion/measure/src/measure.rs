@@ -345,11 +345,9 @@ fn heap_json(m: &HeapMeasurement, label: &str, object: bool, density: Option<Den
 
 /// The auto base: the ring at survey height (yards swell and slope under piles), the plane at close
 /// range (a bench's floor is flat and its frame has little ground beyond the toe to fit).
-fn auto_base(k: talus_core::Intrinsics, first: &talus_data::dataset::Frame, scale: f32) -> talus_core::BaseSurface {
-    let far = pipeline::depth_observation(k, Depth::U16 { data: &first.depth, units_per_m: scale })
-        .ok()
-        .and_then(|o| crate::segment::median_depth_m(&o))
-        .is_some_and(|z| z > crate::segment::YARD_RANGE_M);
+/// `z_median`: the first frame's median range.
+fn auto_base(z_median: Option<f32>) -> talus_core::BaseSurface {
+    let far = z_median.is_some_and(|z| z > crate::segment::YARD_RANGE_M);
     if far { talus_core::BaseSurface::Auto } else { talus_core::BaseSurface::Plane }
 }
 
@@ -421,12 +419,22 @@ pub fn measure_posed(
     let k = ds.intrinsics;
     let scale = ds.camera.depth_scale as f32;
     let first = &ds.frames[0];
+    // The first frame's median range, taken once (the auto base and the segmenter both go by it) and
+    // only where one of them is used.
+    let median = std::cell::OnceCell::new();
+    let z_median = || {
+        *median.get_or_init(|| {
+            pipeline::depth_observation(k, Depth::U16 { data: &first.depth, units_per_m: scale })
+                .ok()
+                .and_then(|o| crate::segment::median_depth_m(&o))
+        })
+    };
     if base_of(opts.base.as_deref())?.is_none() {
-        cfg.base = auto_base(k, first, scale);
+        cfg.base = auto_base(z_median());
     }
     let (mask, segmentation, labels) = match &first.mask {
         Some(m) => (m.clone(), "mask".to_string(), Vec::new()),
-        None => detect(ds, opts, &cfg)?,
+        None => detect(ds, opts, &cfg, z_median)?,
     };
     // How correlated the depth noise is, from the first frame's ground: the sigma counts independent
     // samples, not pixels (the detector above keeps its own thresholds).
@@ -591,7 +599,13 @@ struct Label {
     /// Not a heap: a container, a truck (the segmenter's flat tops, a model's object classes).
     object: bool,
 }
-fn detect(ds: &Dataset, opts: &Options, cfg: &MeasureConfig) -> Result<(Vec<u16>, String, Labels)> {
+/// `z_median`: the first frame's median range ([`crate::segment::median_depth_m`]).
+fn detect(
+    ds: &Dataset,
+    opts: &Options,
+    cfg: &MeasureConfig,
+    z_median: impl FnOnce() -> Option<f32>,
+) -> Result<(Vec<u16>, String, Labels)> {
     let k = ds.intrinsics;
     let first = &ds.frames[0];
     let obs =
@@ -603,7 +617,7 @@ fn detect(ds: &Dataset, opts: &Options, cfg: &MeasureConfig) -> Result<(Vec<u16>
     if spec == "geometric" {
         // The segmenter's ids as they are: through the `Detector` seam each instance became a whole
         // frame of mask bytes, painted back into these same ids (every instance scores 1).
-        let Some(s) = crate::segment::segment_all(&obs, &cfg.noise, &SegmentConfig::default()) else {
+        let Some(s) = crate::segment::segment_all_at(&obs, &cfg.noise, &SegmentConfig::default(), z_median()) else {
             return Err(InputError(format!(
                 "{}: frame {:06}: no ground plane found to segment heaps against",
                 ds.root.display(),

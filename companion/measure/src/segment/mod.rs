@@ -87,8 +87,18 @@ pub fn segment_with_ground(
 /// [`segment_with_ground`], also saying which ids are objects: the yard segmenter beyond
 /// [`YARD_RANGE_M`], the bench's below.
 pub fn segment_all(obs: &Observation<'_>, noise: &StereoNoise, cfg: &SegmentConfig) -> Option<Segmentation> {
+    segment_all_at(obs, noise, cfg, median_depth_m(obs))
+}
+
+/// [`segment_all`] with the frame's median range already taken (`z_median`: [`median_depth_m`] of
+/// `obs`; a caller that needs it too takes it once).
+pub fn segment_all_at(
+    obs: &Observation<'_>,
+    noise: &StereoNoise,
+    cfg: &SegmentConfig,
+    z_median: Option<f32>,
+) -> Option<Segmentation> {
     let full = PixelRect { u0: 0, v0: 0, u1: obs.width(), v1: obs.height() };
-    let z_median = median_depth_m(obs);
     if z_median.is_some_and(|z| z > YARD_RANGE_M) {
         let g = ground::fit_window(obs, full, noise, &FitConfig::default()).ok()?;
         let y = yard::segment(obs, &g, cfg);
