@@ -225,12 +225,16 @@ fn label(obs: &Observation<'_>, g: &ground::GroundFit, cfg: &SegmentConfig) -> V
         .collect();
     let grow_px = (cfg.dilate_m * k.focal_px() / g.plane.distance_m() / step as f32).ceil() as usize;
     let small = grow_labels(small, w, h, grow_px);
-    // Back to full resolution: each pixel takes its block's label.
+    // Back to full resolution: each pixel takes its block's label. A block's first row is widened, the
+    // others copy it (a fill call per block of two pixels, on every row, was slow).
     let mut out = vec![0u16; fw * fh];
-    for (v, row) in out.chunks_exact_mut(fw).enumerate() {
-        let src = &small[(v / step) * w..][..w];
-        for (block, &l) in row.chunks_mut(step).zip(src) {
+    for (rows, src) in out.chunks_mut(fw * step).zip(small.chunks_exact(w)) {
+        let (first, rest) = rows.split_at_mut(fw);
+        for (block, &l) in first.chunks_mut(step).zip(src) {
             block.fill(l);
+        }
+        for row in rest.chunks_exact_mut(fw) {
+            row.copy_from_slice(first);
         }
     }
     out
