@@ -243,8 +243,10 @@ fn label(obs: &Observation<'_>, g: &ground::GroundFit, cfg: &SegmentConfig) -> V
 /// Each label grown by `grow_px` (city-block) onto the unlabelled pixels around it, the nearest label
 /// winning: one forward and one backward pass.
 fn grow_labels(mut small: Vec<u16>, w: usize, h: usize, grow_px: usize) -> Vec<u16> {
-    const FAR: u32 = u32::MAX / 2;
-    let mut dist: Vec<u32> = small.iter().map(|&l| if l != 0 { 0 } else { FAR }).collect();
+    // Sixteen bits of distance (half the memory of 32): distances stop at FAR, past any growth (the
+    // growth is held below it), and a pixel within the growth takes its label from nearer ones only.
+    const FAR: u16 = u16::MAX / 2;
+    let mut dist: Vec<u16> = small.iter().map(|&l| if l != 0 { 0 } else { FAR }).collect();
     if w == 0 {
         return small;
     }
@@ -281,8 +283,9 @@ fn grow_labels(mut small: Vec<u16>, w: usize, h: usize, grow_px: usize) -> Vec<u
             (right_d, right_l) = (d, l);
         }
     }
+    let grow_px = grow_px.min(usize::from(FAR) - 1);
     for (l, d) in small.iter_mut().zip(&dist) {
-        if *d as usize > grow_px {
+        if usize::from(*d) > grow_px {
             *l = 0;
         }
     }
