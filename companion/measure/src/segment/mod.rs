@@ -378,22 +378,33 @@ fn flood(smooth: &[f32], sense: Sense, w: usize, step: usize, cfg: &SegmentConfi
     }
     for &p in &order {
         let p = p as usize;
-        let (pu, pv) = ((p % w) as i64, (p / w) as i64);
+        let (pu, pv) = (p % w, p / w);
         let hp = at(p);
         let mut roots: [u32; 8] = [0; 8];
         let mut n = 0;
-        for dv in -1..=1i64 {
-            for du in -1..=1i64 {
-                let (u, v) = (pu + du, pv + dv);
-                if (du == 0 && dv == 0) || u < 0 || v < 0 || u >= w as i64 || v >= h as i64 {
-                    continue;
+        // The neighbours' regions. Only roots decide (which region wins, which merge), so a label
+        // seen just before needs no second find.
+        let mut last = 0u32;
+        let mut visit = |l: u32, parent: &mut [u32]| {
+            if l != 0 && l != last {
+                last = l;
+                let r = find(parent, l);
+                if !roots[..n].contains(&r) {
+                    roots[n] = r;
+                    n += 1;
                 }
-                let l = label[(v as usize) * w + u as usize];
-                if l != 0 {
-                    let r = find(&mut parent, l);
-                    if !roots[..n].contains(&r) {
-                        roots[n] = r;
-                        n += 1;
+            }
+        };
+        if pu >= 1 && pv >= 1 && pu + 1 < w && pv + 1 < h {
+            // Inside the frame: the eight by fixed offsets, no bounds to test.
+            for q in [p - w - 1, p - w, p - w + 1, p - 1, p + 1, p + w - 1, p + w, p + w + 1] {
+                visit(label.get(q).copied().unwrap_or(0), &mut parent);
+            }
+        } else {
+            for v in pv.saturating_sub(1)..(pv + 2).min(h) {
+                for u in pu.saturating_sub(1)..(pu + 2).min(w) {
+                    if (u, v) != (pu, pv) {
+                        visit(label.get(v * w + u).copied().unwrap_or(0), &mut parent);
                     }
                 }
             }
