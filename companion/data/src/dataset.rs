@@ -75,7 +75,8 @@ fn read_png(path: &Path) -> Result<Png> {
         return Err(bad(path, format!("PNG claims {w}x{h} pixels; at most {MAX_SIDE_PX} per side is accepted")));
     }
     let file = fs::File::open(path).map_err(|e| bad(path, format!("cannot open: {e}")))?;
-    let mut decoder = png::Decoder::new(std::io::BufReader::new(file));
+    // 64 KiB reads: the default 8 KiB made a hundred read calls of a 720p depth frame.
+    let mut decoder = png::Decoder::new(std::io::BufReader::with_capacity(1 << 16, file));
     // Bounds the decoder's allocation before it reads pixel data.
     decoder.set_limits(png::Limits { bytes: 64 * 1024 * 1024 });
     let mut reader = match decoder.read_info() {
