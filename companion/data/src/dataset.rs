@@ -264,14 +264,24 @@ pub fn read_depth_png(path: &Path) -> Result<(u32, u32, Vec<u16>)> {
     Ok((png.width, png.height, png.data))
 }
 
-/// `f` over `items` on all cores (results in order).
+/// `f` over `items` on all cores (results in order). The first share runs on the calling thread, so
+/// one frame starts no thread at all: a second thread made every later unmapping of the process's
+/// memory interrupt the other core to flush its TLB.
 fn par_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R> {
+    if items.len() <= 1 {
+        // Nothing to share out (and asking for the core count reads the cgroup's files).
+        return items.iter().map(f).collect();
+    }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get()).max(1);
     let per = items.len().div_ceil(cores).max(1);
     let f = &f;
+    let mut shares = items.chunks(per);
+    let Some(first) = shares.next() else { return Vec::new() };
     std::thread::scope(|s| {
-        let jobs: Vec<_> = items.chunks(per).map(|c| s.spawn(move || c.iter().map(f).collect::<Vec<R>>())).collect();
-        jobs.into_iter().flat_map(|j| j.join().unwrap_or_else(|e| std::panic::resume_unwind(e))).collect()
+        let jobs: Vec<_> = shares.map(|c| s.spawn(move || c.iter().map(f).collect::<Vec<R>>())).collect();
+        let mut out: Vec<R> = first.iter().map(f).collect();
+        out.extend(jobs.into_iter().flat_map(|j| j.join().unwrap_or_else(|e| std::panic::resume_unwind(e))));
+        out
     })
 }
 
