@@ -242,51 +242,74 @@ fn label(obs: &Observation<'_>, g: &ground::GroundFit, cfg: &SegmentConfig) -> V
 
 /// Each label grown by `grow_px` (city-block) onto the unlabelled pixels around it, the nearest label
 /// winning: one forward and one backward pass.
+/// The passes run over the labels' box grown by `grow_px` only: every pixel within reach is inside
+/// it, and a path that leaves the box to come back is longer than one along its edge, so nothing
+/// outside could have given a pixel inside a nearer label (or a tie).
 fn grow_labels(mut small: Vec<u16>, w: usize, h: usize, grow_px: usize) -> Vec<u16> {
     // Sixteen bits of distance (half the memory of 32): distances stop at FAR, past any growth (the
     // growth is held below it), and a pixel within the growth takes its label from nearer ones only.
     const FAR: u16 = u16::MAX / 2;
-    let mut dist: Vec<u16> = small.iter().map(|&l| if l != 0 { 0 } else { FAR }).collect();
     if w == 0 {
         return small;
     }
+    let grow_px = grow_px.min(usize::from(FAR) - 1);
+    let (mut u0, mut v0, mut u1, mut v1) = (w, h, 0, 0);
+    for (v, row) in small.chunks_exact(w).enumerate() {
+        if let (Some(a), Some(b)) = (row.iter().position(|&l| l != 0), row.iter().rposition(|&l| l != 0)) {
+            (u0, v0, u1, v1) = (u0.min(a), v0.min(v), u1.max(b + 1), v + 1);
+        }
+    }
+    if u0 >= u1 {
+        return small;
+    }
+    let (u0, v0, u1, v1) =
+        (u0.saturating_sub(grow_px), v0.saturating_sub(grow_px), (u1 + grow_px).min(w), (v1 + grow_px).min(h));
+    let bw = u1 - u0;
+    let mut dist: Vec<u16> = Vec::with_capacity(bw * (v1 - v0));
+    for row in small.chunks_exact(w).take(v1).skip(v0) {
+        dist.extend(row[u0..u1].iter().map(|&l| if l != 0 { 0 } else { FAR }));
+    }
+    // `i`: the pixel in the frame, `k`: in the box.
+    let at = |u: usize, v: usize| (v * w + u, (v - v0) * bw + (u - u0));
     // Forward: from the left, then from above (in that order: the left wins a tie). A pixel's left
     // neighbour was just settled, so it rides along in registers.
-    for v in 0..h {
+    for v in v0..v1 {
         let (mut left_d, mut left_l) = (FAR, 0u16);
-        for u in 0..w {
-            let i = v * w + u;
-            let (mut d, mut l) = (dist[i], small[i]);
-            if u > 0 && left_d + 1 < d {
+        for u in u0..u1 {
+            let (i, k) = at(u, v);
+            let (mut d, mut l) = (dist[k], small[i]);
+            if u > u0 && left_d + 1 < d {
                 (d, l) = (left_d + 1, left_l);
             }
-            if v > 0 && dist[i - w] + 1 < d {
-                (d, l) = (dist[i - w] + 1, small[i - w]);
+            if v > v0 && dist[k - bw] + 1 < d {
+                (d, l) = (dist[k - bw] + 1, small[i - w]);
             }
-            (dist[i], small[i]) = (d, l);
+            (dist[k], small[i]) = (d, l);
             (left_d, left_l) = (d, l);
         }
     }
     // Backward: from the right, then from below.
-    for v in (0..h).rev() {
+    for v in (v0..v1).rev() {
         let (mut right_d, mut right_l) = (FAR, 0u16);
-        for u in (0..w).rev() {
-            let i = v * w + u;
-            let (mut d, mut l) = (dist[i], small[i]);
-            if u + 1 < w && right_d + 1 < d {
+        for u in (u0..u1).rev() {
+            let (i, k) = at(u, v);
+            let (mut d, mut l) = (dist[k], small[i]);
+            if u + 1 < u1 && right_d + 1 < d {
                 (d, l) = (right_d + 1, right_l);
             }
-            if v + 1 < h && dist[i + w] + 1 < d {
-                (d, l) = (dist[i + w] + 1, small[i + w]);
+            if v + 1 < v1 && dist[k + bw] + 1 < d {
+                (d, l) = (dist[k + bw] + 1, small[i + w]);
             }
-            (dist[i], small[i]) = (d, l);
+            (dist[k], small[i]) = (d, l);
             (right_d, right_l) = (d, l);
         }
     }
-    let grow_px = grow_px.min(usize::from(FAR) - 1);
-    for (l, d) in small.iter_mut().zip(&dist) {
-        if usize::from(*d) > grow_px {
-            *l = 0;
+    for v in v0..v1 {
+        for u in u0..u1 {
+            let (i, k) = at(u, v);
+            if usize::from(dist[k]) > grow_px {
+                small[i] = 0;
+            }
         }
     }
     small
@@ -557,16 +580,36 @@ mod tests {
     #[test]
     fn grown_labels_match_the_reference() {
         let mut state = 0x9e37_79b9_7f4a_7c15u64;
-        for (w, h, grow) in [(50, 40, 3), (1, 9, 2), (9, 1, 2), (120, 80, 12), (31, 17, 0)] {
-            let small: Vec<u16> = (0..w * h)
-                .map(|_| {
-                    state ^= state << 13;
-                    state ^= state >> 7;
-                    state ^= state << 17;
-                    if state.is_multiple_of(61) { (state % 5) as u16 + 1 } else { 0 }
-                })
-                .collect();
-            assert_eq!(grow_labels(small.clone(), w, h, grow), grow_labels_reference(small, w, h, grow), "{w}x{h}");
+        // Labels over the whole frame, then in clusters (the passes run over the clusters' box only):
+        // in the middle, against each edge, in a corner.
+        let clusters: [Option<[usize; 4]>; 6] = [
+            None,
+            Some([20, 15, 32, 24]),
+            Some([0, 10, 6, 30]),
+            Some([40, 0, 50, 5]),
+            Some([44, 33, 50, 40]),
+            Some([0, 0, 3, 3]),
+        ];
+        for (w, h, grow) in [(50, 40, 3), (1, 9, 2), (9, 1, 2), (120, 80, 12), (31, 17, 0), (50, 40, 7)] {
+            for cluster in clusters {
+                let small: Vec<u16> = (0..w * h)
+                    .map(|i| {
+                        state ^= state << 13;
+                        state ^= state >> 7;
+                        state ^= state << 17;
+                        let (u, v) = (i % w, i / w);
+                        let inside = cluster.is_none_or(|[u0, v0, u1, v1]| u >= u0 && u < u1 && v >= v0 && v < v1);
+                        let every = if cluster.is_some() { 7 } else { 61 };
+                        if inside && state.is_multiple_of(every) { (state % 5) as u16 + 1 } else { 0 }
+                    })
+                    .collect();
+                let ours = grow_labels(small.clone(), w, h, grow);
+                assert_eq!(
+                    ours,
+                    grow_labels_reference(small, w, h, grow),
+                    "{w}x{h} grown {grow}, labels in {cluster:?}"
+                );
+            }
         }
     }
 
