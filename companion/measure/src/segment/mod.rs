@@ -481,30 +481,75 @@ fn box_mean(x: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
     // Table rows 0..=done are computed (row 0, all zeros, is slot 0 as allocated).
     let mut done = 0usize;
     let mut out = vec![f32::NAN; w * h];
+    if w == 0 {
+        return out;
+    }
+    // Two distinct rows of a ring as (read, write): the loops below run over slices, not indices,
+    // so no bounds check is left in them (with indices, how the compiler treated this function
+    // changed with unrelated code beside it: one such change doubled its instruction count).
+    fn rows<T>(table: &mut [T], stride: usize, read: usize, write: usize) -> (&[T], &mut [T]) {
+        if read < write {
+            let (a, b) = table.split_at_mut(write * stride);
+            (&a[read * stride..][..stride], &mut b[..stride])
+        } else {
+            let (a, b) = table.split_at_mut(read * stride);
+            (&b[..stride], &mut a[write * stride..][..stride])
+        }
+    }
     for v in 0..h {
         let (v0, v1) = (v.saturating_sub(r), (v + r + 1).min(h));
         // Row t of the table from image row t - 1; it overwrites row t - ring, above every box left.
         while done < v1 {
             let t = done + 1;
-            let (prev, cur) = ((t - 1) % ring * stride, t % ring * stride);
-            sum[cur] = 0.0;
-            cnt[cur] = 0;
-            for u in 0..w {
-                let val = x[(t - 1) * w + u];
+            let (prev, cur) = ((t - 1) % ring, t % ring);
+            let (up_s, row_s) = rows(&mut sum, stride, prev, cur);
+            let (up_c, row_c) = rows(&mut cnt, stride, prev, cur);
+            let src = &x[(t - 1) * w..][..w];
+            row_s[0] = 0.0;
+            row_c[0] = 0;
+            let (mut left_s, mut left_c) = (0.0f64, 0u32);
+            let lanes =
+                src.iter().zip(up_s.windows(2).zip(up_c.windows(2))).zip(row_s[1..].iter_mut().zip(&mut row_c[1..]));
+            for ((&val, (us, uc)), (os, oc)) in lanes {
                 let (s, c) = if val.is_finite() { (f64::from(val), 1) } else { (0.0, 0) };
-                sum[cur + u + 1] = s + sum[cur + u] + sum[prev + u + 1] - sum[prev + u];
-                cnt[cur + u + 1] = c + cnt[cur + u] + cnt[prev + u + 1] - cnt[prev + u];
+                // The same sums in the same order as the whole-frame table: bit for bit its values.
+                left_s = s + left_s + us[1] - us[0];
+                left_c = c + left_c + uc[1] - uc[0];
+                (*os, *oc) = (left_s, left_c);
             }
             done = t;
         }
         let (r0, r1) = (v0 % ring * stride, v1 % ring * stride);
-        for u in 0..w {
-            let (u0, u1) = (u.saturating_sub(r), (u + r + 1).min(w));
-            let c = cnt[r1 + u1] + cnt[r0 + u0] - cnt[r0 + u1] - cnt[r1 + u0];
+        let (s0, s1) = (&sum[r0..][..stride], &sum[r1..][..stride]);
+        let (c0, c1) = (&cnt[r0..][..stride], &cnt[r1..][..stride]);
+        let row = &mut out[v * w..][..w];
+        let mean = |o: &mut f32, c: u32, s: f64| {
             if c > 0 {
-                let s = sum[r1 + u1] + sum[r0 + u0] - sum[r0 + u1] - sum[r1 + u0];
-                out[v * w + u] = (s / f64::from(c)) as f32;
+                *o = (s / f64::from(c)) as f32;
             }
+        };
+        // Where the box lies wholly inside the row (u0 = u - r, u1 = u0 + 2r + 1), its four corners
+        // walk along the table rows together; the edges clip it.
+        let span = 2 * r + 1;
+        let inner = if w >= span { r..w - r } else { 0..0 };
+        for (u, o) in row.iter_mut().enumerate() {
+            if inner.contains(&u) {
+                continue;
+            }
+            let (u0, u1) = (u.saturating_sub(r), (u + r + 1).min(w));
+            mean(o, c1[u1] + c0[u0] - c0[u1] - c1[u0], s1[u1] + s0[u0] - s0[u1] - s1[u0]);
+        }
+        let n = inner.len();
+        // A box wider than the row has no inner part (and no corners a span apart).
+        fn ahead<T>(t: &[T], by: usize) -> &[T] {
+            t.get(by..).unwrap_or(&[])
+        }
+        let corners = (c0.iter().zip(ahead(c0, span)).zip(c1.iter().zip(ahead(c1, span))))
+            .zip(s0.iter().zip(ahead(s0, span)).zip(s1.iter().zip(ahead(s1, span))))
+            .take(n);
+        for (o, (((&c00, &c01), (&c10, &c11)), ((&s00, &s01), (&s10, &s11)))) in row[inner].iter_mut().zip(corners) {
+            // The same sums in the same order as at the edges.
+            mean(o, c11 + c00 - c01 - c10, s11 + s00 - s01 - s10);
         }
     }
     out
