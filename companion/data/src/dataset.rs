@@ -118,7 +118,7 @@ fn read_png(path: &Path) -> Result<Png> {
         widen(&buf[..frame.buffer_size()], &mut data);
     } else {
         // Row by row into the samples: a whole decoded image beside them was a frame's worth of fresh
-        // memory (a twentieth of a 720p measure's time went to the kernel zeroing pages).
+        // memory, every page of it faulted in and zeroed by the kernel.
         let mut row = vec![0u8; reader.output_line_size(width).ok_or_else(|| bad(path, "PNG too large"))?];
         while reader.read_row(&mut row).map_err(corrupt)?.is_some() {
             widen(&row, &mut data);

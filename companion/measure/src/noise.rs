@@ -156,8 +156,7 @@ mod tests {
             inv_depth(i).filter(|x| *x > 0.0 && x.is_finite())
         };
         // Pixels (every third on each axis: plenty, and a tenth of the work) against the four a block away.
-        // Every third pixel of every third row (below), reserved: grown by doubling it was megabytes.
-        let mut px = Vec::with_capacity((width / 3 + 1) * (height / 3 + 1));
+        let mut px = Vec::new();
         for v in (b..height.saturating_sub(b)).step_by(3) {
             for u in (b..width.saturating_sub(b)).step_by(3) {
                 let (Some(c), Some(l), Some(r), Some(t), Some(d)) =
