@@ -631,9 +631,8 @@ fn detect(
         let n = s.ids.iter().copied().max().unwrap_or(0);
         let labels = (1..=n)
             .map(|id| {
-                let object = s.objects.contains(&id);
-                let name = if object { crate::detect::OBJECT } else { "heap" };
-                Label { name: name.into(), material: None, object }
+                let name = crate::detect::segment_label(&s, id);
+                Label { name: name.into(), material: None, object: name == crate::detect::OBJECT }
             })
             .collect();
         return Ok((s.ids, "geometric".into(), labels));

@@ -45,6 +45,11 @@ pub trait Detector {
 /// The label of an instance that is not a heap (a container, a truck), from the segmenter.
 pub const OBJECT: &str = "object";
 
+/// The label the segmenter's id `id` carries: [`OBJECT`] for a flat top, else a heap.
+pub fn segment_label(s: &segment::Segmentation, id: u16) -> &'static str {
+    if s.objects.contains(&id) { OBJECT } else { "heap" }
+}
+
 /// The weight-free segmenter as a detector: heaps rising above the fitted ground, score 1; flat-topped
 /// objects labelled [`OBJECT`].
 pub struct Geometric {
@@ -62,7 +67,7 @@ impl Detector for Geometric {
         Ok((1..=n)
             .map(|id| {
                 let mask: Vec<u8> = s.ids.iter().map(|&m| u8::from(m == id)).collect();
-                let label = if s.objects.contains(&id) { OBJECT } else { "heap" };
+                let label = segment_label(&s, id);
                 Instance { bbox: bbox(&mask, w), mask, score: 1.0, label: label.into() }
             })
             .collect())
