@@ -1048,3 +1048,50 @@ fn the_flights_noise_count_matches_measure() {
     assert!((offline / f64::from(correlated) - 1.0).abs() < 0.1, "flight {correlated}, measure {offline}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Over a pile's flank a frame's fitted ground tilts toward the pile, and bare yard at the far
+/// edges of the view then rises a metre above that plane. Such a region is no heap to fly to: seen
+/// from above `big-pile`'s flank at its pattern height, level and heading every way, the view's
+/// heaps all lie on the pile (centroid within its toe and a margin), and the pile itself is seen.
+#[test]
+fn the_far_edge_of_a_view_over_a_flank_is_no_heap() {
+    use talus_fly::perception::{Heaps, flight_segment_config, perceive};
+    let s = talus_sim::scenario::scenario("big-pile", Autopilot::ArduPilot).unwrap();
+    let cam = talus_sim::camera::sitl_camera();
+    let k = cam.spec.intrinsics().unwrap();
+    let n = cam.noise.unwrap();
+    let noise = talus_core::StereoNoise {
+        sigma_disparity_px: n.sigma_disparity_px as f32,
+        baseline_m: n.baseline_m as f32,
+        correlated_px: 1.0,
+    };
+    // The pile: 8 m in radius about (3, 9.5) north-east of the start.
+    let (centre, radius_m) = ([3.0f64, 9.5], 8.0);
+    let seg = flight_segment_config();
+    let (mut phantoms, mut on_pile) = (Vec::new(), 0);
+    for (i, (r_m, bearing_deg, yaw_deg)) in
+        [(4.0, 0.0, 0.0), (6.0, 90.0, 45.0), (6.0, 200.0, 180.0), (7.0, 300.0, 270.0), (5.0, 135.0, 90.0)]
+            .into_iter()
+            .enumerate()
+    {
+        let b = f64::to_radians(bearing_deg);
+        let ned = [centre[0] + r_m * b.cos(), centre[1] + r_m * b.sin(), -11.5];
+        let att = [0.0, 0.0, f64::to_radians(yaw_deg)];
+        let depth = cam.render(&s.scene, &talus_sim::camera::camera_pose(ned, att), 100 + i as u64);
+        let position = LocalPosition { ned_m: ned.map(|x| x as f32), vel_ms: [0.0; 3] };
+        let (p, _) =
+            perceive(k, &depth, &noise, Heaps::Segment(&seg), Micros(1_000_000), att.map(|x| x as f32), Some(position))
+                .unwrap();
+        for h in &p.heaps {
+            let c = h.ned_m.unwrap();
+            let d = (c[0] - centre[0]).hypot(c[1] - centre[1]);
+            if d > radius_m + 2.0 {
+                phantoms.push((i, c, h.footprint_m2, h.top_m));
+            } else {
+                on_pile += 1;
+            }
+        }
+    }
+    assert!(phantoms.is_empty(), "heaps off the pile: {phantoms:?}");
+    assert!(on_pile >= 5, "the pile seen {on_pile} times in 5 views");
+}

@@ -177,7 +177,8 @@ pub fn perceive(
             }
         }
     }
-    let surface = surface_view(k, depth_m, &plane, &mask, n_ids, noise);
+    let surface =
+        surface_view(k, depth_m, &plane, position.and_then(|p| level_ground(attitude, p)), &mask, n_ids, noise);
     let level = is_level(&plane, attitude);
     let (roll, pitch, yaw) = (f64::from(attitude[0]), f64::from(attitude[1]), f64::from(attitude[2]));
     // A camera-frame point on the ground, in the level heading frame, then local NED.
@@ -218,6 +219,7 @@ pub fn perceive(
         // pile cut by the view, the ground fit tilts and the segmenter marks bare ground beside the
         // flank, or a sliver of skirt no block of which is the region's. Guidance would centre on it.
         .filter(|(id, _)| surface.heap_top_m.get(*id).is_some_and(|t| *t >= surface.ground_below_m))
+        .filter(|(id, _)| surface.heap_above_level.as_ref().is_none_or(|a| a[*id]))
         .map(|(id, a)| {
             let c = [a.0[0] / a.1 as f64, a.0[1] / a.1 as f64, a.0[2] / a.1 as f64];
             let hd = cam_to_heading(c, roll, pitch);
@@ -294,6 +296,16 @@ fn is_level(plane: &talus_core::Plane, attitude: [f32; 3]) -> bool {
 /// A fitted ground plane tilted further than this from level is not the yard, degrees.
 const MAX_TILT_DEG: f64 = 10.0;
 
+/// A heap to fly to has a block standing this many of its noise sigmas (at the block's own range)
+/// above the level ground at the FC's altitude, besides half the raised threshold. Judged only
+/// against the frame's fitted plane, the far edges of views over a pile's flank were heaps: the
+/// flank tilts the fit 3-12 degrees, and bare ground 15-25 m away rose a metre above it (the SITL's
+/// `big-pile`: 113 of 503 sightings off the pile, the one flown to after the mosaic 56 m2, 1 m
+/// tall; above the level ground those stood 0.14 m at the median, and the highest, 0.87 m, lay
+/// 20 m out, where a block's noise is 0.18 m). The maximum of a frame's thousand-odd blocks of
+/// noise alone is about 3.5 sigma.
+const LEVEL_SIGMAS: f64 = 5.0;
+
 /// Pixels a side of the blocks whose mean height is the surface's: single pixels are too noisy at
 /// survey range (a block of 8x8 cuts white noise eightfold).
 const BLOCK_PX: usize = 8;
@@ -306,6 +318,9 @@ struct SurfaceView {
     /// The raised region's blocks and the ground's, their feet in the camera's x and y.
     feet: Vec<BlockFoot>,
     heap_top_m: Vec<f64>,
+    /// Per heap id, when the FC's altitude gives the level ground: whether any of its blocks stands
+    /// clearly above that ground (see `LEVEL_SIGMAS`).
+    heap_above_level: Option<Vec<bool>>,
     /// Below this a block counts as ground (half the raised threshold): no heap's top is that low.
     ground_below_m: f64,
     below_m: Option<f64>,
@@ -333,6 +348,7 @@ fn surface_view(
     k: Intrinsics,
     depth_m: &[f32],
     plane: &talus_core::Plane,
+    level: Option<talus_core::Plane>,
     mask: &[u16],
     n_ids: usize,
     noise: &StereoNoise,
@@ -351,6 +367,22 @@ fn surface_view(
     };
     let mut top: Option<f64> = None;
     let mut heap_top = vec![0.0f64; n_ids + 1];
+    let mut heap_above_level = level.map(|_| vec![false; n_ids + 1]);
+    // A block's mean height over its pixels' noise at the range `z_m`: as many independent samples as
+    // correlated patches fit in it.
+    let patch_px = f64::from(noise.correlated_px.max(1.0)).min(BLOCK_PX as f64);
+    let block_sigma_at = |z_m: f64| f64::from(noise.sigma_z_m(z_m as f32, k.focal_px())) * patch_px / BLOCK_PX as f64;
+    // A pixel's height above the level ground, from its depth.
+    let level_n = level.map(|l| (l.normal().map(f64::from), f64::from(l.distance_m())));
+    let above_level = |u: usize, v: usize| -> Option<f64> {
+        let (n, d) = level_n?;
+        let z = f64::from(*depth_m.get(v * w + u)?);
+        if !(z > 0.0 && z.is_finite()) {
+            return None;
+        }
+        let r = k.ray(u as f32, v as f32).map(f64::from);
+        Some(d - z * (n[0] * r[0] + n[1] * r[1] + n[2] * r[2]))
+    };
     let mut ids = vec![0usize; n_ids + 1];
     // Per block (row-major over the block lattice): its ground foot and height, when raised; and
     // the feet of the blocks clearly not raised.
@@ -362,12 +394,14 @@ fn surface_view(
     let raised_m = (3.0 * block_sigma_m).max(0.5);
     for bv in (0..h.saturating_sub(BLOCK_PX - 1)).step_by(BLOCK_PX) {
         for bu in (0..w.saturating_sub(BLOCK_PX - 1)).step_by(BLOCK_PX) {
-            let (mut sum, mut count) = (0.0, 0usize);
+            let (mut sum, mut level_sum, mut z_sum, mut count) = (0.0, 0.0, 0.0, 0usize);
             ids.iter_mut().for_each(|c| *c = 0);
             for v in bv..bv + BLOCK_PX {
                 for u in bu..bu + BLOCK_PX {
                     if let Some(dn) = down(u, v) {
                         sum += d0 - dn;
+                        level_sum += above_level(u, v).unwrap_or(0.0);
+                        z_sum += f64::from(depth_m[v * w + u]);
                         count += 1;
                         ids[usize::from(mask[v * w + u]).min(n_ids)] += 1;
                     }
@@ -395,6 +429,10 @@ fn surface_view(
                 ids.iter().enumerate().skip(1).max_by_key(|(_, c)| **c).filter(|(_, c)| **c * 2 >= count)
             {
                 heap_top[id] = heap_top[id].max(height);
+                if let Some(t) = heap_above_level.as_mut() {
+                    let (above_m, n) = (level_sum / count as f64, count as f64);
+                    t[id] |= above_m >= raised_m / 2.0 && above_m >= LEVEL_SIGMAS * block_sigma_at(z_sum / n);
+                }
             }
         }
     }
@@ -423,6 +461,7 @@ fn surface_view(
         raised,
         feet,
         heap_top_m: heap_top,
+        heap_above_level,
         ground_below_m: raised_m / 2.0,
         below_m,
         below_sigma_m,
