@@ -107,6 +107,7 @@ pub fn perceive(
     let empty = vec![0u16; depth_m.len()];
     let f = FrameRef { depth: Depth::F32(depth_m), mask: &empty };
     let obs = pipeline::observation(k, &f)?;
+    let level_plane = position.and_then(|p| level_ground(attitude, p));
     let found = match heaps {
         Heaps::Segment(seg) => segment::segment_with_ground(&obs, noise, seg).map(|(mask, g)| {
             // Over a pile larger than the view the frame's own plane fit can land on the pile's
@@ -114,7 +115,7 @@ pub fn perceive(
             // level ground at the FC's altitude is the ground (a yard is near level; the local
             // frame's origin is the takeoff ground), and the far-range segmenter finds the heaps
             // over it.
-            match position.and_then(|p| level_ground(attitude, p)) {
+            match level_plane {
                 Some(level) if !agrees(&g.plane, &level, attitude) => {
                     let given = talus_core::GroundFit::fixed(level, talus_core::GroundMode::Given, 0.05);
                     (segment::yard::segment(&obs, &given, seg).ids, given)
@@ -177,8 +178,7 @@ pub fn perceive(
             }
         }
     }
-    let surface =
-        surface_view(k, depth_m, &plane, position.and_then(|p| level_ground(attitude, p)), &mask, n_ids, noise);
+    let surface = surface_view(k, depth_m, &plane, level_plane, &mask, n_ids, noise);
     let level = is_level(&plane, attitude);
     let (roll, pitch, yaw) = (f64::from(attitude[0]), f64::from(attitude[1]), f64::from(attitude[2]));
     // A camera-frame point on the ground, in the level heading frame, then local NED.
@@ -302,8 +302,8 @@ const MAX_TILT_DEG: f64 = 10.0;
 /// flank tilts the fit 3-12 degrees, and bare ground 15-25 m away rose a metre above it (the SITL's
 /// `big-pile`: 113 of 503 sightings off the pile, the one flown to after the mosaic 56 m2, 1 m
 /// tall; above the level ground those stood 0.14 m at the median, and the highest, 0.87 m, lay
-/// 20 m out, where a block's noise is 0.18 m). The maximum of a frame's thousand-odd blocks of
-/// noise alone is about 3.5 sigma.
+/// 18.8 m from the pile's centre; the noise model gives a block 0.18 m at 20 m range). The maximum
+/// of a frame's thousand-odd blocks of noise alone is about 3.5 sigma.
 const LEVEL_SIGMAS: f64 = 5.0;
 
 /// Pixels a side of the blocks whose mean height is the surface's: single pixels are too noisy at
@@ -356,8 +356,8 @@ fn surface_view(
     let (w, h) = (k.width() as usize, k.height() as usize);
     let n = plane.normal().map(f64::from);
     let d0 = f64::from(plane.distance_m());
-    // Along the normal, camera -> point: the point's depth below the camera.
-    let down = |u: usize, v: usize| -> Option<f64> {
+    // Along a plane's normal `n`, camera -> point: the pixel's depth below the camera.
+    let along = |n: [f64; 3], u: usize, v: usize| -> Option<f64> {
         let z = f64::from(*depth_m.get(v * w + u)?);
         if !(z > 0.0 && z.is_finite()) {
             return None;
@@ -365,6 +365,7 @@ fn surface_view(
         let r = k.ray(u as f32, v as f32).map(f64::from);
         Some(z * (n[0] * r[0] + n[1] * r[1] + n[2] * r[2]))
     };
+    let down = |u: usize, v: usize| along(n, u, v);
     let mut top: Option<f64> = None;
     let mut heap_top = vec![0.0f64; n_ids + 1];
     let mut heap_above_level = level.map(|_| vec![false; n_ids + 1]);
@@ -376,12 +377,7 @@ fn surface_view(
     let level_n = level.map(|l| (l.normal().map(f64::from), f64::from(l.distance_m())));
     let above_level = |u: usize, v: usize| -> Option<f64> {
         let (n, d) = level_n?;
-        let z = f64::from(*depth_m.get(v * w + u)?);
-        if !(z > 0.0 && z.is_finite()) {
-            return None;
-        }
-        let r = k.ray(u as f32, v as f32).map(f64::from);
-        Some(d - z * (n[0] * r[0] + n[1] * r[1] + n[2] * r[2]))
+        Some(d - along(n, u, v)?)
     };
     let mut ids = vec![0usize; n_ids + 1];
     // Per block (row-major over the block lattice): its ground foot and height, when raised; and
